@@ -1,0 +1,425 @@
+//! What every table measures (SPEC §5): the cost J with its terms, collision against the moving
+//! obstacle's box, dynamic violation, best-of-N selection, and the plan file of SPEC §7.
+
+pub mod plan;
+
+use cgd_scenario::Scenario;
+use cgd_trajectory::{sample_times, PiecewisePolynomial, Trajectory};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+pub use plan::{load_plan, parse_plan, save_plan, MetricsJson, PlanJson, TrajectoryJson};
+
+/// The paper's cost weights and the camera cone, defaults in one place.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CostConfig {
+    pub jerk_weight: f64,
+    pub yaw_acceleration_weight: f64,
+    pub time_weight: f64,
+    pub goal_weight: f64,
+    pub fov_weight: f64,
+    pub fov_half_angle_deg: f64,
+    /// Dense sampling period for the FOV term, collision and dense violation checks (s).
+    pub sample_period_s: f64,
+    /// Relative tolerance on control points (SPEC: 1e-6).
+    pub control_point_tolerance: f64,
+    /// Relative tolerance on densely sampled values (SPEC: 1 %).
+    pub dense_tolerance: f64,
+}
+
+impl Default for CostConfig {
+    fn default() -> Self {
+        Self {
+            jerk_weight: 1e-6,
+            yaw_acceleration_weight: 1e-6,
+            time_weight: 8.0,
+            goal_weight: 1e3,
+            fov_weight: 1e2,
+            fov_half_angle_deg: 38.0,
+            sample_period_s: 0.01,
+            control_point_tolerance: 1e-6,
+            dense_tolerance: 0.01,
+        }
+    }
+}
+
+/// The cost J and its weighted terms.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CostTerms {
+    /// α_j ∫‖jerk‖² dt
+    pub jerk: f64,
+    /// α_ψ ∫ψ̈² dt
+    pub yaw: f64,
+    /// α_T t_f
+    pub time: f64,
+    /// α_gp ‖p(t_f) − g‖²
+    pub goal: f64,
+    /// α_FOV × fraction of time the obstacle centre is outside the camera cone
+    pub fov: f64,
+    pub total: f64,
+}
+
+/// Worst ratio |value| / limit seen for each constrained quantity, on control points and on
+/// dense samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LimitUsage {
+    pub velocity: f64,
+    pub acceleration: f64,
+    pub jerk: f64,
+    pub yaw_rate: f64,
+}
+
+/// Everything the tables need about one trajectory.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    pub cost: CostTerms,
+    pub collision: bool,
+    pub dynamic_violation: bool,
+    /// Earliest collision time, if any (s).
+    pub first_collision_s: Option<f64>,
+    pub control_point_usage: LimitUsage,
+    pub dense_usage: LimitUsage,
+}
+
+impl Evaluation {
+    /// Neither collision nor violation.
+    pub fn is_feasible(&self) -> bool {
+        !self.collision && !self.dynamic_violation
+    }
+}
+
+/// Evaluates one trajectory against its scenario.
+pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfig) -> Evaluation {
+    let t_final = trajectory.t_final_s();
+    let limits = &scenario.limits;
+    let position = &trajectory.position;
+    let yaw = &trajectory.yaw;
+    let h = position.segment_duration_s();
+
+    // Control-point usage (convex hull: bounding these bounds the curve).
+    let velocity_cp = position.derivative();
+    let acceleration_cp = velocity_cp.derivative();
+    let jerk_cp = acceleration_cp.derivative();
+    let yaw_rate_cp = yaw.derivative();
+    let yaw_acceleration_cp = yaw_rate_cp.derivative();
+    let max_abs3 = |pts: &[Vector3<f64>]| {
+        pts.iter()
+            .flat_map(|p| p.iter().map(|v| v.abs()))
+            .fold(0.0f64, f64::max)
+    };
+    let control_point_usage = LimitUsage {
+        velocity: max_abs3(velocity_cp.control_points()) / limits.velocity,
+        acceleration: max_abs3(acceleration_cp.control_points()) / limits.acceleration,
+        jerk: max_abs3(jerk_cp.control_points()) / limits.jerk,
+        yaw_rate: yaw_rate_cp
+            .control_points()
+            .iter()
+            .map(|p| p[0].abs())
+            .fold(0.0, f64::max)
+            / limits.yaw_rate,
+    };
+
+    // Exact integrals: jerk (cubic) and yaw acceleration (quadratic) are constant per segment.
+    let jerk_integral: f64 = jerk_cp
+        .control_points()
+        .iter()
+        .map(|j| j.norm_squared() * h)
+        .sum();
+    let yaw_integral: f64 = yaw_acceleration_cp
+        .control_points()
+        .iter()
+        .map(|a| a[0] * a[0] * yaw.segment_duration_s())
+        .sum();
+
+    // Dense pass.
+    let position_poly = PiecewisePolynomial::from_spline(position);
+    let yaw_poly = PiecewisePolynomial::from_spline(yaw);
+    let obstacle_poly = PiecewisePolynomial::from_spline(&scenario.obstacle.path);
+    let obstacle_horizon = scenario.obstacle.path.t_final_s();
+    let half_size = scenario.obstacle.inflated_size * 0.5;
+    let cos_half_angle = config.fov_half_angle_deg.to_radians().cos();
+    let mut dense_usage = LimitUsage::default();
+    let mut outside_fov = 0usize;
+    let mut samples = 0usize;
+    let mut first_collision_s = None;
+    for t in sample_times(t_final, config.sample_period_s) {
+        samples += 1;
+        let p = position_poly.value(t);
+        let center = obstacle_poly.value(t.min(obstacle_horizon));
+        let d = p - center;
+        if first_collision_s.is_none() && (0..3).all(|i| d[i].abs() < half_size[i]) {
+            first_collision_s = Some(t);
+        }
+        let psi = yaw_poly.value(t)[0];
+        let to_obstacle = center - p;
+        let distance = to_obstacle.norm();
+        let cos_angle = if distance > 1e-9 {
+            (to_obstacle.x * psi.cos() + to_obstacle.y * psi.sin()) / distance
+        } else {
+            1.0
+        };
+        if cos_angle < cos_half_angle {
+            outside_fov += 1;
+        }
+        let v = position_poly.derivative(t, 1);
+        let a = position_poly.derivative(t, 2);
+        let j = position_poly.derivative(t, 3);
+        let amax = |x: Vector3<f64>| x.iter().map(|c| c.abs()).fold(0.0f64, f64::max);
+        dense_usage.velocity = dense_usage.velocity.max(amax(v) / limits.velocity);
+        dense_usage.acceleration = dense_usage.acceleration.max(amax(a) / limits.acceleration);
+        dense_usage.jerk = dense_usage.jerk.max(amax(j) / limits.jerk);
+        dense_usage.yaw_rate = dense_usage
+            .yaw_rate
+            .max(yaw_poly.derivative(t, 1)[0].abs() / limits.yaw_rate);
+    }
+    let fov_fraction = outside_fov as f64 / samples.max(1) as f64;
+    let goal_error = position.value(t_final) - scenario.goal;
+    let mut cost = CostTerms {
+        jerk: config.jerk_weight * jerk_integral,
+        yaw: config.yaw_acceleration_weight * yaw_integral,
+        time: config.time_weight * t_final,
+        goal: config.goal_weight * goal_error.norm_squared(),
+        fov: config.fov_weight * fov_fraction,
+        total: 0.0,
+    };
+    cost.total = cost.jerk + cost.yaw + cost.time + cost.goal + cost.fov;
+    let over = |u: &LimitUsage, tolerance: f64| {
+        let bound = 1.0 + tolerance;
+        !(u.velocity <= bound && u.acceleration <= bound && u.jerk <= bound && u.yaw_rate <= bound)
+    };
+    let dynamic_violation = over(&control_point_usage, config.control_point_tolerance)
+        || over(&dense_usage, config.dense_tolerance);
+    Evaluation {
+        cost,
+        collision: first_collision_s.is_some(),
+        dynamic_violation,
+        first_collision_s,
+        control_point_usage,
+        dense_usage,
+    }
+}
+
+/// Best of N (SPEC §5): the lowest cost among rollouts with neither collision nor violation,
+/// else the lowest cost overall. `None` only for an empty slice. NaN costs rank last.
+pub fn select_best(evaluations: &[Evaluation]) -> Option<usize> {
+    let by_cost = |a: &(usize, &Evaluation), b: &(usize, &Evaluation)| {
+        let key = |e: &Evaluation| {
+            if e.cost.total.is_nan() {
+                f64::INFINITY
+            } else {
+                e.cost.total
+            }
+        };
+        key(a.1).total_cmp(&key(b.1))
+    };
+    evaluations
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e.is_feasible())
+        .min_by(by_cost)
+        .or_else(|| evaluations.iter().enumerate().min_by(by_cost))
+        .map(|(i, _)| i)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cgd_scenario::Obstacle;
+    use cgd_trajectory::{Action, InitialState, Limits};
+
+    fn straight(t_final: f64, goal: Vector3<f64>, lateral: f64) -> Trajectory {
+        let free_position = [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| {
+            let bump = if f < 1.0 { lateral } else { 0.0 };
+            goal * f + Vector3::new(0.0, bump, 0.0)
+        });
+        Trajectory::from_action(
+            &InitialState::at_rest(),
+            &Action {
+                free_position,
+                free_yaw: [0.0; 6],
+                t_final_s: t_final,
+            },
+        )
+        .unwrap()
+    }
+
+    fn scenario(obstacle_center: Vector3<f64>, limits: Limits) -> Scenario {
+        Scenario {
+            start: InitialState::at_rest(),
+            goal: Vector3::new(3.0, 0.0, 0.0),
+            obstacle: Obstacle::fixed(obstacle_center, Vector3::new(1.0, 1.0, 1.0)),
+            limits,
+        }
+    }
+
+    #[test]
+    fn collision_on_both_sides_of_the_box_boundary() {
+        let traj = straight(3.0, Vector3::new(3.0, 0.0, 0.0), 0.0);
+        let config = CostConfig::default();
+        // the straight line runs along y = 0: a box whose face sits just above/below y = 0
+        let hit = evaluate(
+            &traj,
+            &scenario(Vector3::new(1.5, 0.49, 0.0), Limits::TRAINING),
+            &config,
+        );
+        assert!(hit.collision);
+        let miss = evaluate(
+            &traj,
+            &scenario(Vector3::new(1.5, 0.51, 0.0), Limits::TRAINING),
+            &config,
+        );
+        assert!(!miss.collision);
+        assert!(miss.first_collision_s.is_none());
+    }
+
+    #[test]
+    fn moving_obstacle_collides_only_at_the_same_instant() {
+        let traj = straight(3.0, Vector3::new(3.0, 0.0, 0.0), 0.0);
+        let config = CostConfig::default();
+        let mut s = scenario(Vector3::new(1.5, 0.0, 0.0), Limits::TRAINING);
+        // obstacle sweeps across the path long after the UAV has passed
+        s.obstacle.path = cgd_scenario::distribution::fit_path(|t| {
+            Vector3::new(1.5, 5.0 - t * 0.5 + if t > 9.0 { 0.0 } else { 0.0 }, 0.0)
+        })
+        .unwrap();
+        assert!(!evaluate(&traj, &s, &config).collision);
+        // the same obstacle, now sitting on the path at planning time
+        s.obstacle.path =
+            cgd_scenario::distribution::fit_path(|t| Vector3::new(1.5, 0.2 * t, 0.0)).unwrap();
+        assert!(evaluate(&traj, &s, &config).collision);
+    }
+
+    #[test]
+    fn violation_on_both_sides_of_each_limit() {
+        let traj = straight(3.0, Vector3::new(3.0, 0.0, 0.0), 0.0);
+        let config = CostConfig::default();
+        let e = evaluate(
+            &traj,
+            &scenario(Vector3::new(1.5, 3.0, 0.0), Limits::TRAINING),
+            &config,
+        );
+        let u = e.control_point_usage;
+        assert!(!e.dynamic_violation);
+        for which in 0..3 {
+            let mut just_ok = Limits::TRAINING;
+            let mut just_over = Limits::TRAINING;
+            match which {
+                0 => {
+                    just_ok.velocity = u.velocity * 2.5 * (1.0 + 1e-7);
+                    just_over.velocity = u.velocity * 2.5 * (1.0 - 1e-5);
+                }
+                1 => {
+                    just_ok.acceleration = u.acceleration * 5.5 * (1.0 + 1e-7);
+                    just_over.acceleration = u.acceleration * 5.5 * (1.0 - 1e-5);
+                }
+                _ => {
+                    just_ok.jerk = u.jerk * 30.0 * (1.0 + 1e-7);
+                    just_over.jerk = u.jerk * 30.0 * (1.0 - 1e-5);
+                }
+            }
+            let far = Vector3::new(1.5, 3.0, 0.0);
+            assert!(
+                !evaluate(&traj, &scenario(far, just_ok), &config).dynamic_violation,
+                "{which}"
+            );
+            assert!(
+                evaluate(&traj, &scenario(far, just_over), &config).dynamic_violation,
+                "{which}"
+            );
+        }
+        // yaw rate
+        let mut yaw_traj = traj.clone();
+        for (i, y) in yaw_traj
+            .yaw
+            .control_points_mut()
+            .iter_mut()
+            .enumerate()
+            .skip(2)
+        {
+            y[0] = 0.1 * i as f64;
+        }
+        let e = evaluate(
+            &yaw_traj,
+            &scenario(Vector3::new(1.5, 3.0, 0.0), Limits::TRAINING),
+            &config,
+        );
+        let mut lim = Limits::TRAINING;
+        lim.yaw_rate = e.control_point_usage.yaw_rate * 5.0 * (1.0 - 1e-5);
+        assert!(
+            evaluate(
+                &yaw_traj,
+                &scenario(Vector3::new(1.5, 3.0, 0.0), lim),
+                &config
+            )
+            .dynamic_violation
+        );
+    }
+
+    #[test]
+    fn cost_terms_by_hand() {
+        // A straight line at rest-to-rest: jerk integral is exact; goal error is zero; the
+        // obstacle is straight ahead, so the camera (yaw 0) always sees it.
+        let traj = straight(2.5, Vector3::new(3.0, 0.0, 0.0), 0.0);
+        let config = CostConfig::default();
+        let e = evaluate(
+            &traj,
+            &scenario(Vector3::new(6.0, 0.0, 0.0), Limits::TRAINING),
+            &config,
+        );
+        assert!((e.cost.time - 20.0).abs() < 1e-12);
+        assert!(e.cost.goal.abs() < 1e-18);
+        assert_eq!(e.cost.fov, 0.0);
+        assert_eq!(e.cost.yaw, 0.0);
+        // jerk integral by numerical quadrature of the dense jerk
+        let poly = PiecewisePolynomial::from_spline(&traj.position);
+        let n = 70_000;
+        let dt = 2.5 / n as f64;
+        let numeric: f64 = (0..n)
+            .map(|k| poly.derivative((k as f64 + 0.5) * dt, 3).norm_squared() * dt)
+            .sum();
+        assert!((e.cost.jerk - 1e-6 * numeric).abs() < 1e-9 * (1.0 + numeric));
+        // obstacle behind the UAV: out of view all the time
+        let e = evaluate(
+            &traj,
+            &scenario(Vector3::new(-6.0, 0.0, 0.0), Limits::TRAINING),
+            &config,
+        );
+        assert!((e.cost.fov - 100.0).abs() < 1e-9);
+        // a goal miss of 0.1 m costs 1e3 × 0.01
+        let mut s = scenario(Vector3::new(6.0, 0.0, 0.0), Limits::TRAINING);
+        s.goal = Vector3::new(3.0, 0.1, 0.0);
+        let e = evaluate(&traj, &s, &config);
+        assert!((e.cost.goal - 10.0).abs() < 1e-9);
+        assert!((e.cost.total - (e.cost.jerk + e.cost.time + e.cost.goal)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn best_of_n_prefers_feasible_then_cost() {
+        let base = Evaluation {
+            cost: CostTerms {
+                total: 10.0,
+                ..Default::default()
+            },
+            collision: false,
+            dynamic_violation: false,
+            first_collision_s: None,
+            control_point_usage: LimitUsage::default(),
+            dense_usage: LimitUsage::default(),
+        };
+        let mut cheap_collides = base;
+        cheap_collides.cost.total = 1.0;
+        cheap_collides.collision = true;
+        let mut pricey = base;
+        pricey.cost.total = 30.0;
+        assert_eq!(select_best(&[cheap_collides, pricey, base]), Some(2));
+        let mut all_bad = [cheap_collides, cheap_collides];
+        all_bad[1].cost.total = 0.5;
+        assert_eq!(select_best(&all_bad), Some(1));
+        let mut nan = base;
+        nan.cost.total = f64::NAN;
+        nan.dynamic_violation = true;
+        assert_eq!(select_best(&[nan, cheap_collides]), Some(1));
+        assert_eq!(select_best(&[]), None);
+    }
+}

@@ -1,0 +1,292 @@
+//! The plan file (SPEC §7): the scenario, the chosen trajectory as B-splines with their knots,
+//! and its metrics. Reading is strict on the scenario and trajectory (they are what `cgd check`
+//! recomputes from); the metrics a file claims are kept but never trusted.
+
+use std::path::Path;
+
+use cgd_scenario::file::{check_knots, write_atomically, SplineJson};
+use cgd_scenario::{Scenario, ScenarioError, ScenarioJson};
+use cgd_trajectory::{
+    BSpline, Trajectory, POSITION_CONTROL_POINTS, POSITION_DEGREE, YAW_CONTROL_POINTS, YAW_DEGREE,
+};
+use nalgebra::{Vector1, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::Evaluation;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectoryJson {
+    pub t_final: f64,
+    pub position: SplineJson<[f64; 3]>,
+    pub yaw: SplineJson<f64>,
+}
+
+impl TrajectoryJson {
+    pub fn from_trajectory(t: &Trajectory) -> Self {
+        Self {
+            t_final: t.t_final_s(),
+            position: SplineJson::<[f64; 3]>::from_spline(&t.position),
+            yaw: SplineJson::<f64>::from_spline(&t.yaw),
+        }
+    }
+
+    /// Converts with validation; `source` names the file in errors.
+    pub fn to_trajectory(&self, source: &str) -> Result<Trajectory, ScenarioError> {
+        let invalid = |field: &str, reason: String| ScenarioError::Invalid {
+            path: source.to_string(),
+            field: field.to_string(),
+            reason,
+        };
+        let t = self.t_final;
+        if !(t.is_finite() && t > 0.0) {
+            return Err(invalid(
+                "trajectory.t_final",
+                format!("must be positive and finite, got {t}"),
+            ));
+        }
+        let check = |field: &str,
+                     degree: usize,
+                     expected_degree: usize,
+                     n: usize,
+                     expected_n: usize,
+                     knots: &[f64]| {
+            if degree != expected_degree {
+                return Err(invalid(
+                    &format!("{field}.degree"),
+                    format!("must be {expected_degree}, got {degree}"),
+                ));
+            }
+            if n != expected_n {
+                return Err(invalid(
+                    &format!("{field}.control_points"),
+                    format!("must hold {expected_n} points, got {n}"),
+                ));
+            }
+            check_knots(knots, degree, n, t).map_err(|r| invalid(&format!("{field}.knots"), r))
+        };
+        check(
+            "trajectory.position",
+            self.position.degree,
+            POSITION_DEGREE,
+            self.position.control_points.len(),
+            POSITION_CONTROL_POINTS,
+            &self.position.knots,
+        )?;
+        check(
+            "trajectory.yaw",
+            self.yaw.degree,
+            YAW_DEGREE,
+            self.yaw.control_points.len(),
+            YAW_CONTROL_POINTS,
+            &self.yaw.knots,
+        )?;
+        if self
+            .position
+            .control_points
+            .iter()
+            .flatten()
+            .chain(self.yaw.control_points.iter())
+            .any(|v| !v.is_finite())
+        {
+            return Err(invalid("trajectory", "non-finite control point".into()));
+        }
+        let position = BSpline::new(
+            POSITION_DEGREE,
+            t,
+            self.position
+                .control_points
+                .iter()
+                .map(|p| Vector3::new(p[0], p[1], p[2]))
+                .collect(),
+        )
+        .map_err(|e| invalid("trajectory.position", e.to_string()))?;
+        let yaw = BSpline::new(
+            YAW_DEGREE,
+            t,
+            self.yaw
+                .control_points
+                .iter()
+                .map(|&y| Vector1::new(y))
+                .collect(),
+        )
+        .map_err(|e| invalid("trajectory.yaw", e.to_string()))?;
+        Ok(Trajectory { position, yaw })
+    }
+}
+
+/// SPEC §7's metric names plus the cost's terms and the limit usage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MetricsJson {
+    pub cost: f64,
+    pub collision: bool,
+    pub dynamic_violation: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub computation_ms: Option<f64>,
+    #[serde(default)]
+    pub cost_terms: Option<crate::CostTerms>,
+    #[serde(default)]
+    pub control_point_usage: Option<crate::LimitUsage>,
+    #[serde(default)]
+    pub dense_usage: Option<crate::LimitUsage>,
+}
+
+impl MetricsJson {
+    pub fn from_evaluation(e: &Evaluation, computation_ms: Option<f64>) -> Self {
+        Self {
+            cost: e.cost.total,
+            collision: e.collision,
+            dynamic_violation: e.dynamic_violation,
+            computation_ms,
+            cost_terms: Some(e.cost),
+            control_point_usage: Some(e.control_point_usage),
+            dense_usage: Some(e.dense_usage),
+        }
+    }
+}
+
+/// A plan file. `extra` keeps any further fields a producer adds (per-module timing, all
+/// rollouts, warnings): SPEC §7 welcomes them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanJson {
+    pub scenario: ScenarioJson,
+    pub trajectory: TrajectoryJson,
+    pub metrics: MetricsJson,
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Parses a plan, validating its scenario and trajectory; `source` names the file.
+pub fn parse_plan(
+    text: &str,
+    source: &str,
+) -> Result<(PlanJson, Scenario, Trajectory), ScenarioError> {
+    let plan: PlanJson = serde_json::from_str(text).map_err(|e| ScenarioError::Parse {
+        path: source.to_string(),
+        message: e.to_string(),
+    })?;
+    let scenario = plan.scenario.to_scenario(source).map_err(|e| match e {
+        ScenarioError::Invalid {
+            path,
+            field,
+            reason,
+        } => ScenarioError::Invalid {
+            path,
+            field: format!("scenario.{field}"),
+            reason,
+        },
+        other => other,
+    })?;
+    let trajectory = plan.trajectory.to_trajectory(source)?;
+    Ok((plan, scenario, trajectory))
+}
+
+pub fn load_plan(path: &Path) -> Result<(PlanJson, Scenario, Trajectory), ScenarioError> {
+    let source = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
+        path: source.clone(),
+        source: e,
+    })?;
+    parse_plan(&text, &source)
+}
+
+pub fn save_plan(path: &Path, plan: &PlanJson) -> Result<(), ScenarioError> {
+    let text = serde_json::to_string_pretty(plan).map_err(|e| ScenarioError::Parse {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    write_atomically(path, text.as_bytes()).map_err(|e| ScenarioError::Io {
+        path: path.display().to_string(),
+        source: e,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{evaluate, CostConfig};
+    use cgd_scenario::{Distribution, DistributionConfig};
+    use cgd_trajectory::{Action, Trajectory};
+
+    fn plan() -> PlanJson {
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 5)
+            .unwrap();
+        let g = s.goal;
+        let action = Action {
+            free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| g * f),
+            free_yaw: [0.0; 6],
+            t_final_s: 2.0,
+        };
+        let t = Trajectory::from_action(&s.start, &action).unwrap();
+        let e = evaluate(&t, &s, &CostConfig::default());
+        PlanJson {
+            scenario: ScenarioJson::from_scenario(&s),
+            trajectory: TrajectoryJson::from_trajectory(&t),
+            metrics: MetricsJson::from_evaluation(&e, Some(1.0)),
+            extra: Default::default(),
+        }
+    }
+
+    #[test]
+    fn plan_round_trip() {
+        let p = plan();
+        let text = serde_json::to_string(&p).unwrap();
+        let (back, _, traj) = parse_plan(&text, "p.json").unwrap();
+        assert_eq!(back, p);
+        assert_eq!(TrajectoryJson::from_trajectory(&traj), p.trajectory);
+    }
+
+    #[test]
+    fn bad_trajectories_name_the_field() {
+        let cases: Vec<(Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+            (
+                Box::new(|v| v["trajectory"]["t_final"] = serde_json::json!(-1.0)),
+                "trajectory.t_final",
+            ),
+            (
+                Box::new(|v| {
+                    v["trajectory"]["position"]["control_points"]
+                        .as_array_mut()
+                        .unwrap()
+                        .pop();
+                }),
+                "trajectory.position.control_points",
+            ),
+            (
+                Box::new(|v| v["trajectory"]["yaw"]["knots"][4] = serde_json::json!(0.5)),
+                "trajectory.yaw.knots",
+            ),
+            (
+                Box::new(|v| v["trajectory"]["yaw"]["degree"] = serde_json::json!(3)),
+                "trajectory.yaw.degree",
+            ),
+            (
+                Box::new(|v| v["scenario"]["limits"]["acceleration"] = serde_json::json!(0.0)),
+                "scenario.limits.acceleration",
+            ),
+        ];
+        for (mutate, field) in cases {
+            let mut v = serde_json::to_value(plan()).unwrap();
+            mutate(&mut v);
+            match parse_plan(&v.to_string(), "p.json") {
+                Err(ScenarioError::Invalid { field: f, path, .. }) => {
+                    assert_eq!(f, field);
+                    assert_eq!(path, "p.json");
+                }
+                other => panic!("{field}: {other:?}"),
+            }
+        }
+        let mut v = serde_json::to_value(plan()).unwrap();
+        v["trajectory"]["extra"] = serde_json::json!(1);
+        assert!(matches!(
+            parse_plan(&v.to_string(), "p.json"),
+            Err(ScenarioError::Parse { .. })
+        ));
+        let text = serde_json::to_string(&plan()).unwrap();
+        assert!(matches!(
+            parse_plan(&text[..100], "p.json"),
+            Err(ScenarioError::Parse { .. })
+        ));
+    }
+}

@@ -1,0 +1,364 @@
+//! The scenario file (SPEC §7): JSON with stable field names, read strictly (unknown or missing
+//! fields, wrong path shapes and invalid values are refused with the file and the field) and
+//! written atomically.
+
+use std::path::Path;
+
+use cgd_trajectory::{clamped_uniform_knots, BSpline, InitialState, Limits};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::{
+    Obstacle, Scenario, ScenarioError, OBSTACLE_PATH_CONTROL_POINTS, OBSTACLE_PATH_DEGREE,
+    OBSTACLE_PATH_HORIZON_S,
+};
+
+/// A B-spline as written in files: degree, full knot vector and control points.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SplineJson<P> {
+    pub degree: usize,
+    pub knots: Vec<f64>,
+    pub control_points: Vec<P>,
+}
+
+impl SplineJson<[f64; 3]> {
+    pub fn from_spline(spline: &BSpline<3>) -> Self {
+        Self {
+            degree: spline.degree(),
+            knots: spline.knots(),
+            control_points: spline
+                .control_points()
+                .iter()
+                .map(|p| [p.x, p.y, p.z])
+                .collect(),
+        }
+    }
+}
+
+impl SplineJson<f64> {
+    pub fn from_spline(spline: &BSpline<1>) -> Self {
+        Self {
+            degree: spline.degree(),
+            knots: spline.knots(),
+            control_points: spline.control_points().iter().map(|p| p[0]).collect(),
+        }
+    }
+}
+
+/// Checks that `knots` is the clamped uniform knot vector of a spline of `degree` with
+/// `n_control` points over `[0, t_final_s]`.
+pub fn check_knots(
+    knots: &[f64],
+    degree: usize,
+    n_control: usize,
+    t_final_s: f64,
+) -> Result<(), String> {
+    let expected = clamped_uniform_knots(degree, n_control, t_final_s);
+    if knots.len() != expected.len() {
+        return Err(format!(
+            "expected {} knots (clamped uniform, degree {degree}, {n_control} control points), got {}",
+            expected.len(),
+            knots.len()
+        ));
+    }
+    if let Some((i, (k, e))) = knots
+        .iter()
+        .zip(&expected)
+        .enumerate()
+        .find(|(_, (k, e))| !((*k - *e).abs() <= 1e-6 * (1.0 + e.abs())))
+    {
+        return Err(format!(
+            "knot {i} is {k}, a clamped uniform vector over [0, {t_final_s}] has {e}"
+        ));
+    }
+    Ok(())
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartJson {
+    pub position: [f64; 3],
+    pub velocity: [f64; 3],
+    pub acceleration: [f64; 3],
+    pub yaw: f64,
+    pub yaw_rate: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleJson {
+    pub inflated_size: [f64; 3],
+    pub path: SplineJson<[f64; 3]>,
+}
+
+/// The scenario object of SPEC §7, as it appears in a file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioJson {
+    pub start: StartJson,
+    pub goal: [f64; 3],
+    pub obstacle: ObstacleJson,
+    pub limits: Limits,
+}
+
+impl ScenarioJson {
+    pub fn from_scenario(s: &Scenario) -> Self {
+        let v = |v: &Vector3<f64>| [v.x, v.y, v.z];
+        Self {
+            start: StartJson {
+                position: v(&s.start.position),
+                velocity: v(&s.start.velocity),
+                acceleration: v(&s.start.acceleration),
+                yaw: s.start.yaw,
+                yaw_rate: s.start.yaw_rate,
+            },
+            goal: v(&s.goal),
+            obstacle: ObstacleJson {
+                inflated_size: v(&s.obstacle.inflated_size),
+                path: SplineJson::<[f64; 3]>::from_spline(&s.obstacle.path),
+            },
+            limits: s.limits,
+        }
+    }
+
+    /// Converts and validates; `source` names the file in errors.
+    pub fn to_scenario(&self, source: &str) -> Result<Scenario, ScenarioError> {
+        let invalid = |field: &str, reason: String| ScenarioError::Invalid {
+            path: source.to_string(),
+            field: field.to_string(),
+            reason,
+        };
+        let path = &self.obstacle.path;
+        if path.degree != OBSTACLE_PATH_DEGREE {
+            return Err(invalid(
+                "obstacle.path.degree",
+                format!("must be {OBSTACLE_PATH_DEGREE}, got {}", path.degree),
+            ));
+        }
+        if path.control_points.len() != OBSTACLE_PATH_CONTROL_POINTS {
+            return Err(invalid(
+                "obstacle.path.control_points",
+                format!(
+                    "must hold {OBSTACLE_PATH_CONTROL_POINTS} points, got {}",
+                    path.control_points.len()
+                ),
+            ));
+        }
+        check_knots(
+            &path.knots,
+            OBSTACLE_PATH_DEGREE,
+            OBSTACLE_PATH_CONTROL_POINTS,
+            OBSTACLE_PATH_HORIZON_S,
+        )
+        .map_err(|reason| invalid("obstacle.path.knots", reason))?;
+        let v = |a: &[f64; 3]| Vector3::new(a[0], a[1], a[2]);
+        let spline = BSpline::new(
+            OBSTACLE_PATH_DEGREE,
+            OBSTACLE_PATH_HORIZON_S,
+            path.control_points.iter().map(v).collect(),
+        )
+        .map_err(|e| invalid("obstacle.path", e.to_string()))?;
+        let scenario = Scenario {
+            start: InitialState {
+                position: v(&self.start.position),
+                velocity: v(&self.start.velocity),
+                acceleration: v(&self.start.acceleration),
+                yaw: self.start.yaw,
+                yaw_rate: self.start.yaw_rate,
+            },
+            goal: v(&self.goal),
+            obstacle: Obstacle {
+                inflated_size: v(&self.obstacle.inflated_size),
+                path: spline,
+            },
+            limits: self.limits,
+        };
+        scenario.validate(source)?;
+        Ok(scenario)
+    }
+}
+
+/// Parses and validates a scenario from JSON text; `source` names it in errors.
+pub fn parse_scenario(text: &str, source: &str) -> Result<Scenario, ScenarioError> {
+    let json: ScenarioJson = serde_json::from_str(text).map_err(|e| ScenarioError::Parse {
+        path: source.to_string(),
+        message: e.to_string(),
+    })?;
+    json.to_scenario(source)
+}
+
+/// Reads and validates a scenario file.
+pub fn load_scenario(path: &Path) -> Result<Scenario, ScenarioError> {
+    let source = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
+        path: source.clone(),
+        source: e,
+    })?;
+    parse_scenario(&text, &source)
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let tmp = path.with_file_name(format!(".{file_name}.{}.tmp", std::process::id()));
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)?;
+    }
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// Writes a scenario file (pretty JSON) atomically.
+pub fn save_scenario(path: &Path, scenario: &Scenario) -> Result<(), ScenarioError> {
+    let text =
+        serde_json::to_string_pretty(&ScenarioJson::from_scenario(scenario)).map_err(|e| {
+            ScenarioError::Parse {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            }
+        })?;
+    write_atomically(path, text.as_bytes()).map_err(|e| ScenarioError::Io {
+        path: path.display().to_string(),
+        source: e,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Distribution, DistributionConfig};
+
+    fn sample_json() -> serde_json::Value {
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 7)
+            .unwrap();
+        serde_json::to_value(ScenarioJson::from_scenario(&s)).unwrap()
+    }
+
+    fn expect_invalid(value: serde_json::Value, field: &str) {
+        let text = value.to_string();
+        match parse_scenario(&text, "bad.json") {
+            Err(ScenarioError::Invalid { path, field: f, .. }) => {
+                assert_eq!(path, "bad.json");
+                assert_eq!(f, field);
+            }
+            other => panic!("expected invalid {field}, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn json_round_trip() {
+        for dist in [
+            Distribution::Id,
+            Distribution::OodGoal,
+            Distribution::OodTight,
+        ] {
+            for seed in 0..20 {
+                let s = DistributionConfig::default().sample(dist, seed).unwrap();
+                let text = serde_json::to_string(&ScenarioJson::from_scenario(&s)).unwrap();
+                let back = parse_scenario(&text, "x.json").unwrap();
+                assert!((back.goal - s.goal).norm() < 1e-12);
+                assert_eq!(back.limits, s.limits);
+                for (a, b) in back
+                    .obstacle
+                    .path
+                    .control_points()
+                    .iter()
+                    .zip(s.obstacle.path.control_points())
+                {
+                    assert!((a - b).norm() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn file_round_trip_is_atomic() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.json");
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 3)
+            .unwrap();
+        save_scenario(&path, &s).unwrap();
+        let back = load_scenario(&path).unwrap();
+        assert!((back.goal - s.goal).norm() < 1e-12);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn bad_inputs_name_the_field() {
+        let mut v = sample_json();
+        v["limits"]["velocity"] = serde_json::json!(0.0);
+        expect_invalid(v, "limits.velocity");
+        let mut v = sample_json();
+        v["limits"]["jerk"] = serde_json::json!(-3.0);
+        expect_invalid(v, "limits.jerk");
+        let mut v = sample_json();
+        v["start"]["velocity"] = serde_json::json!([9.0, 0.0, 0.0]);
+        expect_invalid(v, "start.velocity");
+        let mut v = sample_json();
+        v["start"]["acceleration"] = serde_json::json!([0.0, 90.0, 0.0]);
+        expect_invalid(v, "start.acceleration");
+        let mut v = sample_json();
+        v["start"]["yaw_rate"] = serde_json::json!(50.0);
+        expect_invalid(v, "start.yaw_rate");
+        let mut v = sample_json();
+        let c = v["obstacle"]["path"]["control_points"][0].clone();
+        v["goal"] = c;
+        expect_invalid(v, "goal");
+        let mut v = sample_json();
+        let n = v["obstacle"]["path"]["control_points"]
+            .as_array()
+            .unwrap()
+            .len();
+        v["obstacle"]["path"]["control_points"] = serde_json::json!(vec![[0.0, 0.0, 0.0]; n]);
+        expect_invalid(v, "start.position");
+        let mut v = sample_json();
+        v["obstacle"]["path"]["control_points"]
+            .as_array_mut()
+            .unwrap()
+            .pop();
+        expect_invalid(v, "obstacle.path.control_points");
+        let mut v = sample_json();
+        v["obstacle"]["path"]["knots"][5] = serde_json::json!(4.9);
+        expect_invalid(v, "obstacle.path.knots");
+        let mut v = sample_json();
+        v["obstacle"]["path"]["degree"] = serde_json::json!(2);
+        expect_invalid(v, "obstacle.path.degree");
+        let mut v = sample_json();
+        v["obstacle"]["inflated_size"] = serde_json::json!([1.0, 0.0, 1.0]);
+        expect_invalid(v, "obstacle.inflated_size");
+        let mut v = sample_json();
+        v["start"]["position"] = serde_json::json!([1.0, 0.0, 0.0]);
+        expect_invalid(v, "start.position");
+    }
+
+    #[test]
+    fn malformed_unknown_missing_and_non_finite_are_parse_errors() {
+        let text = sample_json().to_string();
+        let truncated = &text[..text.len() / 2];
+        let mut unknown = sample_json();
+        unknown["limits"]["snap"] = serde_json::json!(1.0);
+        let mut missing = sample_json();
+        missing["start"].as_object_mut().unwrap().remove("yaw_rate");
+        let non_finite = text.replacen("\"yaw\":0.0", "\"yaw\":NaN", 1);
+        for (case, body, needle) in [
+            ("truncated", truncated.to_string(), "EOF"),
+            ("unknown", unknown.to_string(), "snap"),
+            ("missing", missing.to_string(), "yaw_rate"),
+            ("nan", non_finite, "line"),
+        ] {
+            match parse_scenario(&body, "f.json") {
+                Err(ScenarioError::Parse { path, message }) => {
+                    assert_eq!(path, "f.json", "{case}");
+                    assert!(message.contains(needle), "{case}: {message}");
+                }
+                other => panic!("{case}: expected a parse error, got {other:?}"),
+            }
+        }
+    }
+}
