@@ -1,0 +1,485 @@
+//! The subcommands' bodies: each reads its inputs, runs one library call and writes its outputs.
+
+use std::path::Path;
+
+use anyhow::{anyhow, Context};
+use cgd_metrics::{evaluate, CostConfig, MetricsJson, PlanJson, TrajectoryJson};
+use cgd_models::{BackendChoice, Device};
+use cgd_sampler::{ModuleSet, PlanStatus, Planner, SamplerConfig};
+use cgd_scenario::{Distribution, DistributionConfig, Scenario, ScenarioJson};
+use cgd_trajectory::Trajectory;
+use serde_json::json;
+
+use crate::{Backend, Command, Failure};
+
+pub fn run(command: Command) -> Result<(), Failure> {
+    match command {
+        Command::Scenario { dist, seed, out } => scenario(&dist, seed, out.as_deref()),
+        Command::Check { plan, json } => check(&plan, json),
+        Command::Expert {
+            scenario,
+            all,
+            out,
+            plot,
+            config,
+        } => expert(&scenario, all, &out, plot.as_deref(), config.as_deref()),
+        Command::Generate { config, quiet } => generate(&config, !quiet),
+        Command::Train {
+            config,
+            resume,
+            backend,
+        } => crate::train::train(&config, resume, device(backend)?),
+        Command::Sample {
+            checkpoint,
+            scenario,
+            dist,
+            seed,
+            rollouts,
+            modules,
+            start_step,
+            config,
+            out,
+            plot,
+            mcap,
+            backend,
+            json,
+        } => {
+            let scenario = match scenario {
+                Some(path) => load_scenario(&path)?,
+                None => draw(&dist, seed)?,
+            };
+            let mut sampler = match config {
+                Some(path) => read_toml::<SamplerConfig>(&path)?,
+                None => SamplerConfig::default(),
+            };
+            let modules: ModuleSet = modules
+                .parse()
+                .map_err(|e: String| anyhow!("--modules: {e}"))?;
+            sampler = sampler.with_modules(modules, start_step);
+            sampler.rollouts = rollouts;
+            sampler.seed = seed;
+            sample(SampleArgs {
+                checkpoint: &checkpoint,
+                scenario: &scenario,
+                sampler,
+                out: &out,
+                plot: &plot,
+                mcap: &mcap,
+                device: device(backend)?,
+                json,
+            })
+        }
+        Command::Eval { config, out, quiet } => {
+            let config = cgd_eval::EvalConfig::load(&config).map_err(anyhow::Error::from)?;
+            let out = out.unwrap_or_else(|| config.output.clone());
+            let report = cgd_eval::run_eval(&config, &out, !quiet).map_err(anyhow::Error::from)?;
+            println!("{}", report.markdown());
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Compare {
+            checkpoints,
+            dist,
+            modules,
+            scenarios,
+            rollouts,
+            out,
+        } => {
+            let modules: ModuleSet = modules
+                .parse()
+                .map_err(|e: String| anyhow!("--modules: {e}"))?;
+            let distribution: Distribution =
+                dist.parse().map_err(|e: String| anyhow!("--dist: {e}"))?;
+            let report = cgd_eval::compare(
+                &cgd_eval::CompareConfig {
+                    checkpoints,
+                    distribution,
+                    modules,
+                    scenarios,
+                    rollouts,
+                },
+                &out,
+                true,
+            )
+            .map_err(anyhow::Error::from)?;
+            println!("{}", report.markdown());
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+    }
+}
+
+pub fn device(backend: Backend) -> anyhow::Result<Device> {
+    match backend {
+        Backend::Flex => Ok(BackendChoice::Flex.device()),
+        Backend::Ndarray => {
+            #[cfg(feature = "ndarray")]
+            {
+                Ok(BackendChoice::Ndarray.device())
+            }
+            #[cfg(not(feature = "ndarray"))]
+            {
+                Err(anyhow!(
+                    "--backend ndarray: this build has no ndarray backend; rebuild with `--features ndarray`"
+                ))
+            }
+        }
+    }
+}
+
+/// Reads a TOML file strictly (unknown keys are refused by the type's serde attributes).
+pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    toml::from_str(&text).map_err(|e| anyhow!("{}: {}", path.display(), e.to_string().trim()))
+}
+
+fn draw(dist: &str, seed: u64) -> anyhow::Result<Scenario> {
+    let distribution: Distribution = dist.parse().map_err(|e: String| anyhow!("--dist: {e}"))?;
+    Ok(DistributionConfig::default().sample(distribution, seed)?)
+}
+
+fn load_scenario(path: &Path) -> anyhow::Result<Scenario> {
+    Ok(cgd_scenario::load_scenario(path)?)
+}
+
+fn scenario(dist: &str, seed: u64, out: Option<&Path>) -> Result<(), Failure> {
+    let s = draw(dist, seed)?;
+    match out {
+        Some(path) => {
+            cgd_scenario::save_scenario(path, &s).map_err(anyhow::Error::from)?;
+            eprintln!("wrote {}", path.display());
+        }
+        None => println!(
+            "{}",
+            serde_json::to_string_pretty(&ScenarioJson::from_scenario(&s))
+                .map_err(anyhow::Error::from)?
+        ),
+    }
+    Ok(())
+}
+
+fn check(path: &Path, as_json: bool) -> Result<(), Failure> {
+    let (_, scenario, trajectory) = cgd_metrics::load_plan(path).map_err(anyhow::Error::from)?;
+    let e = evaluate(&trajectory, &scenario, &CostConfig::default());
+    if as_json {
+        let metrics = MetricsJson::from_evaluation(&e, None);
+        println!(
+            "{}",
+            serde_json::to_string(&metrics).map_err(anyhow::Error::from)?
+        );
+    } else {
+        print_evaluation(&e);
+    }
+    if e.is_feasible() {
+        Ok(())
+    } else {
+        Err(Failure::Outcome(format!(
+            "{}: {}",
+            path.display(),
+            describe_failure(&e)
+        )))
+    }
+}
+
+fn describe_failure(e: &cgd_metrics::Evaluation) -> String {
+    let mut what = Vec::new();
+    if let Some(t) = e.first_collision_s {
+        what.push(format!("collides with the obstacle at t = {t:.2} s"));
+    }
+    if e.dynamic_violation {
+        let u = e.control_point_usage.velocity.max(e.dense_usage.velocity);
+        let a = e
+            .control_point_usage
+            .acceleration
+            .max(e.dense_usage.acceleration);
+        let j = e.control_point_usage.jerk.max(e.dense_usage.jerk);
+        let y = e.control_point_usage.yaw_rate.max(e.dense_usage.yaw_rate);
+        what.push(format!(
+            "violates a dynamic limit (peak use: velocity {:.0} %, acceleration {:.0} %, jerk {:.0} %, yaw rate {:.0} %)",
+            100.0 * u,
+            100.0 * a,
+            100.0 * j,
+            100.0 * y
+        ));
+    }
+    what.join("; ")
+}
+
+fn print_evaluation(e: &cgd_metrics::Evaluation) {
+    let c = &e.cost;
+    println!(
+        "cost {:.3}  (jerk {:.4}, yaw {:.4}, time {:.3}, goal {:.3}, fov {:.3})",
+        c.total, c.jerk, c.yaw, c.time, c.goal, c.fov
+    );
+    println!(
+        "collision {}  dynamic violation {}",
+        e.collision, e.dynamic_violation
+    );
+    let u = &e.control_point_usage;
+    println!(
+        "limit use (control points): velocity {:.0} %, acceleration {:.0} %, jerk {:.0} %, yaw rate {:.0} %",
+        100.0 * u.velocity,
+        100.0 * u.acceleration,
+        100.0 * u.jerk,
+        100.0 * u.yaw_rate
+    );
+}
+
+fn plan_json(
+    scenario: &Scenario,
+    trajectory: &Trajectory,
+    evaluation: &cgd_metrics::Evaluation,
+    computation_ms: f64,
+    extra: serde_json::Value,
+) -> PlanJson {
+    PlanJson {
+        scenario: ScenarioJson::from_scenario(scenario),
+        trajectory: TrajectoryJson::from_trajectory(trajectory),
+        metrics: MetricsJson::from_evaluation(evaluation, Some(computation_ms)),
+        extra: match extra {
+            serde_json::Value::Object(map) => map,
+            _ => Default::default(),
+        },
+    }
+}
+
+fn expert(
+    scenario_path: &Path,
+    all: bool,
+    out: &Path,
+    plot: Option<&Path>,
+    config: Option<&Path>,
+) -> Result<(), Failure> {
+    let scenario = load_scenario(scenario_path)?;
+    let config = match config {
+        Some(path) => read_toml::<cgd_expert::ExpertConfig>(path)?,
+        None => cgd_expert::ExpertConfig::default(),
+    };
+    let outcome = match cgd_expert::plan(&scenario, &config) {
+        Ok(outcome) => outcome,
+        Err(cgd_expert::ExpertError::Infeasible { reason, stats }) => {
+            return Err(Failure::Outcome(format!(
+                "{}: infeasible: {reason} ({} QP solves, {} solver failures)",
+                scenario_path.display(),
+                stats.qp_solves,
+                stats.solver_failures
+            )))
+        }
+        Err(e) => return Err(Failure::Input(e.into())),
+    };
+    let best = &outcome.demonstrations[0];
+    for (i, d) in outcome.demonstrations.iter().enumerate() {
+        println!(
+            "mode {i} ({}): cost {:.3}, t_f {:.3} s, collision {}, violation {}",
+            d.mode,
+            d.evaluation.cost.total,
+            d.trajectory.t_final_s(),
+            d.evaluation.collision,
+            d.evaluation.dynamic_violation
+        );
+    }
+    println!(
+        "{} modes in {:.1} ms ({} QP solves, {} solver failures)",
+        outcome.demonstrations.len(),
+        outcome.stats.wall_time_ms,
+        outcome.stats.qp_solves,
+        outcome.stats.solver_failures
+    );
+    let modes: Vec<serde_json::Value> = if all {
+        outcome
+            .demonstrations
+            .iter()
+            .map(|d| {
+                json!({
+                    "mode": d.mode,
+                    "trajectory": TrajectoryJson::from_trajectory(&d.trajectory),
+                    "metrics": MetricsJson::from_evaluation(&d.evaluation, None),
+                })
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut extra =
+        json!({ "planner": "expert", "mode": best.mode, "solver_stats": outcome.stats });
+    if all {
+        extra["modes"] = json!(modes);
+    }
+    let plan = plan_json(
+        &scenario,
+        &best.trajectory,
+        &best.evaluation,
+        outcome.stats.wall_time_ms,
+        extra,
+    );
+    cgd_metrics::save_plan(out, &plan).map_err(anyhow::Error::from)?;
+    println!("wrote {}", out.display());
+    if let Some(plot) = plot {
+        let trajectories: Vec<Trajectory> = outcome
+            .demonstrations
+            .iter()
+            .map(|d| d.trajectory.clone())
+            .collect();
+        cgd_viz::plot_trajectories(
+            plot,
+            &scenario,
+            &trajectories,
+            Some(0),
+            "expert: every mode",
+        )
+        .map_err(anyhow::Error::from)?;
+        println!("wrote {}", plot.display());
+    }
+    Ok(())
+}
+
+fn generate(config_path: &Path, progress: bool) -> Result<(), Failure> {
+    let config = cgd_dataset::DatasetConfig::load(config_path).map_err(anyhow::Error::from)?;
+    let summary = cgd_dataset::generate(&config, progress).map_err(anyhow::Error::from)?;
+    if summary.already_complete {
+        println!(
+            "{} is already complete: nothing to do",
+            summary.output.display()
+        );
+    } else {
+        println!(
+            "wrote {}: {} scenarios, {} solved, {} infeasible, {} demonstrations ({} resumed), {:.1} s",
+            summary.output.display(),
+            summary.scenarios,
+            summary.solved,
+            summary.infeasible,
+            summary.demonstrations,
+            summary.resumed,
+            summary.elapsed_s
+        );
+    }
+    Ok(())
+}
+
+struct SampleArgs<'a> {
+    checkpoint: &'a Path,
+    scenario: &'a Scenario,
+    sampler: SamplerConfig,
+    out: &'a Path,
+    plot: &'a Path,
+    mcap: &'a Path,
+    device: Device,
+    json: bool,
+}
+
+fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
+    let mut planner = Planner::from_checkpoint(args.checkpoint, args.sampler.clone(), &args.device)
+        .map_err(anyhow::Error::from)?;
+    let modules = args.sampler.modules();
+    let plan = planner
+        .plan_seeded(args.scenario, args.sampler.seed)
+        .map_err(anyhow::Error::from)?;
+    for w in &plan.warnings {
+        eprintln!("warning: {w}");
+    }
+    let t = &plan.timing;
+    let timing = json!({
+        "network_ms": t.network_ms, "goal_ms": t.goal_ms, "tf_guide_ms": t.tf_guide_ms,
+        "collision_guide_ms": t.collision_guide_ms, "qp_ms": t.qp_ms, "metrics_ms": t.metrics_ms,
+        "total_ms": t.total_ms,
+    });
+    let rollouts: Vec<serde_json::Value> = plan
+        .rollouts
+        .iter()
+        .map(|r| {
+            json!({
+                "status": r.status,
+                "t_final_raises": r.t_final_raises,
+                "trajectory": r.trajectory.as_ref().map(TrajectoryJson::from_trajectory),
+                "metrics": r.evaluation.as_ref().map(|e| MetricsJson::from_evaluation(e, None)),
+            })
+        })
+        .collect();
+    let Some(best) = plan.best_rollout() else {
+        return Err(Failure::Outcome(format!(
+            "no trajectory: every rollout failed ({})",
+            plan.warnings.join("; ")
+        )));
+    };
+    let (Some(trajectory), Some(evaluation)) = (best.trajectory.as_ref(), best.evaluation.as_ref())
+    else {
+        return Err(Failure::Outcome(
+            "the chosen rollout has no trajectory".into(),
+        ));
+    };
+    let status = match plan.status {
+        PlanStatus::Feasible => "feasible",
+        PlanStatus::NoFeasibleRollout => "no_feasible_rollout",
+        PlanStatus::NetworkFailure => "network_failure",
+    };
+    let extra = json!({
+        "planner": "cgd-sampler",
+        "status": status,
+        "checkpoint": args.checkpoint.display().to_string(),
+        "student": format!("{:?}", planner.student().kind()).to_lowercase(),
+        "modules": modules.label(),
+        "start_step": args.sampler.goal_conditioning.start_step,
+        "best_rollout": plan.best,
+        "timing": timing,
+        "warnings": plan.warnings,
+        "rollouts": rollouts,
+    });
+    let plan_file = plan_json(args.scenario, trajectory, evaluation, t.total_ms, extra);
+    cgd_metrics::save_plan(args.out, &plan_file).map_err(anyhow::Error::from)?;
+    let trajectories: Vec<Trajectory> = plan
+        .rollouts
+        .iter()
+        .filter_map(|r| r.trajectory.clone())
+        .collect();
+    let highlight = plan
+        .rollouts
+        .iter()
+        .take(plan.best.unwrap_or(0))
+        .filter(|r| r.trajectory.is_some())
+        .count();
+    cgd_viz::plot_trajectories(
+        args.plot,
+        args.scenario,
+        &trajectories,
+        Some(highlight),
+        &format!(
+            "cgd sample: {} rollouts, modules {}",
+            trajectories.len(),
+            modules.label()
+        ),
+    )
+    .map_err(anyhow::Error::from)?;
+    cgd_viz::write_plan_mcap(args.mcap, &plan_file, &trajectories, Some(highlight))
+        .map_err(anyhow::Error::from)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&plan_file).map_err(anyhow::Error::from)?
+        );
+    } else {
+        println!(
+            "{} rollouts, modules {}, status {status}",
+            plan.rollouts.len(),
+            modules.label()
+        );
+        print_evaluation(evaluation);
+        println!(
+            "time {:.2} ms: network {:.2}, goal {:.3}, t_f guide {:.3}, collision guide {:.3}, QP {:.2}, metrics {:.2}",
+            t.total_ms, t.network_ms, t.goal_ms, t.tf_guide_ms, t.collision_guide_ms, t.qp_ms, t.metrics_ms
+        );
+        println!(
+            "wrote {}, {}, {}",
+            args.out.display(),
+            args.plot.display(),
+            args.mcap.display()
+        );
+    }
+    match plan.status {
+        PlanStatus::Feasible => Ok(()),
+        _ => Err(Failure::Outcome(format!(
+            "no feasible rollout: the best one {} (kept in {}, marked status `{status}`)",
+            describe_failure(evaluation),
+            args.out.display()
+        ))),
+    }
+}

@@ -1,0 +1,201 @@
+//! The `cgd` command line: one subcommand per job (scenario, check, expert, generate, train,
+//! sample, eval, compare). Errors are handled once, here: bad input prints one line naming the
+//! file and the field and exits with 2; a plan that collides or violates a limit exits with 1.
+
+mod commands;
+mod train;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Constraint-guided diffusion policies for UAV trajectory planning.
+///
+/// A pure-Rust pipeline: an optimisation-based expert makes multimodal demonstrations, two
+/// students (a FiLM U-Net DDPM and a Deep-PANTHER MLP) learn them, and a constraint-guided
+/// sampler turns the students' samples into collision-free, dynamically feasible plans.
+#[derive(Parser, Debug)]
+#[command(name = "cgd", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Which CPU (or other) backend runs the students.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// Burn's pure-Rust flex backend (default).
+    Flex,
+    /// burn-ndarray (needs the `ndarray` cargo feature).
+    Ndarray,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Write one scenario (a planning query) drawn from a distribution, as JSON.
+    Scenario {
+        /// Scenario distribution: id, ood-goal or ood-tight.
+        #[arg(long, default_value = "id")]
+        dist: String,
+        /// Seed of the draw (the same seed always gives the same scenario).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file; prints to stdout when absent.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Recompute a plan's metrics from its scenario and trajectory (ignoring the metrics the
+    /// file claims). Exit 0 when clean, 1 when it collides or violates a limit, 2 on bad input.
+    Check {
+        /// The plan file (SPEC §7 JSON).
+        plan: PathBuf,
+        /// Print one JSON object (metric names of SPEC §7 plus the cost terms).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run the optimisation-based expert on one scenario.
+    Expert {
+        /// The scenario file.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Write every mode (not only the best) into the plan's `modes` field.
+        #[arg(long)]
+        all: bool,
+        /// Output plan file.
+        #[arg(long, default_value = "expert-plan.json")]
+        out: PathBuf,
+        /// Plot of every mode (top and side views), PNG or SVG by extension.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Expert config (TOML, the `[expert]` table of a data-set config); defaults otherwise.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Generate a data set of expert demonstrations (MCAP), resumable.
+    Generate {
+        /// Data-set config (TOML), e.g. configs/dataset.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Hide the progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Train a student (DDPM or MLP) from a TOML run config.
+    Train {
+        /// Run config, e.g. configs/ddpm.toml or configs/mlp.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Continue a killed run from its last complete checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Backend that runs the training.
+        #[arg(long, value_enum, default_value = "flex")]
+        backend: Backend,
+    },
+    /// Plan with a student and the constraint-guided sampler (the main job).
+    Sample {
+        /// Checkpoint directory (or its checkpoint.json).
+        #[arg(long, default_value = "checkpoints/ddpm")]
+        checkpoint: PathBuf,
+        /// Scenario file; otherwise one is drawn with --dist and --seed.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Distribution of the drawn scenario: id, ood-goal or ood-tight.
+        #[arg(long, default_value = "id")]
+        dist: String,
+        /// Seed of the drawn scenario (and of the sampler's noise).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Trajectories per query (N).
+        #[arg(long, default_value_t = 8)]
+        rollouts: usize,
+        /// Modules to run, comma-separated: goal,tf,collision,qp (or all, none).
+        #[arg(long, default_value = "all")]
+        modules: String,
+        /// Denoising step (paper numbering t = N..1) at which the guides start; all steps when absent.
+        #[arg(long)]
+        start_step: Option<usize>,
+        /// Sampler config (TOML) with module parameters; the flags above override it.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Output plan file.
+        #[arg(long, default_value = "plan.json")]
+        out: PathBuf,
+        /// Plot of all rollouts, the chosen one highlighted (PNG or SVG).
+        #[arg(long, default_value = "plan.png")]
+        plot: PathBuf,
+        /// MCAP file Foxglove shows in 3D.
+        #[arg(long, default_value = "plan.mcap")]
+        mcap: PathBuf,
+        /// Backend that runs the student.
+        #[arg(long, value_enum, default_value = "flex")]
+        backend: Backend,
+        /// Print the result as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Reproduce one of the paper's tables from an evaluation config.
+    Eval {
+        /// Evaluation config, e.g. configs/eval/table1_id.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Output folder (Markdown, CSV, JSON of every plan); defaults to the config's.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Hide the progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Run the same scenarios through several checkpoints side by side.
+    Compare {
+        /// Checkpoint directories (two or more).
+        #[arg(required = true, num_args = 1..)]
+        checkpoints: Vec<PathBuf>,
+        /// Scenario distribution: id, ood-goal or ood-tight.
+        #[arg(long, default_value = "id")]
+        dist: String,
+        /// Modules, comma-separated: goal,tf,collision,qp (or all, none).
+        #[arg(long, default_value = "all")]
+        modules: String,
+        /// Number of scenarios (seeds 0..N).
+        #[arg(long, default_value_t = 100)]
+        scenarios: usize,
+        /// Trajectories per query.
+        #[arg(long, default_value_t = 8)]
+        rollouts: usize,
+        /// Output folder (table, CSV, cost-distribution plot).
+        #[arg(long, default_value = "compare")]
+        out: PathBuf,
+    },
+}
+
+/// A failure and the exit code it maps to.
+pub enum Failure {
+    /// Bad input (file, field, config): exit 2.
+    Input(anyhow::Error),
+    /// The job ran but its result is not acceptable (collision, violation, infeasible): exit 1.
+    Outcome(String),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Input(e)
+    }
+}
+
+/// Entry point of the binary.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match commands::run(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Outcome(message)) => {
+            eprintln!("{message}");
+            ExitCode::from(1)
+        }
+        Err(Failure::Input(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,247 @@
+//! The data-set config (TOML): name, output, scenario distribution and count, seed, threads,
+//! the scenario sampler's numbers and the expert's. Defaults live in [`DatasetConfig::default`]
+//! only; unknown keys and bad values are refused naming the file and the field.
+
+use std::path::{Path, PathBuf};
+
+use cgd_expert::ExpertConfig;
+use cgd_scenario::{Distribution, DistributionConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::DatasetError;
+
+/// Everything that defines a data set. Two configs that differ only in `threads` or `output`
+/// make the same bytes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DatasetConfig {
+    /// Name of the data set (also the default file name).
+    pub name: String,
+    /// Output file; `datasets/<name>.mcap` when absent.
+    pub output: Option<PathBuf>,
+    /// Scenario distribution: `id`, `ood-goal` or `ood-tight`.
+    pub distribution: Distribution,
+    /// Number of scenarios (planning queries).
+    pub scenarios: usize,
+    /// Master seed; scenario `i` uses [`crate::scenario_seed`]`(seed, i)`.
+    pub seed: u64,
+    /// Worker threads for the expert; all cores when absent.
+    pub threads: Option<usize>,
+    /// The scenario sampler's numbers.
+    pub scenario: DistributionConfig,
+    /// The expert's numbers.
+    pub expert: ExpertConfig,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            name: "train".to_string(),
+            output: None,
+            distribution: Distribution::Id,
+            scenarios: 1000,
+            seed: 0,
+            threads: None,
+            scenario: DistributionConfig::default(),
+            expert: ExpertConfig::default(),
+        }
+    }
+}
+
+impl DatasetConfig {
+    /// Reads and validates a TOML config; errors name `path` and the offending field.
+    pub fn load(path: &Path) -> Result<Self, DatasetError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| DatasetError::Io {
+            path: shown.clone(),
+            source: e,
+        })?;
+        Self::parse(&text, &shown)
+    }
+
+    /// Parses and validates TOML text; `source` names it in errors.
+    pub fn parse(text: &str, source: &str) -> Result<Self, DatasetError> {
+        let config: Self = toml::from_str(text).map_err(|e| DatasetError::Config {
+            path: source.to_string(),
+            message: e.to_string(),
+        })?;
+        config.validate(source)?;
+        Ok(config)
+    }
+
+    /// Checks the values serde cannot; `source` names the config in errors.
+    pub fn validate(&self, source: &str) -> Result<(), DatasetError> {
+        let invalid = |field: &str, reason: String| DatasetError::InvalidConfig {
+            path: source.to_string(),
+            field: field.to_string(),
+            reason,
+        };
+        if self.name.is_empty()
+            || self
+                .name
+                .chars()
+                .any(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
+        {
+            return Err(invalid(
+                "name",
+                format!(
+                    "`{}` must be non-empty and use only letters, digits, `-`, `_` and `.`",
+                    self.name
+                ),
+            ));
+        }
+        if self.scenarios == 0 {
+            return Err(invalid("scenarios", "must be at least 1".into()));
+        }
+        if self.scenarios as u64 > u32::MAX as u64 {
+            return Err(invalid(
+                "scenarios",
+                format!("must be at most {}", u32::MAX),
+            ));
+        }
+        if self.seed > i64::MAX as u64 {
+            return Err(invalid(
+                "seed",
+                format!("must be at most {} (TOML integers are signed)", i64::MAX),
+            ));
+        }
+        if self.threads == Some(0) {
+            return Err(invalid(
+                "threads",
+                "must be at least 1 (leave it out to use every core)".into(),
+            ));
+        }
+        if self.expert.max_modes == 0 {
+            return Err(invalid("expert.max_modes", "must be at least 1".into()));
+        }
+        if let Some(output) = &self.output {
+            if output.as_os_str().is_empty() {
+                return Err(invalid("output", "must not be empty".into()));
+            }
+        }
+        Ok(())
+    }
+
+    /// The output file: `output`, else `datasets/<name>.mcap`.
+    pub fn output_path(&self) -> PathBuf {
+        self.output
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("datasets").join(format!("{}.mcap", self.name)))
+    }
+
+    /// The partial file written while generating: `<output>.partial`.
+    pub fn partial_path(&self) -> PathBuf {
+        let output = self.output_path();
+        let mut name = output
+            .file_name()
+            .map(|n| n.to_os_string())
+            .unwrap_or_default();
+        name.push(".partial");
+        output.with_file_name(name)
+    }
+
+    /// The whole config as TOML text.
+    pub fn to_toml(&self) -> Result<String, DatasetError> {
+        toml::to_string(self).map_err(|e| DatasetError::Config {
+            path: "<dataset config>".to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// TOML of what determines the file's content (the config without `threads` and
+    /// `output`): two runs with equal identities write the same bytes.
+    pub fn identity_toml(&self) -> Result<String, DatasetError> {
+        Self {
+            threads: None,
+            output: None,
+            ..self.clone()
+        }
+        .to_toml()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let config = DatasetConfig::default();
+        let text = config.to_toml().unwrap();
+        let back = DatasetConfig::parse(&text, "x.toml").unwrap();
+        assert_eq!(back, config);
+        assert_eq!(config.output_path(), PathBuf::from("datasets/train.mcap"));
+        assert_eq!(
+            config.partial_path(),
+            PathBuf::from("datasets/train.mcap.partial")
+        );
+    }
+
+    #[test]
+    fn partial_config_takes_defaults() {
+        let config = DatasetConfig::parse(
+            "name = \"tight\"\ndistribution = \"ood-tight\"\nscenarios = 5\n[scenario]\ntight_factor = 0.4\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert_eq!(config.distribution, Distribution::OodTight);
+        assert_eq!(config.scenarios, 5);
+        assert_eq!(config.scenario.tight_factor, 0.4);
+        assert_eq!(config.scenario.goal_distance_m, [2.0, 4.0]);
+        assert_eq!(config.expert, ExpertConfig::default());
+    }
+
+    #[test]
+    fn unknown_keys_are_refused_with_file_and_field() {
+        for (text, field) in [
+            ("scenarioz = 3\n", "scenarioz"),
+            ("[scenario]\ngoal_distance = [1.0, 2.0]\n", "goal_distance"),
+            ("[expert]\nmax_mode = 3\n", "max_mode"),
+        ] {
+            match DatasetConfig::parse(text, "conf/data.toml") {
+                Err(e @ DatasetError::Config { .. }) => {
+                    let message = e.to_string();
+                    assert!(message.starts_with("conf/data.toml"), "{message}");
+                    assert!(message.contains(field), "{message}");
+                }
+                other => panic!("expected a config error for {field}, got {other:?}"),
+            }
+        }
+        let err = DatasetConfig::parse("distribution = \"ood\"\n", "d.toml").unwrap_err();
+        assert!(err.to_string().contains("distribution"), "{err}");
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        for (text, field) in [
+            ("scenarios = 0\n", "scenarios"),
+            ("threads = 0\n", "threads"),
+            ("name = \"a/b\"\n", "name"),
+            ("[expert]\nmax_modes = 0\n", "expert.max_modes"),
+        ] {
+            match DatasetConfig::parse(text, "d.toml") {
+                Err(DatasetError::InvalidConfig { path, field: f, .. }) => {
+                    assert_eq!(path, "d.toml");
+                    assert_eq!(f, field);
+                }
+                other => panic!("expected invalid {field}, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn identity_ignores_threads_and_output() {
+        let a = DatasetConfig {
+            threads: Some(3),
+            output: Some(PathBuf::from("elsewhere.mcap")),
+            ..Default::default()
+        };
+        let b = DatasetConfig::default();
+        assert_eq!(a.identity_toml().unwrap(), b.identity_toml().unwrap());
+        let c = DatasetConfig {
+            seed: 1,
+            ..Default::default()
+        };
+        assert_ne!(c.identity_toml().unwrap(), b.identity_toml().unwrap());
+    }
+}

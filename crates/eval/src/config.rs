@@ -1,0 +1,319 @@
+//! The evaluation config (one TOML file per table): title, scenario distribution and seeds,
+//! rollouts, output folder, timing mode, and one `[[rows]]` entry per table row — the expert,
+//! or a student checkpoint with its modules, start step and sampler overrides. Parsing is
+//! strict (unknown keys are errors) and every error names the file and the field.
+//!
+//! ```toml
+//! title = "Table I — in distribution"
+//! distribution = "id"          # id | ood-goal | ood-tight
+//! first_seed = 0               # scenario i uses seed first_seed + i (also the noise seed)
+//! scenarios = 100
+//! rollouts = 8                 # N per query (the MLP gives at most its head count)
+//! output = "results/table1_id"
+//! timing = true                # true: one query at a time on one thread (default)
+//!
+//! [[rows]]
+//! kind = "expert"
+//!
+//! [[rows]]
+//! kind = "student"
+//! label = "DDPM + QP"          # optional
+//! checkpoint = "checkpoints/ddpm"
+//! modules = "qp"               # goal,tf,collision,qp | all | none
+//! start_step = 3               # optional, paper numbering t = N..1
+//! [rows.sampler]               # optional SamplerConfig overrides (strict)
+//! qp.t_final_raise_factor = 1.2
+//! ```
+//! Relative checkpoint paths are resolved against the working directory (the repository root
+//! when run through `cgd eval`).
+
+use std::path::{Path, PathBuf};
+
+use cgd_expert::{ExpertConfig, ExpertError};
+use cgd_sampler::{ModuleSet, SamplerConfig, SamplerError};
+use cgd_scenario::Distribution;
+use serde::{Deserialize, Serialize};
+
+use crate::EvalError;
+
+fn default_scenarios() -> usize {
+    100
+}
+fn default_rollouts() -> usize {
+    8
+}
+fn default_true() -> bool {
+    true
+}
+
+/// One evaluation (one table).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Heading of the table.
+    #[serde(default)]
+    pub title: String,
+    /// Scenario distribution: `id`, `ood-goal` or `ood-tight`.
+    pub distribution: Distribution,
+    /// Seed of scenario 0; scenario `i` uses `first_seed + i`.
+    #[serde(default)]
+    pub first_seed: u64,
+    /// Number of scenarios (the paper: 100).
+    #[serde(default = "default_scenarios")]
+    pub scenarios: usize,
+    /// Rollouts N per query (the paper: 8); a row may override it.
+    #[serde(default = "default_rollouts")]
+    pub rollouts: usize,
+    /// Output folder (the CLI's `--out` replaces it).
+    pub output: PathBuf,
+    /// `true`: queries run one at a time on one thread, so computation times are comparable.
+    /// `false`: scenarios run in parallel (rayon); the times are then not meaningful.
+    #[serde(default = "default_true")]
+    pub timing: bool,
+    /// Base sampler configuration of every student row (defaults when absent).
+    #[serde(default)]
+    pub sampler: Option<SamplerConfig>,
+    /// Expert configuration of every expert row (defaults when absent).
+    #[serde(default)]
+    pub expert: Option<ExpertConfig>,
+    /// The table's rows, in order.
+    pub rows: Vec<RowConfig>,
+}
+
+/// One row of a table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum RowConfig {
+    /// The optimisation-based expert; its result is its cheapest demonstration.
+    Expert {
+        #[serde(default)]
+        label: Option<String>,
+        /// Replaces the config's `[expert]` table for this row.
+        #[serde(default)]
+        expert: Option<ExpertConfig>,
+    },
+    /// A student checkpoint through the guided sampler.
+    Student {
+        #[serde(default)]
+        label: Option<String>,
+        /// Checkpoint directory (or its `checkpoint.json`).
+        checkpoint: PathBuf,
+        /// Modules, comma-separated: `goal,tf,collision,qp`, `all` or `none`.
+        modules: String,
+        /// Denoising step (paper numbering t = N..1) at which the guides start.
+        #[serde(default)]
+        start_step: Option<usize>,
+        /// Replaces the config's `rollouts` for this row.
+        #[serde(default)]
+        rollouts: Option<usize>,
+        /// Replaces the config's `[sampler]` table for this row (modules, start step,
+        /// rollouts and seed are then set from the row).
+        #[serde(default)]
+        sampler: Option<SamplerConfig>,
+    },
+}
+
+impl RowConfig {
+    /// The label given in the config, if any.
+    pub fn label(&self) -> Option<&str> {
+        match self {
+            RowConfig::Expert { label, .. } | RowConfig::Student { label, .. } => label.as_deref(),
+        }
+    }
+}
+
+impl EvalConfig {
+    /// Reads, parses and validates a config; errors name `path` and the field.
+    pub fn load(path: &Path) -> Result<EvalConfig, EvalError> {
+        let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates config text; `path` names the source in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<EvalConfig, EvalError> {
+        let config: EvalConfig = toml::from_str(text).map_err(|e| EvalError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.validate(path)?;
+        Ok(config)
+    }
+
+    /// Checks every value, including that each student checkpoint exists.
+    pub fn validate(&self, path: &Path) -> Result<(), EvalError> {
+        let bad = |field: String, reason: String| EvalError::Config {
+            path: path.to_path_buf(),
+            field,
+            reason,
+        };
+        if self.scenarios == 0 {
+            return Err(bad("scenarios".into(), "must be at least 1".into()));
+        }
+        if self.rollouts == 0 {
+            return Err(bad("rollouts".into(), "must be at least 1".into()));
+        }
+        if self.first_seed.checked_add(self.scenarios as u64).is_none() {
+            return Err(bad(
+                "first_seed".into(),
+                "first_seed + scenarios overflows".into(),
+            ));
+        }
+        if self.rows.is_empty() {
+            return Err(bad(
+                "rows".into(),
+                "at least one [[rows]] entry is needed".into(),
+            ));
+        }
+        if let Some(sampler) = &self.sampler {
+            sampler
+                .validate()
+                .map_err(|e| bad(sampler_field("sampler", &e), sampler_reason(&e)))?;
+        }
+        if let Some(expert) = &self.expert {
+            expert
+                .validate()
+                .map_err(|e| bad(expert_field("expert", &e), e.to_string()))?;
+        }
+        for (i, row) in self.rows.iter().enumerate() {
+            let prefix = format!("rows[{i}]");
+            match row {
+                RowConfig::Expert { expert, .. } => {
+                    if let Some(expert) = expert {
+                        expert.validate().map_err(|e| {
+                            bad(expert_field(&format!("{prefix}.expert"), &e), e.to_string())
+                        })?;
+                    }
+                }
+                RowConfig::Student {
+                    checkpoint,
+                    modules,
+                    start_step,
+                    rollouts,
+                    ..
+                } => {
+                    modules
+                        .parse::<ModuleSet>()
+                        .map_err(|reason| bad(format!("{prefix}.modules"), reason))?;
+                    if *start_step == Some(0) {
+                        return Err(bad(
+                            format!("{prefix}.start_step"),
+                            "denoising steps are numbered from 1 (t = N..1)".into(),
+                        ));
+                    }
+                    if *rollouts == Some(0) {
+                        return Err(bad(
+                            format!("{prefix}.rollouts"),
+                            "must be at least 1".into(),
+                        ));
+                    }
+                    let json = cgd_models::checkpoint::checkpoint_json_path(checkpoint);
+                    if !json.is_file() {
+                        return Err(bad(
+                            format!("{prefix}.checkpoint"),
+                            format!(
+                                "no checkpoint at {} ({} does not exist; train one with `cgd train`)",
+                                checkpoint.display(),
+                                json.display()
+                            ),
+                        ));
+                    }
+                    let sampler = self
+                        .sampler_config(i)
+                        .ok_or_else(|| bad(format!("{prefix}.kind"), "not a student row".into()))?;
+                    sampler.validate().map_err(|e| {
+                        let field = if row_has_sampler(row) {
+                            sampler_field(&format!("{prefix}.sampler"), &e)
+                        } else {
+                            format!("{prefix}.{}", sampler_field_name(&e))
+                        };
+                        bad(field, sampler_reason(&e))
+                    })?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The sampler configuration of student row `index` (without the per-query seed), or
+    /// `None` for an expert row, an out-of-range index or an unparsable module list.
+    pub fn sampler_config(&self, index: usize) -> Option<SamplerConfig> {
+        match self.rows.get(index)? {
+            RowConfig::Expert { .. } => None,
+            RowConfig::Student {
+                modules,
+                start_step,
+                rollouts,
+                sampler,
+                ..
+            } => {
+                let modules: ModuleSet = modules.parse().ok()?;
+                let base = sampler
+                    .clone()
+                    .or_else(|| self.sampler.clone())
+                    .unwrap_or_default();
+                let mut config = base.with_modules(modules, *start_step);
+                config.rollouts = rollouts.unwrap_or(self.rollouts);
+                Some(config)
+            }
+        }
+    }
+
+    /// The expert configuration of expert row `index` (`None` for a student row).
+    pub fn expert_config(&self, index: usize) -> Option<ExpertConfig> {
+        match self.rows.get(index)? {
+            RowConfig::Expert { expert, .. } => Some(
+                expert
+                    .clone()
+                    .or_else(|| self.expert.clone())
+                    .unwrap_or_default(),
+            ),
+            RowConfig::Student { .. } => None,
+        }
+    }
+
+    /// Seed of scenario `index` (also the sampler's noise seed for that query).
+    pub fn scenario_seed(&self, index: usize) -> u64 {
+        self.first_seed + index as u64
+    }
+}
+
+fn row_has_sampler(row: &RowConfig) -> bool {
+    matches!(
+        row,
+        RowConfig::Student {
+            sampler: Some(_),
+            ..
+        }
+    )
+}
+
+fn sampler_field_name(e: &SamplerError) -> String {
+    match e {
+        SamplerError::Config { field, .. } => field.clone(),
+        _ => "sampler".into(),
+    }
+}
+
+fn sampler_field(prefix: &str, e: &SamplerError) -> String {
+    match e {
+        SamplerError::Config { field, .. } => format!("{prefix}.{field}"),
+        _ => prefix.to_string(),
+    }
+}
+
+fn sampler_reason(e: &SamplerError) -> String {
+    match e {
+        SamplerError::Config { reason, .. } => reason.clone(),
+        other => other.to_string(),
+    }
+}
+
+fn expert_field(prefix: &str, e: &ExpertError) -> String {
+    match e {
+        ExpertError::Config { field, .. } => format!("{prefix}.{field}"),
+        ExpertError::Infeasible { .. } => prefix.to_string(),
+    }
+}

@@ -1,0 +1,545 @@
+//! Tests of the evaluation: aggregation against hand-computed values, config errors naming the
+//! file and field, the shipped table configs, mode counting, and a tiny end-to-end run (5
+//! scenarios, checkpoints trained here in about a second) of `run_eval` and `compare`.
+
+use std::path::{Path, PathBuf};
+
+use cgd_models::{Example, MlpConfig, OptimizerConfig, StudentKind, TrainConfig, UnetConfig};
+use cgd_scenario::{observation, Distribution, DistributionConfig, Obstacle, Scenario};
+use cgd_trajectory::{Action, InitialState, Limits, Trajectory};
+use nalgebra::Vector3;
+
+use super::*;
+
+fn record(
+    status: QueryStatus,
+    cost: Option<f64>,
+    collision: bool,
+    violation: bool,
+    ms: f64,
+) -> QueryRecord {
+    QueryRecord {
+        seed: 0,
+        status,
+        cost,
+        collision,
+        dynamic_violation: violation,
+        computation_ms: ms,
+        rollouts: 8,
+        feasible_rollouts: 0,
+        modes: 0,
+        note: None,
+    }
+}
+
+#[test]
+fn aggregation_of_two_plans_by_hand() {
+    // Plan A: cost 10, collides, 2 ms. Plan B: cost 30, violates a limit, 4 ms.
+    let records = [
+        record(QueryStatus::NoFeasibleRollout, Some(10.0), true, false, 2.0),
+        record(QueryStatus::NoFeasibleRollout, Some(30.0), false, true, 4.0),
+    ];
+    let s = summarize(&records);
+    assert_eq!(s.scenarios, 2);
+    assert_eq!(s.planned, 2);
+    assert_eq!(s.cost_mean, Some(20.0));
+    assert_eq!(s.cost_median, Some(20.0));
+    // sample std of {10, 30}: sqrt(((−10)² + 10²) / 1) = 14.142…
+    assert!((s.cost_std.unwrap() - 200f64.sqrt()).abs() < 1e-12);
+    // quartiles by linear interpolation: 10 + 0.25·20 = 15, 10 + 0.75·20 = 25
+    assert_eq!(s.cost_q1, Some(15.0));
+    assert_eq!(s.cost_q3, Some(25.0));
+    assert_eq!(s.cost_iqr, Some(10.0));
+    assert_eq!(s.collision_percent, Some(50.0));
+    assert_eq!(s.violation_percent, Some(50.0));
+    assert_eq!(s.failures, 2);
+    assert_eq!(s.computation_median_ms, Some(3.0));
+    assert_eq!(s.computation_mean_ms, Some(3.0));
+}
+
+#[test]
+fn failures_without_a_trajectory_count_only_as_failures() {
+    let records = [
+        record(QueryStatus::Feasible, Some(18.0), false, false, 1.0),
+        record(QueryStatus::Feasible, Some(20.0), false, false, 5.0),
+        record(QueryStatus::ExpertInfeasible, None, false, false, 100.0),
+    ];
+    let s = summarize(&records);
+    assert_eq!(s.planned, 2);
+    assert_eq!(s.cost_mean, Some(19.0));
+    assert_eq!(s.collision_percent, Some(0.0));
+    assert_eq!(s.failures, 1);
+    assert!((s.failure_percent.unwrap() - 100.0 / 3.0).abs() < 1e-12);
+    // the infeasible query's time still counts: median of {1, 5, 100}
+    assert_eq!(s.computation_median_ms, Some(5.0));
+    let empty = summarize(&[record(QueryStatus::Error, None, false, false, 1.0)]);
+    assert_eq!(empty.cost_mean, None);
+    assert_eq!(empty.collision_percent, None);
+    assert_eq!(crate::output::fmt_opt(empty.cost_mean, 1), "–");
+}
+
+#[test]
+fn quantiles_and_formatting() {
+    use crate::stats::quantile_sorted;
+    assert_eq!(quantile_sorted(&[], 0.5), None);
+    assert_eq!(quantile_sorted(&[4.0], 0.5), Some(4.0));
+    assert_eq!(quantile_sorted(&[1.0, 2.0, 3.0, 10.0], 0.5), Some(2.5));
+    assert_eq!(quantile_sorted(&[1.0, 2.0, 3.0, 4.0, 5.0], 0.25), Some(2.0));
+    assert_eq!(crate::output::fmt_ms(Some(0.277)), "0.28");
+    assert_eq!(crate::output::fmt_ms(Some(4543.04)), "4543.0");
+    assert_eq!(crate::output::csv_field("a,b"), "\"a,b\"");
+    assert_eq!(
+        crate::output::slug("DDPM + goal + t_f (t≤3) + QP"),
+        "ddpm-goal-t-f-t-3-qp"
+    );
+}
+
+/// A trajectory from rest to `goal` through a bump of `side` (m) along `lateral` mid-way.
+fn bent(goal: Vector3<f64>, lateral: Vector3<f64>, side: f64) -> Trajectory {
+    let free_position = [0.2, 0.4, 0.6, 0.8, 1.0].map(|f: f64| {
+        let bump = if f < 1.0 {
+            side * (1.0 - (2.0 * f - 1.0).powi(2))
+        } else {
+            0.0
+        };
+        goal * f + lateral * bump
+    });
+    let action = Action {
+        free_position,
+        free_yaw: [0.0; 6],
+        t_final_s: 3.0,
+    };
+    match Trajectory::from_action(&InitialState::at_rest(), &action) {
+        Ok(t) => t,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn modes_count_the_sides_passed() {
+    let goal = Vector3::new(4.0, 0.0, 0.0);
+    let scenario = Scenario {
+        start: InitialState::at_rest(),
+        goal,
+        obstacle: Obstacle::fixed(Vector3::new(2.0, 0.0, 0.0), Vector3::repeat(1.0)),
+        limits: Limits::TRAINING,
+    };
+    let diagonal = |y: f64, z: f64| Vector3::new(0.0, y, z).normalize();
+    let up_left = bent(goal, diagonal(1.0, 1.0), 1.5);
+    let up_left_again = bent(goal, diagonal(1.0, 1.0), 1.2);
+    let down_left = bent(goal, diagonal(1.0, -1.0), 1.5);
+    let up_right = bent(goal, diagonal(-1.0, 1.0), 1.5);
+    let down_right = bent(goal, diagonal(-1.0, -1.0), 1.5);
+    assert_eq!(mode_count([&up_left, &up_left_again], &scenario), 1);
+    assert_eq!(mode_count([&up_left, &down_right], &scenario), 2);
+    assert_eq!(
+        mode_count(
+            [&up_left, &down_left, &up_right, &down_right, &up_left_again],
+            &scenario
+        ),
+        4
+    );
+    assert_eq!(mode_count(std::iter::empty::<&Trajectory>(), &scenario), 0);
+    assert_eq!(
+        crate::stats::passing_side(&up_right, &scenario),
+        (false, true)
+    );
+    assert_eq!(
+        crate::stats::passing_side(&down_left, &scenario),
+        (true, false)
+    );
+}
+
+/// A folder with an (empty) `checkpoint.json`: enough for config validation.
+fn fake_checkpoint(dir: &Path, name: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::create_dir_all(&path).unwrap();
+    std::fs::write(path.join("checkpoint.json"), "{}").unwrap();
+    path
+}
+
+fn repo_config(name: &str) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../configs/eval")
+        .join(name);
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Parses a shipped config with `checkpoints/` pointing into `dir`.
+fn parse_shipped(name: &str, dir: &Path) -> EvalConfig {
+    let text = repo_config(name).replace("\"checkpoints/", &format!("\"{}/", dir.display()));
+    EvalConfig::parse(&text, Path::new(name)).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// (label, checkpoint file name, modules, start step) of each student row; `None` = expert.
+fn row_summary(config: &EvalConfig) -> Vec<Option<(String, ModuleSetKey, Option<usize>)>> {
+    config
+        .rows
+        .iter()
+        .map(|row| match row {
+            RowConfig::Expert { .. } => None,
+            RowConfig::Student {
+                checkpoint,
+                modules,
+                start_step,
+                ..
+            } => {
+                let m: cgd_sampler::ModuleSet = modules.parse().unwrap();
+                let name = checkpoint
+                    .file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .into_owned();
+                Some((name, (m.goal, m.collision, m.tf, m.qp), *start_step))
+            }
+        })
+        .collect()
+}
+
+/// (goal, collision, tf, qp)
+type ModuleSetKey = (bool, bool, bool, bool);
+
+#[test]
+fn shipped_configs_reproduce_the_papers_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    fake_checkpoint(dir.path(), "ddpm");
+    fake_checkpoint(dir.path(), "mlp");
+    let qp = (false, false, false, true);
+    let none = (false, false, false, false);
+    let tf = (false, false, true, true);
+    let coll = (false, true, true, true);
+    let goal_all = (true, true, true, true);
+    let goal_tf = (true, false, true, true);
+    let s = |ck: &str, m: ModuleSetKey, k: Option<usize>| Some((ck.to_string(), m, k));
+
+    let t1 = parse_shipped("table1_id.toml", dir.path());
+    assert_eq!(t1.distribution, Distribution::Id);
+    assert_eq!((t1.scenarios, t1.rollouts, t1.timing), (100, 8, true));
+    assert_eq!(
+        row_summary(&t1),
+        vec![None, s("mlp", qp, None), s("ddpm", qp, None)]
+    );
+
+    let t2 = parse_shipped("table2_ood_tight.toml", dir.path());
+    assert_eq!(t2.distribution, Distribution::OodTight);
+    let mut expected = vec![None];
+    for ck in ["mlp", "ddpm"] {
+        for m in [none, qp, tf, coll, goal_all] {
+            expected.push(s(ck, m, None));
+        }
+    }
+    assert_eq!(row_summary(&t2), expected);
+
+    let t3 = parse_shipped("table3_ood_goal.toml", dir.path());
+    assert_eq!(t3.distribution, Distribution::OodGoal);
+    let mut expected = vec![
+        None,
+        s("mlp", none, None),
+        s("mlp", goal_tf, None),
+        s("ddpm", none, None),
+    ];
+    for k in 1..=5 {
+        expected.push(s("ddpm", goal_tf, Some(k)));
+    }
+    assert_eq!(row_summary(&t3), expected);
+    for c in [&t1, &t2, &t3] {
+        assert_eq!((c.first_seed, c.scenarios), (0, 100));
+        // no row of the paper's tables changes the sampler beyond its modules
+        assert!(c.sampler.is_none());
+    }
+}
+
+fn assert_config_error(text: &str, needles: &[&str]) {
+    let path = Path::new("configs/eval/broken.toml");
+    match EvalConfig::parse(text, path) {
+        Ok(_) => panic!("accepted: {text}"),
+        Err(e) => {
+            let message = e.to_string();
+            assert!(message.contains("configs/eval/broken.toml"), "{message}");
+            for n in needles {
+                assert!(message.contains(n), "`{n}` not in: {message}");
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_configs_name_the_file_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = fake_checkpoint(dir.path(), "ddpm");
+    let head = "distribution = \"id\"\noutput = \"out\"\n";
+    let row = |extra: &str| {
+        format!(
+            "{head}[[rows]]\nkind = \"expert\"\n[[rows]]\nkind = \"student\"\ncheckpoint = \"{}\"\n{extra}\n",
+            ck.display()
+        )
+    };
+    // the good one parses
+    assert!(EvalConfig::parse(&row("modules = \"qp\""), Path::new("x.toml")).is_ok());
+    // unknown key at the top, in a row, in a sampler override
+    assert_config_error(
+        &format!("scenarioz = 3\n{}", row("modules = \"qp\"")),
+        &["scenarioz"],
+    );
+    assert_config_error(&row("modules = \"qp\"\nstart_stepp = 2"), &["start_stepp"]);
+    assert_config_error(
+        &row("modules = \"qp\"\n[rows.sampler]\nrolouts = 2"),
+        &["rolouts"],
+    );
+    // unknown module, distribution, kind
+    assert_config_error(
+        &row("modules = \"goal,warp\""),
+        &["rows[1].modules", "warp"],
+    );
+    assert_config_error(
+        &row("modules = \"qp\"").replace("\"id\"", "\"far\""),
+        &["far"],
+    );
+    assert_config_error(
+        &row("modules = \"qp\"").replace("\"expert\"", "\"oracle\""),
+        &["oracle"],
+    );
+    // missing and non-existent checkpoint
+    assert_config_error(
+        &format!("{head}[[rows]]\nkind = \"student\"\nmodules = \"qp\"\n"),
+        &["checkpoint"],
+    );
+    assert_config_error(
+        &format!(
+            "{head}[[rows]]\nkind = \"student\"\nmodules = \"qp\"\ncheckpoint = \"{}\"\n",
+            dir.path().join("nowhere").display()
+        ),
+        &["rows[0].checkpoint", "nowhere"],
+    );
+    // values that parse but cannot be used
+    assert_config_error(
+        &row("modules = \"qp\"\nstart_step = 0"),
+        &["rows[1].start_step"],
+    );
+    assert_config_error(
+        &format!("scenarios = 0\n{}", row("modules = \"qp\"")),
+        &["scenarios"],
+    );
+    assert_config_error(
+        &row("modules = \"qp\"\n[rows.sampler.qp]\nt_final_raise_factor = 0.5"),
+        &["rows[1].sampler.qp.t_final_raise_factor"],
+    );
+    assert_config_error(&format!("{head}rows = []\n"), &["rows"]);
+    // a missing file names itself
+    match EvalConfig::load(&dir.path().join("absent.toml")) {
+        Err(e) => assert!(e.to_string().contains("absent.toml"), "{e}"),
+        Ok(_) => panic!("loaded a missing file"),
+    }
+}
+
+/// Synthetic demonstrations on real observations: a left and a right detour to the goal.
+fn examples(count: u64) -> Vec<Example> {
+    let sampler = DistributionConfig::default();
+    (0..count)
+        .map(|i| {
+            let scenario = sampler.sample(Distribution::Id, 1000 + i).unwrap();
+            let goal = scenario.goal;
+            let lateral = Vector3::z().cross(&goal).normalize();
+            let demo = |side: f64| {
+                let free_position = [0.2, 0.4, 0.6, 0.8, 1.0].map(|f: f64| {
+                    let bump = if f < 1.0 {
+                        side * (1.0 - (2.0 * f - 1.0).powi(2))
+                    } else {
+                        0.0
+                    };
+                    goal * f + lateral * bump
+                });
+                let action = Action {
+                    free_position,
+                    free_yaw: [0.0; 6],
+                    t_final_s: 1.0 + 0.6 * goal.norm(),
+                };
+                action
+                    .to_flat()
+                    .iter()
+                    .map(|&v| v as f32)
+                    .collect::<Vec<f32>>()
+            };
+            Example {
+                observation: observation(&scenario).iter().map(|&v| v as f32).collect(),
+                demonstrations: vec![demo(0.8), demo(-0.8)],
+            }
+        })
+        .collect()
+}
+
+fn train_tiny(kind: StudentKind, dir: &Path) {
+    let config = TrainConfig {
+        unet: UnetConfig::new()
+            .with_down_dims(vec![8, 16])
+            .with_step_embedding_dim(8)
+            .with_observation_embedding_dim(8),
+        mlp: MlpConfig::new().with_hidden_sizes(vec![16]).with_heads(3),
+        epochs: 1,
+        batch_size: 8,
+        optimizer: OptimizerConfig {
+            learning_rate: 1e-3,
+            warmup_steps: 1,
+            ..Default::default()
+        },
+        validation_fraction: 0.2,
+        seed: 3,
+        progress_bar: false,
+        ..Default::default()
+    };
+    let device = cgd_models::default_device();
+    if let Err(e) = cgd_models::train(
+        kind,
+        &config,
+        &examples(10),
+        "tiny",
+        dir,
+        false,
+        &device,
+        &mut |_| {},
+    ) {
+        panic!("training a tiny {kind:?}: {e}");
+    }
+}
+
+#[test]
+fn tiny_eval_and_compare_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let ddpm = dir.path().join("tiny-ddpm");
+    let mlp = dir.path().join("tiny-mlp");
+    train_tiny(StudentKind::Ddpm, &ddpm);
+    train_tiny(StudentKind::Mlp, &mlp);
+    let config = parse_shipped("tiny_test.toml", dir.path());
+    assert_eq!(config.scenarios, 5);
+
+    let out = dir.path().join("table");
+    let report = run_eval(&config, &out, false).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(report.rows.len(), 4);
+    let labels: Vec<&str> = report.rows.iter().map(|r| r.label.as_str()).collect();
+    assert_eq!(
+        labels,
+        [
+            "Expert",
+            "MLP + QP",
+            "DDPM + QP",
+            "DDPM [goal,tf,collision,qp] t≤2"
+        ]
+    );
+    assert_eq!(report.rows[0].kind, "expert");
+    assert_eq!(report.rows[1].kind, "mlp");
+    assert_eq!(report.rows[1].stats.rollouts_max, 3, "the MLP has 3 heads");
+    assert_eq!(report.rows[2].stats.rollouts_max, 4);
+    for row in &report.rows {
+        assert_eq!(row.queries.len(), 5);
+        let seeds: Vec<u64> = row.queries.iter().map(|q| q.seed).collect();
+        assert_eq!(seeds, [100, 101, 102, 103, 104]);
+        assert_eq!(row.stats, summarize(&row.queries));
+        assert!(row.stats.computation_median_ms.is_some_and(|t| t > 0.0));
+        // the plans file holds one SPEC §7 plan per query with a trajectory
+        let text = std::fs::read_to_string(out.join(&row.plans_file)).unwrap();
+        let plans: Vec<serde_json::Value> = serde_json::from_str(&text).unwrap();
+        assert_eq!(plans.len(), row.stats.planned);
+        for plan in &plans {
+            let (_, _, _) = cgd_metrics::parse_plan(&plan.to_string(), "plan").unwrap();
+            assert!(plan["metrics"]["computation_ms"].as_f64().is_some());
+        }
+    }
+    // the QP rows never violate a limit
+    for row in &report.rows[1..] {
+        assert_eq!(
+            row.stats.violation_percent.unwrap_or(0.0),
+            0.0,
+            "{}",
+            row.label
+        );
+    }
+    // Markdown: title, header, one line per row; CSV: header + 4 rows
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert_eq!(md, report.markdown());
+    assert!(md.contains("## Tiny end-to-end check"));
+    for column in [
+        "Cost mean",
+        "Cost median",
+        "Colls. [%]",
+        "Dyn. viol. [%]",
+        "Failures",
+        "Comp. median [ms]",
+    ] {
+        assert!(md.contains(column), "{column}");
+    }
+    assert_eq!(md.lines().filter(|l| l.starts_with("| ")).count(), 5);
+    assert!(md.contains("| DDPM + QP | 4 | ✗ | ✗ | ✗ | ✓ |"), "{md}");
+    assert!(md.contains("✓ (t≤2)"));
+    let csv = std::fs::read_to_string(out.join("table.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 5);
+    assert!(lines[0].starts_with("row,label,kind,checkpoint,modules,start_step,rollouts"));
+    assert!(lines[2].starts_with("1,MLP + QP,mlp,"));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["rows"].as_array().map(Vec::len), Some(4));
+    assert_eq!(summary["distribution"], "id");
+
+    // Parallel (timing = false) gives the same plans: the noise is seeded per scenario.
+    let mut parallel = config.clone();
+    parallel.timing = false;
+    parallel.rows.remove(0);
+    let again =
+        run_eval(&parallel, &dir.path().join("parallel"), false).unwrap_or_else(|e| panic!("{e}"));
+    for (a, b) in report.rows[1..].iter().zip(&again.rows) {
+        let costs = |r: &RowReport| r.queries.iter().map(|q| q.cost).collect::<Vec<_>>();
+        assert_eq!(costs(a), costs(b), "{}", a.label);
+    }
+
+    // compare: the two checkpoints side by side
+    let compared = compare(
+        &CompareConfig {
+            checkpoints: vec![ddpm.clone(), mlp.clone()],
+            distribution: Distribution::Id,
+            modules: "qp".parse().unwrap(),
+            scenarios: 3,
+            rollouts: 4,
+        },
+        &dir.path().join("compare"),
+        false,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(compared.rows.len(), 2);
+    assert_eq!(compared.rows[0].kind, "ddpm");
+    assert!(compared.rows.iter().all(|r| r.queries.len() == 3));
+    assert!(compared
+        .rows
+        .iter()
+        .all(|r| r.stats.modes_mean.is_some_and(|m| m <= 4.0)));
+    // the same scenario seeds as the table: DDPM + QP on seeds 0..3 is deterministic
+    let cmp_dir = dir.path().join("compare");
+    for file in ["compare.md", "compare.csv", "compare.json"] {
+        assert!(cmp_dir.join(file).is_file(), "{file}");
+    }
+    assert_eq!(compared.plot_error, None);
+    assert!(cmp_dir.join("costs.png").is_file());
+    let md = compared.markdown();
+    assert!(md.contains("Modes") && md.contains("Feasible rollouts"));
+    assert_eq!(
+        std::fs::read_to_string(cmp_dir.join("compare.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
+    // a missing checkpoint is refused up front
+    let missing = compare(
+        &CompareConfig {
+            checkpoints: vec![dir.path().join("nope")],
+            distribution: Distribution::Id,
+            modules: cgd_sampler::ModuleSet::ALL,
+            scenarios: 1,
+            rollouts: 1,
+        },
+        &dir.path().join("compare2"),
+        false,
+    );
+    assert!(
+        matches!(missing, Err(EvalError::Config { ref field, .. }) if field == "checkpoints[0]")
+    );
+}

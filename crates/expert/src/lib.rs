@@ -1,0 +1,211 @@
+//! The expert (SPEC §4): an optimisation-based, multimodal planner on clarabel. For each initial
+//! guess (pass the obstacle left, right, over, under, …) it runs sequential convex programming:
+//! for fixed separating planes and a fixed `t_f` the problem is a QP; the planes are refreshed
+//! from the last solution, and `t_f` is searched in an outer loop. A second small QP fits the
+//! yaw so that the obstacle stays in the camera cone within the yaw-rate limit. Every returned
+//! demonstration is verified collision-free and feasible by `cgd-metrics`.
+
+pub mod planes;
+pub mod position;
+mod qp;
+mod search;
+pub mod yaw;
+
+use cgd_metrics::{CostConfig, Evaluation};
+use cgd_trajectory::Trajectory;
+use serde::{Deserialize, Serialize};
+
+pub use search::plan;
+
+/// One demonstration: a verified local optimum of the expert's problem.
+#[derive(Clone, Debug)]
+pub struct Demonstration {
+    pub trajectory: Trajectory,
+    pub evaluation: Evaluation,
+    /// The initial guess it came from, e.g. "left", "over".
+    pub mode: String,
+}
+
+/// Counters of one expert query.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SolveStats {
+    pub qp_solves: usize,
+    /// QP solves that ended in a solver failure (not infeasibility): counted, never a plan.
+    pub solver_failures: usize,
+    pub infeasible_qps: usize,
+    /// Candidates rejected by the metrics crate's verification.
+    pub rejected_candidates: usize,
+    pub wall_time_ms: f64,
+    /// Interior-point iterations summed over every QP solve.
+    #[serde(default)]
+    pub qp_iterations: usize,
+    /// Wall time spent inside clarabel (setup/update and solve), ms.
+    #[serde(default)]
+    pub qp_time_ms: f64,
+}
+
+/// What one expert query returns: up to `max_modes` distinct demonstrations, cheapest first.
+#[derive(Clone, Debug)]
+pub struct ExpertOutcome {
+    pub demonstrations: Vec<Demonstration>,
+    pub stats: SolveStats,
+}
+
+/// Errors of the expert.
+#[derive(Debug, thiserror::Error)]
+pub enum ExpertError {
+    #[error("infeasible scenario: {reason}")]
+    Infeasible { reason: String, stats: SolveStats },
+    #[error("invalid expert config: field `{field}`: {reason}")]
+    Config { field: String, reason: String },
+}
+
+/// Every number of the expert, defaults in one place.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExpertConfig {
+    pub cost: CostConfig,
+    /// At most this many distinct modes are returned.
+    pub max_modes: usize,
+    /// Relative margin by which the QP tightens every dynamic limit (0.005 = 0.5 %).
+    pub limit_margin: f64,
+    /// Distance kept between the control points and each separating plane (m).
+    pub plane_margin_m: f64,
+    /// Plane refreshes per `t_f` (sequential convex programming).
+    pub max_scp_iterations: usize,
+    /// The plane refreshes stop when the cost improves by less than this (relative).
+    pub scp_relative_tolerance: f64,
+    /// Obstacle-centre samples per segment when bounding its sweep.
+    pub sweep_samples_per_segment: usize,
+    /// Clearance of the initial-guess waypoints beyond the obstacle's box (m).
+    pub guess_clearance_m: f64,
+    /// Half-angle of the cone of lateral plane normals allowed for one guess (deg): keeps the
+    /// guess in its homotopy class (left stays left).
+    pub homotopy_half_angle_deg: f64,
+    /// Normals whose lateral part is shorter than this are always allowed (behind/ahead).
+    pub homotopy_along_tolerance: f64,
+    /// Longest total time searched (s).
+    pub t_final_max_s: f64,
+    /// Each step of the downward `t_f` scan multiplies `t_f` by this factor (in (0, 1)).
+    pub t_final_scan_factor: f64,
+    /// Golden-section iterations of the `t_f` search after the scan.
+    pub t_final_golden_iterations: usize,
+    /// Two modes closer than this everywhere (same normalised time) are one (m).
+    pub dedupe_distance_m: f64,
+    /// Bearing samples of the yaw fit.
+    pub yaw_samples: usize,
+    /// Tiny diagonal regulariser of the position QP.
+    pub regularization: f64,
+    /// Reuse the clarabel solver (same sparsity) with `update_*` instead of rebuilding it.
+    pub reuse_solver: bool,
+}
+
+impl Default for ExpertConfig {
+    fn default() -> Self {
+        Self {
+            cost: CostConfig::default(),
+            max_modes: 6,
+            limit_margin: 0.005,
+            plane_margin_m: 0.02,
+            max_scp_iterations: 4,
+            scp_relative_tolerance: 1e-3,
+            sweep_samples_per_segment: 4,
+            guess_clearance_m: 0.3,
+            homotopy_half_angle_deg: 67.5,
+            homotopy_along_tolerance: 0.5,
+            t_final_max_s: 10.0,
+            t_final_scan_factor: 0.88,
+            t_final_golden_iterations: 6,
+            dedupe_distance_m: 0.15,
+            yaw_samples: 30,
+            regularization: 1e-9,
+            reuse_solver: true,
+        }
+    }
+}
+
+impl ExpertConfig {
+    /// Refuses numbers the expert cannot work with.
+    pub fn validate(&self) -> Result<(), ExpertError> {
+        let bad = |field: &str, reason: String| {
+            Err(ExpertError::Config {
+                field: field.to_string(),
+                reason,
+            })
+        };
+        let c = &self.cost;
+        for (field, value) in [
+            ("cost.jerk_weight", c.jerk_weight),
+            ("cost.yaw_acceleration_weight", c.yaw_acceleration_weight),
+            ("cost.time_weight", c.time_weight),
+            ("cost.goal_weight", c.goal_weight),
+            ("cost.fov_weight", c.fov_weight),
+            ("regularization", self.regularization),
+            ("plane_margin_m", self.plane_margin_m),
+            ("guess_clearance_m", self.guess_clearance_m),
+            ("dedupe_distance_m", self.dedupe_distance_m),
+            ("scp_relative_tolerance", self.scp_relative_tolerance),
+            ("homotopy_half_angle_deg", self.homotopy_half_angle_deg),
+            ("homotopy_along_tolerance", self.homotopy_along_tolerance),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return bad(
+                    field,
+                    format!("must be finite and non-negative, got {value}"),
+                );
+            }
+        }
+        if c.goal_weight <= 0.0 {
+            return bad(
+                "cost.goal_weight",
+                "must be positive (the goal is soft)".into(),
+            );
+        }
+        if !(c.sample_period_s.is_finite() && c.sample_period_s > 0.0) {
+            return bad(
+                "cost.sample_period_s",
+                format!("must be positive, got {}", c.sample_period_s),
+            );
+        }
+        if !(c.fov_half_angle_deg > 0.0 && c.fov_half_angle_deg < 180.0) {
+            return bad(
+                "cost.fov_half_angle_deg",
+                format!("must be in (0, 180), got {}", c.fov_half_angle_deg),
+            );
+        }
+        if self.max_modes == 0 {
+            return bad("max_modes", "must be at least 1".into());
+        }
+        if !(self.limit_margin >= 0.0 && self.limit_margin < 0.5) {
+            return bad(
+                "limit_margin",
+                format!("must be in [0, 0.5), got {}", self.limit_margin),
+            );
+        }
+        if self.max_scp_iterations == 0 {
+            return bad("max_scp_iterations", "must be at least 1".into());
+        }
+        if self.sweep_samples_per_segment == 0 {
+            return bad("sweep_samples_per_segment", "must be at least 1".into());
+        }
+        if !(self.t_final_max_s.is_finite() && self.t_final_max_s > 0.0) {
+            return bad(
+                "t_final_max_s",
+                format!("must be positive and finite, got {}", self.t_final_max_s),
+            );
+        }
+        if !(self.t_final_scan_factor > 0.0 && self.t_final_scan_factor < 1.0) {
+            return bad(
+                "t_final_scan_factor",
+                format!("must be in (0, 1), got {}", self.t_final_scan_factor),
+            );
+        }
+        if self.yaw_samples < 2 {
+            return bad("yaw_samples", "must be at least 2".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,494 @@
+//! The position QP for a fixed `t_f` and fixed separating planes (variables q3..q7, 15
+//! numbers; q0..q2 pinned from the start state, q8 = q9 = q7), and the sequential convex
+//! programme that refreshes the planes from the last solution until they stop changing.
+//!
+//! Objective: `α_j Σ_s h ‖J_s‖² + α_gp ‖q7 − g‖² + ε ‖q‖²` (the jerk control points `J_s` are
+//! linear in q and the jerk is constant per segment). Constraints: every velocity,
+//! acceleration and jerk control point within the (slightly tightened) per-axis limits, and
+//! the 4 Bézier control points of every segment (linear in q; their hull encloses the segment
+//! and is tighter than that of the 4 B-spline control points) beyond that segment's separating
+//! plane.
+
+#![allow(clippy::needless_range_loop)] // index loops mirror the matrix algebra
+
+use cgd_scenario::Scenario;
+use cgd_trajectory::{
+    BSpline, ConstraintShape, DynamicConstraints, InitialState, FIRST_FREE_POSITION,
+    FREE_POSITION_POINTS, POSITION_CONTROL_POINTS,
+};
+use nalgebra::{Vector1, Vector3};
+
+use crate::planes::{best_pattern, directions, AxisBox, ObstacleSweep, SEGMENTS};
+use crate::qp::{QpOutcome, SparseQp};
+use crate::{ExpertConfig, SolveStats};
+
+/// Number of QP variables (q3..q7, point-major).
+pub const POSITION_VARIABLES: usize = 3 * FREE_POSITION_POINTS;
+
+/// Coefficients of an operator row on the free points (q7, q8, q9 merged into q7).
+pub fn free_coefficients(row: &[f64]) -> [f64; FREE_POSITION_POINTS] {
+    let mut out = [0.0; FREE_POSITION_POINTS];
+    for (j, &c) in row.iter().enumerate().skip(FIRST_FREE_POSITION) {
+        out[(j - FIRST_FREE_POSITION).min(FREE_POSITION_POINTS - 1)] += c;
+    }
+    out
+}
+
+/// The part of an operator row's value contributed by the pinned points q0..q2.
+pub fn pinned_part(row: &[f64], pinned: &[Vector3<f64>; 3]) -> Vector3<f64> {
+    row.iter()
+        .take(FIRST_FREE_POSITION)
+        .zip(pinned)
+        .fold(Vector3::zeros(), |acc, (c, p)| acc + p * *c)
+}
+
+/// `BEZIER[s][i][j]`: weight of B-spline control point `j` in Bézier point `i` of segment `s`
+/// (independent of `t_f`).
+type BezierMatrix = [[[f64; POSITION_CONTROL_POINTS]; 4]; SEGMENTS];
+
+fn bezier_matrix() -> &'static BezierMatrix {
+    static MATRIX: std::sync::OnceLock<BezierMatrix> = std::sync::OnceLock::new();
+    MATRIX.get_or_init(|| {
+        let mut m = [[[0.0; POSITION_CONTROL_POINTS]; 4]; SEGMENTS];
+        let h = 1.0 / SEGMENTS as f64;
+        for j in 0..POSITION_CONTROL_POINTS {
+            let mut unit = vec![Vector1::new(0.0); POSITION_CONTROL_POINTS];
+            unit[j] = Vector1::new(1.0);
+            let Ok(spline) = BSpline::new(3, 1.0, unit) else {
+                continue;
+            };
+            let derivative = spline.derivative();
+            for (s, segment) in m.iter_mut().enumerate() {
+                let t0 = s as f64 * h;
+                let t1 = t0 + h;
+                let p0 = spline.value_on_segment(s, t0)[0];
+                let p1 = spline.value_on_segment(s, t1)[0];
+                let d0 = derivative.value_on_segment(s, t0)[0];
+                let d1 = derivative.value_on_segment(s, t1)[0];
+                segment[0][j] = p0;
+                segment[1][j] = p0 + d0 * h / 3.0;
+                segment[2][j] = p1 - d1 * h / 3.0;
+                segment[3][j] = p1;
+            }
+        }
+        m
+    })
+}
+
+/// The 4 Bézier control points of every segment of the curve with control points `q`.
+pub fn segment_hulls(q: &[Vector3<f64>; POSITION_CONTROL_POINTS]) -> [[Vector3<f64>; 4]; SEGMENTS] {
+    let m = bezier_matrix();
+    std::array::from_fn(|s| {
+        std::array::from_fn(|i| {
+            m[s][i]
+                .iter()
+                .zip(q)
+                .fold(Vector3::zeros(), |acc, (c, p)| acc + p * *c)
+        })
+    })
+}
+
+/// Which Bézier points depend on the pinned control points only.
+pub fn segment_hull_pinned() -> [[bool; 4]; SEGMENTS] {
+    let m = bezier_matrix();
+    std::array::from_fn(|s| {
+        std::array::from_fn(|i| free_coefficients(&m[s][i]).iter().all(|c| c.abs() <= 1e-12))
+    })
+}
+
+/// All 10 control points from the pinned and the free ones.
+pub fn full_control_points(
+    pinned: &[Vector3<f64>; 3],
+    free: &[Vector3<f64>; FREE_POSITION_POINTS],
+) -> [Vector3<f64>; POSITION_CONTROL_POINTS] {
+    std::array::from_fn(|j| {
+        if j < FIRST_FREE_POSITION {
+            pinned[j]
+        } else {
+            free[(j - FIRST_FREE_POSITION).min(FREE_POSITION_POINTS - 1)]
+        }
+    })
+}
+
+/// The jerk integral `∫‖jerk‖² dt` as `½ xᵀ P x + qᵀ x + c` over the 15 free numbers, for
+/// one start state and `t_f` (P dense, row-major 15 × 15).
+pub fn jerk_integral_quadratic(
+    start: &InitialState,
+    shape: &ConstraintShape,
+    t_final_s: f64,
+) -> (Vec<f64>, [f64; POSITION_VARIABLES], f64) {
+    let constraints: DynamicConstraints<3> = shape.at(t_final_s);
+    let pinned = start.pinned_position(t_final_s);
+    let h = t_final_s / SEGMENTS as f64;
+    let n = POSITION_VARIABLES;
+    let mut p = vec![0.0; n * n];
+    let mut q = [0.0; POSITION_VARIABLES];
+    let mut c = 0.0;
+    for (r, kind) in constraints.rows().iter().enumerate() {
+        if kind.order != 3 {
+            continue;
+        }
+        let row = constraints.operator_row(r);
+        let f = free_coefficients(row);
+        let k0 = pinned_part(row, &pinned);
+        for axis in 0..3 {
+            for k in 0..FREE_POSITION_POINTS {
+                for l in 0..FREE_POSITION_POINTS {
+                    p[(3 * k + axis) * n + 3 * l + axis] += 2.0 * h * f[k] * f[l];
+                }
+                q[3 * k + axis] += 2.0 * h * f[k] * k0[axis];
+            }
+            c += h * k0[axis] * k0[axis];
+        }
+    }
+    (p, q, c)
+}
+
+/// One solved position QP.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PositionSolution {
+    pub t_final_s: f64,
+    /// q3..q7
+    pub free: [Vector3<f64>; FREE_POSITION_POINTS],
+    /// Plane normal index of each segment (into [`directions`]).
+    pub pattern: [usize; SEGMENTS],
+    /// α_j ∫‖jerk‖²
+    pub jerk_cost: f64,
+    /// α_gp ‖q7 − g‖²
+    pub goal_cost: f64,
+    /// jerk + goal + α_T t_f
+    pub cost: f64,
+}
+
+/// Outcome of one position QP (or one SCP run).
+#[allow(clippy::large_enum_variant)] // returned by value once per solve; boxing buys nothing
+#[derive(Clone, Debug, PartialEq)]
+pub enum PositionOutcome {
+    Solved(PositionSolution),
+    Infeasible,
+    Failed,
+}
+
+#[derive(Clone, Debug)]
+struct OperatorRow {
+    /// Shape row index.
+    shape_row: usize,
+    order: usize,
+    /// Which free points the row touches (structurally).
+    mask: [bool; FREE_POSITION_POINTS],
+    /// True when it touches no free point: a constant to check.
+    constant: bool,
+}
+
+/// The position QP of one scenario, with its reusable clarabel solver.
+pub struct PositionProblem {
+    start: InitialState,
+    goal: Vector3<f64>,
+    /// Limits tightened by the margin.
+    shape: ConstraintShape,
+    /// True limits by order (index 1..=3).
+    true_limits: [f64; 4],
+    rows: Vec<OperatorRow>,
+    /// (segment, Bézier point, free-point mask) of the plane rows.
+    plane_rows: Vec<(usize, usize, [bool; FREE_POSITION_POINTS])>,
+    /// (segment, Bézier point) pairs fixed by the start state, to check.
+    pinned_plane_checks: Vec<(usize, usize)>,
+    hull_pinned: [[bool; 4]; SEGMENTS],
+    sweep: ObstacleSweep,
+    qp: SparseQp,
+    n_rows: usize,
+    jerk_weight: f64,
+    goal_weight: f64,
+    time_weight: f64,
+    regularization: f64,
+    plane_margin_m: f64,
+    max_scp_iterations: usize,
+    scp_tolerance: f64,
+}
+
+impl PositionProblem {
+    pub fn new(scenario: &Scenario, config: &ExpertConfig) -> Self {
+        let limits = scenario.limits;
+        let tight = 1.0 - config.limit_margin;
+        let shape = limits.scaled(tight).position_shape();
+        let unit: DynamicConstraints<3> = shape.at(1.0);
+        let rows: Vec<OperatorRow> = unit
+            .rows()
+            .iter()
+            .enumerate()
+            .map(|(r, kind)| {
+                let f = free_coefficients(unit.operator_row(r));
+                let mask = f.map(|c| c.abs() > 1e-12);
+                OperatorRow {
+                    shape_row: r,
+                    order: kind.order,
+                    mask,
+                    constant: !mask.iter().any(|&m| m),
+                }
+            })
+            .collect();
+        let mut plane_rows = Vec::new();
+        let mut pinned_plane_checks = Vec::new();
+        let bezier = bezier_matrix();
+        for (s, segment) in bezier.iter().enumerate() {
+            for (i, weights) in segment.iter().enumerate() {
+                let mask = free_coefficients(weights).map(|c| c.abs() > 1e-12);
+                if mask.iter().any(|&m| m) {
+                    plane_rows.push((s, i, mask));
+                } else {
+                    pinned_plane_checks.push((s, i));
+                }
+            }
+        }
+        let n_dynamic = rows.iter().filter(|r| !r.constant).count() * 6;
+        let n_rows = n_dynamic + plane_rows.len();
+        let n = POSITION_VARIABLES;
+        let mut p_entries = Vec::new();
+        for axis in 0..3 {
+            for l in 0..FREE_POSITION_POINTS {
+                for k in 0..=l {
+                    p_entries.push((3 * k + axis, 3 * l + axis));
+                }
+            }
+        }
+        let mut problem = Self {
+            start: scenario.start,
+            goal: scenario.goal,
+            shape,
+            true_limits: [0.0, limits.velocity, limits.acceleration, limits.jerk],
+            rows,
+            plane_rows,
+            pinned_plane_checks,
+            hull_pinned: segment_hull_pinned(),
+            sweep: ObstacleSweep::new(&scenario.obstacle, config.sweep_samples_per_segment),
+            qp: SparseQp::new(n, n_rows, &p_entries, &[], config.reuse_solver),
+            n_rows,
+            jerk_weight: config.cost.jerk_weight,
+            goal_weight: config.cost.goal_weight,
+            time_weight: config.cost.time_weight,
+            regularization: config.regularization,
+            plane_margin_m: config.plane_margin_m,
+            max_scp_iterations: config.max_scp_iterations,
+            scp_tolerance: config.scp_relative_tolerance,
+        };
+        let a_entries = problem.a_entries();
+        problem.qp = SparseQp::new(n, n_rows, &p_entries, &a_entries, config.reuse_solver);
+        problem
+    }
+
+    pub fn sweep(&self) -> &ObstacleSweep {
+        &self.sweep
+    }
+    pub fn start(&self) -> &InitialState {
+        &self.start
+    }
+    pub fn shape(&self) -> &ConstraintShape {
+        &self.shape
+    }
+
+    /// The (row, column) entries of A, in the order [`PositionProblem::assemble`] fills them.
+    fn a_entries(&self) -> Vec<(usize, usize)> {
+        let mut entries = Vec::new();
+        let mut row = 0;
+        for op in self.rows.iter().filter(|r| !r.constant) {
+            for axis in 0..3 {
+                for sign in 0..2 {
+                    for k in 0..FREE_POSITION_POINTS {
+                        if op.mask[k] {
+                            entries.push((row + sign, 3 * k + axis));
+                        }
+                    }
+                }
+                row += 2;
+            }
+        }
+        for (_, _, mask) in &self.plane_rows {
+            for k in 0..FREE_POSITION_POINTS {
+                if mask[k] {
+                    for axis in 0..3 {
+                        entries.push((row, 3 * k + axis));
+                    }
+                }
+            }
+            row += 1;
+        }
+        entries
+    }
+
+    /// Solves the QP at `t_final_s` with the plane normals `pattern`.
+    pub fn solve(
+        &mut self,
+        t_final_s: f64,
+        pattern: &[usize; SEGMENTS],
+        boxes: &[AxisBox; SEGMENTS],
+        stats: &mut SolveStats,
+    ) -> PositionOutcome {
+        let pinned = self.start.pinned_position(t_final_s);
+        let constraints: DynamicConstraints<3> = self.shape.at(t_final_s);
+        let normals = directions();
+        let bezier = bezier_matrix();
+        // Hull points fixed by the start state must be on the free side of their plane.
+        for &(s, i) in &self.pinned_plane_checks {
+            let n = normals[pattern[s]];
+            let point = pinned_part(&bezier[s][i], &pinned);
+            if n.dot(&point) < boxes[s].support(&n) + self.plane_margin_m {
+                stats.infeasible_qps += 1;
+                return PositionOutcome::Infeasible;
+            }
+        }
+        let mut a_values = Vec::with_capacity(8 * self.n_rows);
+        let mut b = Vec::with_capacity(self.n_rows);
+        for op in &self.rows {
+            let row = constraints.operator_row(op.shape_row);
+            let constant = pinned_part(row, &pinned);
+            let limit = constraints.row_limit(op.shape_row);
+            if op.constant {
+                let true_limit = self.true_limits[op.order.min(3)] * (1.0 + 1e-9);
+                if constant.iter().any(|v| v.abs() > true_limit) {
+                    stats.infeasible_qps += 1;
+                    return PositionOutcome::Infeasible;
+                }
+                continue;
+            }
+            let f = free_coefficients(row);
+            for axis in 0..3 {
+                for sign in [1.0, -1.0] {
+                    for k in 0..FREE_POSITION_POINTS {
+                        if op.mask[k] {
+                            a_values.push(sign * f[k]);
+                        }
+                    }
+                    b.push(limit - sign * constant[axis]);
+                }
+            }
+        }
+        for (s, i, mask) in &self.plane_rows {
+            let n = normals[pattern[*s]];
+            let weights = &bezier[*s][*i];
+            let f = free_coefficients(weights);
+            for k in 0..FREE_POSITION_POINTS {
+                if mask[k] {
+                    a_values.extend_from_slice(&[-n.x * f[k], -n.y * f[k], -n.z * f[k]]);
+                }
+            }
+            let constant = pinned_part(weights, &pinned);
+            b.push(-(boxes[*s].support(&n) + self.plane_margin_m) + n.dot(&constant));
+        }
+        // Objective.
+        let h = t_final_s / SEGMENTS as f64;
+        let mut hessian = [[0.0; FREE_POSITION_POINTS]; FREE_POSITION_POINTS];
+        let mut q = [0.0; POSITION_VARIABLES];
+        let jw = self.jerk_weight;
+        let mut jerk_rows = Vec::with_capacity(SEGMENTS);
+        for op in self.rows.iter().filter(|r| r.order == 3) {
+            let row = constraints.operator_row(op.shape_row);
+            let f = free_coefficients(row);
+            let c = pinned_part(row, &pinned);
+            for k in 0..FREE_POSITION_POINTS {
+                for l in 0..FREE_POSITION_POINTS {
+                    hessian[k][l] += 2.0 * jw * h * f[k] * f[l];
+                }
+                for axis in 0..3 {
+                    q[3 * k + axis] += 2.0 * jw * h * f[k] * c[axis];
+                }
+            }
+            jerk_rows.push((f, c));
+        }
+        let last = FREE_POSITION_POINTS - 1;
+        hessian[last][last] += 2.0 * self.goal_weight;
+        for axis in 0..3 {
+            q[3 * last + axis] -= 2.0 * self.goal_weight * self.goal[axis];
+        }
+        let mut p_values = Vec::with_capacity(45);
+        for _axis in 0..3 {
+            for l in 0..FREE_POSITION_POINTS {
+                for k in 0..=l {
+                    let reg = if k == l { self.regularization } else { 0.0 };
+                    p_values.push(hessian[k][l] + reg);
+                }
+            }
+        }
+        match self.qp.solve(&p_values, &q, &a_values, &b, stats) {
+            QpOutcome::Solved(x) => {
+                let free: [Vector3<f64>; FREE_POSITION_POINTS] =
+                    std::array::from_fn(|k| Vector3::new(x[3 * k], x[3 * k + 1], x[3 * k + 2]));
+                let jerk_integral: f64 = jerk_rows
+                    .iter()
+                    .map(|(f, c)| {
+                        let jerk = f.iter().zip(&free).fold(*c, |acc, (fk, pk)| acc + pk * *fk);
+                        h * jerk.norm_squared()
+                    })
+                    .sum();
+                let jerk_cost = jw * jerk_integral;
+                let goal_cost = self.goal_weight * (free[last] - self.goal).norm_squared();
+                PositionOutcome::Solved(PositionSolution {
+                    t_final_s,
+                    free,
+                    pattern: *pattern,
+                    jerk_cost,
+                    goal_cost,
+                    cost: jerk_cost + goal_cost + self.time_weight * t_final_s,
+                })
+            }
+            QpOutcome::Infeasible => PositionOutcome::Infeasible,
+            QpOutcome::Failed => PositionOutcome::Failed,
+        }
+    }
+
+    /// Sequential convex programming at one `t_f`: planes from `initial_free` (with the
+    /// pinned points of this `t_f`), solve, refresh the planes from the solution, repeat until
+    /// they stop changing. `allowed` keeps the normals in one homotopy class. Each refresh keeps the previous solution feasible (the new normal
+    /// separates it at least as well), so the cost does not increase.
+    pub fn scp(
+        &mut self,
+        t_final_s: f64,
+        initial_free: &[Vector3<f64>; FREE_POSITION_POINTS],
+        allowed: Option<&[bool]>,
+        stats: &mut SolveStats,
+    ) -> PositionOutcome {
+        let pinned = self.start.pinned_position(t_final_s);
+        let boxes = self.sweep.segment_boxes(t_final_s);
+        let margin = self.plane_margin_m;
+        let mut pattern = best_pattern(
+            &segment_hulls(&full_control_points(&pinned, initial_free)),
+            &self.hull_pinned,
+            &boxes,
+            margin,
+            allowed,
+        );
+        let mut last: Option<PositionSolution> = None;
+        for _ in 0..self.max_scp_iterations.max(1) {
+            match self.solve(t_final_s, &pattern, &boxes, stats) {
+                PositionOutcome::Solved(solution) => {
+                    let refreshed = best_pattern(
+                        &segment_hulls(&full_control_points(&pinned, &solution.free)),
+                        &self.hull_pinned,
+                        &boxes,
+                        margin,
+                        allowed,
+                    );
+                    let converged = last.as_ref().is_some_and(|l| {
+                        solution.cost > l.cost - self.scp_tolerance * l.cost.abs().max(1.0)
+                    });
+                    if last.as_ref().is_none_or(|l| solution.cost < l.cost) {
+                        last = Some(solution);
+                    }
+                    if refreshed == pattern || converged {
+                        break;
+                    }
+                    pattern = refreshed;
+                }
+                other => {
+                    return match last {
+                        Some(solution) => PositionOutcome::Solved(solution),
+                        None => other,
+                    }
+                }
+            }
+        }
+        match last {
+            Some(solution) => PositionOutcome::Solved(solution),
+            None => PositionOutcome::Failed,
+        }
+    }
+}

@@ -1,0 +1,370 @@
+//! The expert's outer loops: initial guesses (pass the obstacle left, right, over, under, the
+//! diagonals, and straight when the line is free), a 1-D search over `t_f` per guess (scan
+//! down from a generous `t_f`, then golden section on the total cost), the yaw fit, the
+//! verification by `cgd-metrics`, and deduplication of the local optima into modes.
+
+#![allow(clippy::needless_range_loop)] // index loops mirror the matrix algebra
+
+use std::time::Instant;
+
+use cgd_metrics::evaluate;
+use cgd_scenario::Scenario;
+use cgd_trajectory::{Action, BSpline, Trajectory, FREE_POSITION_POINTS};
+use nalgebra::Vector3;
+
+use crate::planes::{best_direction, directions, homotopy_mask, separation, ObstacleSweep};
+use crate::position::{
+    full_control_points, segment_hulls, PositionOutcome, PositionProblem, PositionSolution,
+};
+use crate::yaw::{fit_yaw, YawProblem};
+use crate::{Demonstration, ExpertConfig, ExpertError, ExpertOutcome, SolveStats};
+
+/// Greville abscissae (fractions of `t_f`) of q3..q6 of the clamped uniform cubic, 7 segments.
+const GREVILLE_FREE: [f64; 4] = [2.0 / 7.0, 3.0 / 7.0, 4.0 / 7.0, 5.0 / 7.0];
+/// A solution whose goal term is below this reaches the goal (α_gp · (3 cm)² ≈ 1).
+const GOAL_REACHED_COST: f64 = 1.0;
+
+/// One initial guess: a name and the free control points of a path through a waypoint.
+#[derive(Clone, Debug)]
+struct Guess {
+    mode: &'static str,
+    free: [Vector3<f64>; FREE_POSITION_POINTS],
+    /// Normals allowed for this guess's homotopy class (`None`: any).
+    allowed: Option<Vec<bool>>,
+}
+
+/// Free control points of the polyline `points` parametrised by arc length (the last free
+/// point is the goal).
+fn polyline_guess(points: &[Vector3<f64>]) -> ([Vector3<f64>; FREE_POSITION_POINTS], f64) {
+    let lengths: Vec<f64> = points.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    let total: f64 = lengths.iter().sum();
+    let at = |fraction: f64| -> Vector3<f64> {
+        let mut remaining = fraction * total;
+        for (w, &l) in points.windows(2).zip(&lengths) {
+            if remaining <= l || l <= 0.0 {
+                let u = if l > 0.0 { remaining / l } else { 0.0 };
+                return w[0] + (w[1] - w[0]) * u.clamp(0.0, 1.0);
+            }
+            remaining -= l;
+        }
+        points[points.len() - 1]
+    };
+    let last = points[points.len() - 1];
+    let free = std::array::from_fn(|k| {
+        if k < GREVILLE_FREE.len() {
+            at(GREVILLE_FREE[k])
+        } else {
+            last
+        }
+    });
+    (free, total)
+}
+
+fn guesses(scenario: &Scenario, config: &ExpertConfig, t_estimate_s: f64) -> Vec<Guess> {
+    let goal = scenario.goal;
+    let start = scenario.start.position;
+    let along = (goal - start).try_normalize(1e-9).unwrap_or(Vector3::x());
+    let right = along
+        .cross(&Vector3::z())
+        .try_normalize(1e-9)
+        .unwrap_or(Vector3::y());
+    let left = -right;
+    let up = right.cross(&along);
+    let distance = (goal - start).norm().max(1e-9);
+    let obstacle = &scenario.obstacle;
+    let fraction = ((obstacle.center_at(0.0) - start).dot(&along) / distance).clamp(0.0, 1.0);
+    let center = obstacle.center_at(t_estimate_s * fraction);
+    let half = obstacle.inflated_size * 0.5;
+    let named: [(&'static str, f64); 8] = [
+        ("left", 0.0),
+        ("right", 180.0),
+        ("over", 90.0),
+        ("under", 270.0),
+        ("left-over", 45.0),
+        ("right-over", 135.0),
+        ("right-under", 225.0),
+        ("left-under", 315.0),
+    ];
+    let mut out = Vec::with_capacity(9);
+    // Straight, only when the line is free at the estimated timing.
+    let (straight, _) = polyline_guess(&[start, goal]);
+    let sweep = ObstacleSweep::new(obstacle, config.sweep_samples_per_segment);
+    let boxes = sweep.segment_boxes(t_estimate_s);
+    let pinned = scenario.start.pinned_position(t_estimate_s);
+    let hulls = segment_hulls(&full_control_points(&pinned, &straight));
+    let line_free = (0..boxes.len()).all(|s| {
+        let window = &hulls[s];
+        let n = directions()[best_direction(window, 0, &boxes[s], 0.0, None)];
+        separation(window, &boxes[s], &n) > config.plane_margin_m
+    });
+    if line_free {
+        out.push(Guess {
+            mode: "straight",
+            free: straight,
+            allowed: None,
+        });
+    }
+    for (mode, angle_deg) in named {
+        let angle = f64::to_radians(angle_deg);
+        let direction = left * angle.cos() + up * angle.sin();
+        let reach = direction.abs().dot(&half) + config.guess_clearance_m;
+        let waypoint = center + direction * reach;
+        let (free, _) = polyline_guess(&[start, waypoint, goal]);
+        let allowed = homotopy_mask(
+            &along,
+            &direction,
+            config.homotopy_half_angle_deg.to_radians(),
+            config.homotopy_along_tolerance,
+        );
+        out.push(Guess {
+            mode,
+            free,
+            allowed: Some(allowed),
+        });
+    }
+    out
+}
+
+/// Factors of the starting `t_f` tried in turn until a solution reaches the goal.
+const T_FINAL_LADDER: [f64; 7] = [1.0, 1.3, 1.69, 0.8, 0.65, 0.5, 2.2];
+
+/// The common starting `t_f` of every guess: a generous time for the straight distance plus a
+/// detour, and time to cancel the initial velocity.
+fn starting_t_final(scenario: &Scenario, config: &ExpertConfig) -> f64 {
+    let limits = &scenario.limits;
+    let distance = (scenario.goal - scenario.start.position).norm();
+    let t = (distance + 1.0) / (0.55 * limits.velocity)
+        + scenario.start.velocity.norm() / limits.acceleration;
+    t.clamp(0.2, config.t_final_max_s)
+}
+
+/// First stage of one guess: the SCP at the starting `t_f` (then along a ladder of other
+/// `t_f` until the goal is reached).
+fn first_solution(
+    problem: &mut PositionProblem,
+    guess: &Guess,
+    t_start: f64,
+    config: &ExpertConfig,
+    stats: &mut SolveStats,
+) -> Option<PositionSolution> {
+    let mut best: Option<PositionSolution> = None;
+    for factor in T_FINAL_LADDER {
+        let t = (t_start * factor).min(config.t_final_max_s);
+        if let PositionOutcome::Solved(s) =
+            problem.scp(t, &guess.free, guess.allowed.as_deref(), stats)
+        {
+            let reached = s.goal_cost < GOAL_REACHED_COST;
+            if best.as_ref().is_none_or(|b| s.cost < b.cost) {
+                best = Some(s);
+            }
+            if reached {
+                break;
+            }
+        }
+    }
+    best
+}
+
+/// Refines one guess's first solution over `t_f`: up while the goal is missed, down while the
+/// cost falls, then golden section around the best.
+fn refine_t_final(
+    problem: &mut PositionProblem,
+    first: PositionSolution,
+    allowed: Option<&[bool]>,
+    scenario: &Scenario,
+    config: &ExpertConfig,
+    stats: &mut SolveStats,
+) -> PositionSolution {
+    let limits = &scenario.limits;
+    let goal_offset = scenario.goal - scenario.start.position;
+    let t_lower = (goal_offset.amax() / limits.velocity).max(0.1);
+    let t_max = config.t_final_max_s.max(t_lower * 1.01);
+    let factor = config.t_final_scan_factor;
+    let mut best = first;
+    // Scan up while the goal is missed and the cost falls.
+    for _ in 0..6 {
+        if best.goal_cost < GOAL_REACHED_COST {
+            break;
+        }
+        let t_next = best.t_final_s / factor;
+        if t_next > t_max {
+            break;
+        }
+        match problem.scp(t_next, &best.free.clone(), allowed, stats) {
+            PositionOutcome::Solved(s) if s.cost < best.cost => best = s,
+            _ => break,
+        }
+    }
+    // Scan down while the cost falls.
+    loop {
+        let t_next = best.t_final_s * factor;
+        if t_next < t_lower {
+            break;
+        }
+        match problem.scp(t_next, &best.free.clone(), allowed, stats) {
+            PositionOutcome::Solved(s) if s.cost < best.cost => best = s,
+            _ => break,
+        }
+    }
+    // Golden section on [t·factor, t/factor].
+    let mut lo = (best.t_final_s * factor).max(t_lower);
+    let mut hi = (best.t_final_s / factor).min(t_max);
+    let ratio = 0.5 * (5f64.sqrt() - 1.0);
+    let mut evaluate_at = |t: f64, best: &mut PositionSolution, stats: &mut SolveStats| -> f64 {
+        match problem.scp(t, &best.free.clone(), allowed, stats) {
+            PositionOutcome::Solved(s) => {
+                let cost = s.cost;
+                if cost < best.cost {
+                    *best = s;
+                }
+                cost
+            }
+            _ => f64::INFINITY,
+        }
+    };
+    if config.t_final_golden_iterations > 0 && hi > lo {
+        let mut x1 = hi - ratio * (hi - lo);
+        let mut x2 = lo + ratio * (hi - lo);
+        let mut f1 = evaluate_at(x1, &mut best, stats);
+        let mut f2 = evaluate_at(x2, &mut best, stats);
+        for _ in 1..config.t_final_golden_iterations {
+            if f1 <= f2 {
+                hi = x2;
+                x2 = x1;
+                f2 = f1;
+                x1 = hi - ratio * (hi - lo);
+                f1 = evaluate_at(x1, &mut best, stats);
+            } else {
+                lo = x1;
+                x1 = x2;
+                f1 = f2;
+                x2 = lo + ratio * (hi - lo);
+                f2 = evaluate_at(x2, &mut best, stats);
+            }
+        }
+    }
+    best
+}
+
+fn position_spline(scenario: &Scenario, solution: &PositionSolution) -> Option<BSpline<3>> {
+    let pinned = scenario.start.pinned_position(solution.t_final_s);
+    let points = full_control_points(&pinned, &solution.free).to_vec();
+    BSpline::new(3, solution.t_final_s, points).ok()
+}
+
+/// Largest distance between two position curves at the same normalised time.
+fn curve_distance(a: &BSpline<3>, b: &BSpline<3>) -> f64 {
+    (0..=20)
+        .map(|k| {
+            let u = k as f64 / 20.0;
+            (a.value(u * a.t_final_s()) - b.value(u * b.t_final_s())).norm()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Plans every mode of `scenario` (SPEC §4): up to `config.max_modes` distinct, verified
+/// demonstrations, cheapest first. `Err(Infeasible)` when no mode survives; solver failures
+/// are counted in the stats, never turned into a plan.
+pub fn plan(scenario: &Scenario, config: &ExpertConfig) -> Result<ExpertOutcome, ExpertError> {
+    config.validate()?;
+    let clock = Instant::now();
+    let mut stats = SolveStats::default();
+    let mut problem = PositionProblem::new(scenario, config);
+    let limits = &scenario.limits;
+    let t_start = starting_t_final(scenario, config);
+    // Guesses whose first solution coincides with an earlier one's lead to the same optimum.
+    let mut firsts: Vec<(Guess, PositionSolution, BSpline<3>)> = Vec::new();
+    for guess in guesses(scenario, config, t_start) {
+        let Some(first) = first_solution(&mut problem, &guess, t_start, config, &mut stats) else {
+            continue;
+        };
+        let Some(curve) = position_spline(scenario, &first) else {
+            continue;
+        };
+        let duplicate = firsts.iter().any(|(_, other, other_curve)| {
+            (other.t_final_s - first.t_final_s).abs() < 1e-9
+                && curve_distance(other_curve, &curve) < config.dedupe_distance_m
+        });
+        if !duplicate {
+            firsts.push((guess, first, curve));
+        }
+    }
+    let mut candidates: Vec<(&'static str, PositionSolution)> = Vec::new();
+    for (guess, first, _) in firsts {
+        let allowed = guess.allowed.as_deref();
+        let refined = refine_t_final(&mut problem, first, allowed, scenario, config, &mut stats);
+        candidates.push((guess.mode, refined));
+    }
+    candidates.sort_by(|a, b| a.1.cost.total_cmp(&b.1.cost));
+    let mut demonstrations: Vec<Demonstration> = Vec::new();
+    let yaw_rate_limit = limits.yaw_rate * (1.0 - config.limit_margin);
+    for (mode, solution) in &candidates {
+        if demonstrations.len() >= config.max_modes {
+            break;
+        }
+        let Some(position) = position_spline(scenario, solution) else {
+            stats.rejected_candidates += 1;
+            continue;
+        };
+        if demonstrations
+            .iter()
+            .any(|d| curve_distance(&d.trajectory.position, &position) < config.dedupe_distance_m)
+        {
+            continue;
+        }
+        let free_yaw = fit_yaw(
+            &YawProblem {
+                start: &scenario.start,
+                position: &position,
+                obstacle: &scenario.obstacle,
+                yaw_rate_limit,
+                yaw_acceleration_weight: config.cost.yaw_acceleration_weight,
+                samples: config.yaw_samples,
+            },
+            &mut stats,
+        );
+        let action = Action {
+            free_position: solution.free,
+            free_yaw,
+            t_final_s: solution.t_final_s,
+        };
+        let Ok(trajectory) = Trajectory::from_action(&scenario.start, &action) else {
+            stats.rejected_candidates += 1;
+            continue;
+        };
+        let evaluation = evaluate(&trajectory, scenario, &config.cost);
+        if !evaluation.is_feasible() {
+            stats.rejected_candidates += 1;
+            continue;
+        }
+        demonstrations.push(Demonstration {
+            trajectory,
+            evaluation,
+            mode: mode.to_string(),
+        });
+    }
+    demonstrations.sort_by(|a, b| a.evaluation.cost.total.total_cmp(&b.evaluation.cost.total));
+    stats.wall_time_ms = clock.elapsed().as_secs_f64() * 1e3;
+    if demonstrations.is_empty() {
+        let reason = if candidates.is_empty() {
+            if stats.solver_failures == 0 {
+                "every QP infeasible: the UAV cannot stop before the obstacle or steer around it within the limits".to_string()
+            } else {
+                format!(
+                    "every QP infeasible or failed ({} solver failures of {} solves)",
+                    stats.solver_failures, stats.qp_solves
+                )
+            }
+        } else {
+            format!(
+                "no candidate passed verification ({} rejected)",
+                stats.rejected_candidates
+            )
+        };
+        return Err(ExpertError::Infeasible { reason, stats });
+    }
+    Ok(ExpertOutcome {
+        demonstrations,
+        stats,
+    })
+}

@@ -1,0 +1,254 @@
+//! Unit and property tests of the expert (fast in the dev profile).
+
+#![allow(clippy::needless_range_loop)] // index loops mirror the matrix algebra
+
+use cgd_metrics::{evaluate, CostConfig};
+use cgd_scenario::{Distribution, DistributionConfig, Obstacle, Scenario};
+use cgd_trajectory::{Action, InitialState, Limits, Trajectory};
+use nalgebra::Vector3;
+use proptest::prelude::*;
+
+use crate::planes::{best_pattern, directions, ObstacleSweep};
+use crate::position::{
+    full_control_points, jerk_integral_quadratic, segment_hull_pinned, segment_hulls,
+    PositionOutcome, PositionProblem, POSITION_VARIABLES,
+};
+use crate::{plan, ExpertConfig, ExpertError, SolveStats};
+
+fn vec3() -> impl Strategy<Value = Vector3<f64>> {
+    (-3.0..3.0f64, -3.0..3.0f64, -3.0..3.0f64).prop_map(|(x, y, z)| Vector3::new(x, y, z))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn jerk_hessian_matches_the_metrics_jerk_term(
+        free in proptest::collection::vec(vec3(), 5),
+        v0 in vec3(), a0 in vec3(), t_final in 0.5..6.0f64,
+    ) {
+        let start = InitialState { velocity: v0 * 0.3, acceleration: a0, ..InitialState::at_rest() };
+        let shape = Limits::TRAINING.position_shape();
+        let (p, q, c) = jerk_integral_quadratic(&start, &shape, t_final);
+        let x: Vec<f64> = free.iter().flat_map(|v| v.iter().copied()).collect();
+        let n = POSITION_VARIABLES;
+        let mut quadratic = c;
+        for i in 0..n {
+            quadratic += q[i] * x[i];
+            for j in 0..n {
+                quadratic += 0.5 * x[i] * p[i * n + j] * x[j];
+            }
+        }
+        let action = Action {
+            free_position: [free[0], free[1], free[2], free[3], free[4]],
+            free_yaw: [0.0; 6],
+            t_final_s: t_final,
+        };
+        let trajectory = Trajectory::from_action(&start, &action).unwrap();
+        let scenario = Scenario {
+            start,
+            goal: free[4],
+            obstacle: Obstacle::fixed(Vector3::new(50.0, 0.0, 0.0), Vector3::repeat(1.0)),
+            limits: Limits::TRAINING,
+        };
+        let config = CostConfig::default();
+        let metrics = evaluate(&trajectory, &scenario, &config).cost.jerk / config.jerk_weight;
+        prop_assert!((quadratic - metrics).abs() <= 1e-8 * (1.0 + metrics.abs()),
+            "quadratic {quadratic} metrics {metrics}");
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn bezier_hull_points_reproduce_each_segment(
+        q in proptest::collection::vec(vec3(), 10),
+        t_final in 0.5..6.0f64,
+        u in 0.0..1.0f64,
+    ) {
+        let points: [Vector3<f64>; 10] = std::array::from_fn(|j| q[j]);
+        let spline = cgd_trajectory::BSpline::new(3, t_final, q.clone()).unwrap();
+        let hulls = segment_hulls(&points);
+        let h = t_final / 7.0;
+        for (s, b) in hulls.iter().enumerate() {
+            let bernstein = [(1.0 - u).powi(3), 3.0 * u * (1.0 - u).powi(2), 3.0 * u * u * (1.0 - u), u.powi(3)];
+            let value = b.iter().zip(bernstein).fold(Vector3::zeros(), |acc, (p, w)| acc + p * w);
+            let expected = spline.value_on_segment(s, (s as f64 + u) * h);
+            prop_assert!((value - expected).norm() < 1e-9, "segment {s}: {value:?} vs {expected:?}");
+        }
+    }
+}
+
+fn blocked_scenario() -> Scenario {
+    Scenario {
+        start: InitialState {
+            velocity: Vector3::new(0.8, 0.2, 0.0),
+            acceleration: Vector3::new(0.5, 0.0, -0.3),
+            ..InitialState::at_rest()
+        },
+        goal: Vector3::new(3.5, 0.2, 0.1),
+        obstacle: Obstacle::fixed(Vector3::new(1.7, 0.1, 0.0), Vector3::repeat(1.0)),
+        limits: Limits::TRAINING,
+    }
+}
+
+#[test]
+fn qp_solution_satisfies_every_dynamic_constraint_and_plane() {
+    let scenario = blocked_scenario();
+    let config = ExpertConfig::default();
+    let mut problem = PositionProblem::new(&scenario, &config);
+    let mut stats = SolveStats::default();
+    let t_final = 2.6;
+    let boxes = problem.sweep().segment_boxes(t_final);
+    // Planes from a path that passes on the left (+y) of the obstacle.
+    let guess = [
+        Vector3::new(0.6, 0.6, 0.0),
+        Vector3::new(1.2, 1.0, 0.0),
+        Vector3::new(2.0, 1.0, 0.0),
+        Vector3::new(2.8, 0.6, 0.0),
+        scenario.goal,
+    ];
+    let pinned = scenario.start.pinned_position(t_final);
+    let pattern = best_pattern(
+        &segment_hulls(&full_control_points(&pinned, &guess)),
+        &segment_hull_pinned(),
+        &boxes,
+        config.plane_margin_m,
+        None,
+    );
+    let PositionOutcome::Solved(solution) = problem.solve(t_final, &pattern, &boxes, &mut stats)
+    else {
+        panic!("the QP should solve: {stats:?}");
+    };
+    assert_eq!(stats.qp_solves, 1);
+    assert!(
+        solution.free[2].y > 0.5,
+        "passes on the left: {:?}",
+        solution.free
+    );
+    let pinned = scenario.start.pinned_position(t_final);
+    let q = full_control_points(&pinned, &solution.free);
+    let constraints = scenario.limits.position_shape().at::<3>(t_final);
+    let worst = constraints
+        .slack(&q)
+        .into_iter()
+        .fold(f64::INFINITY, f64::min);
+    assert!(worst >= 0.0, "a dynamic constraint is violated by {worst}");
+    let hulls = segment_hulls(&q);
+    for (s, b) in boxes.iter().enumerate() {
+        let n = directions()[pattern[s]];
+        for p in &hulls[s] {
+            let clearance = n.dot(p) - b.support(&n);
+            assert!(
+                clearance >= config.plane_margin_m - 1e-6,
+                "segment {s}: {clearance}"
+            );
+        }
+    }
+    assert!(
+        solution.goal_cost < 1.0,
+        "goal reached: {}",
+        solution.goal_cost
+    );
+    // the whole trajectory is then collision-free by the convex hull property
+    let action = Action {
+        free_position: solution.free,
+        free_yaw: [0.0; 6],
+        t_final_s: t_final,
+    };
+    let trajectory = Trajectory::from_action(&scenario.start, &action).unwrap();
+    let e = evaluate(&trajectory, &scenario, &config.cost);
+    assert!(!e.collision && !e.dynamic_violation, "{e:?}");
+}
+
+#[test]
+fn fixed_seeds_give_several_verified_modes() {
+    let scenarios = DistributionConfig::default();
+    let config = ExpertConfig::default();
+    for seed in [0u64, 3, 7] {
+        let scenario = scenarios.sample(Distribution::Id, seed).unwrap();
+        let outcome = plan(&scenario, &config).unwrap();
+        let demos = &outcome.demonstrations;
+        assert!(demos.len() >= 2, "seed {seed}: {} modes", demos.len());
+        assert!(demos.len() <= config.max_modes);
+        for pair in demos.windows(2) {
+            assert!(pair[0].evaluation.cost.total <= pair[1].evaluation.cost.total);
+        }
+        for d in demos {
+            let e = evaluate(&d.trajectory, &scenario, &config.cost);
+            assert!(e.is_feasible(), "seed {seed} mode {}: {e:?}", d.mode);
+            assert!(
+                e.cost.goal < 5.0,
+                "seed {seed} mode {} misses the goal",
+                d.mode
+            );
+        }
+    }
+}
+
+#[test]
+fn impossible_stop_is_infeasible_with_a_reason() {
+    // Flying at the velocity limit straight at a wall 0.15 m ahead, with tiny acceleration and
+    // jerk limits: neither stopping nor swerving is possible.
+    let limits = Limits {
+        velocity: 1.0,
+        acceleration: 0.3,
+        jerk: 1.0,
+        yaw_rate: 1.0,
+    };
+    let scenario = Scenario {
+        start: InitialState {
+            velocity: Vector3::new(1.0, 0.0, 0.0),
+            ..InitialState::at_rest()
+        },
+        goal: Vector3::new(3.0, 0.0, 0.0),
+        obstacle: Obstacle::fixed(Vector3::new(0.65, 0.0, 0.0), Vector3::new(1.0, 3.0, 3.0)),
+        limits,
+    };
+    scenario.validate("test").unwrap();
+    match plan(&scenario, &ExpertConfig::default()) {
+        Err(ExpertError::Infeasible { reason, stats }) => {
+            assert!(reason.contains("infeasible"), "{reason}");
+            assert!(stats.infeasible_qps > 0, "{stats:?}");
+        }
+        Ok(outcome) => panic!("returned {} plans", outcome.demonstrations.len()),
+        Err(e) => panic!("wrong error {e}"),
+    }
+}
+
+#[test]
+fn invalid_configs_are_refused() {
+    assert!(ExpertConfig::default().validate().is_ok());
+    let scenario = blocked_scenario();
+    let zero_modes = ExpertConfig {
+        max_modes: 0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        plan(&scenario, &zero_modes),
+        Err(ExpertError::Config { ref field, .. }) if field == "max_modes"
+    ));
+    let mut negative = ExpertConfig::default();
+    negative.cost.time_weight = -1.0;
+    assert!(matches!(
+        negative.validate(),
+        Err(ExpertError::Config { ref field, .. }) if field == "cost.time_weight"
+    ));
+    let nan = ExpertConfig {
+        plane_margin_m: f64::NAN,
+        ..Default::default()
+    };
+    assert!(nan.validate().is_err());
+    let factor = ExpertConfig {
+        t_final_scan_factor: 1.0,
+        ..Default::default()
+    };
+    assert!(factor.validate().is_err());
+}
+
+#[test]
+fn sweep_of_a_static_obstacle_is_its_box() {
+    let obstacle = Obstacle::fixed(Vector3::new(1.0, 2.0, 3.0), Vector3::new(1.0, 0.8, 0.6));
+    let b = ObstacleSweep::new(&obstacle, 4).swept_box(0.3, 0.9);
+    assert!((b.center - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-9);
+    assert!((b.half_size - Vector3::new(0.5, 0.4, 0.3)).norm() < 1e-9);
+}

@@ -1,0 +1,219 @@
+//! Checkpoints on disk and loading a trained student.
+//!
+//! A checkpoint directory holds, per completed epoch `E` (older ones are removed):
+//! `model-eEEEE.bpk` (training weights), `inference-eEEEE.bpk` (what inference loads: the EMA
+//! weights for the DDPM, the trained weights for the MLP), `optimizer-eEEEE.bpk` (AdamW state)
+//! and `checkpoint.json`, written last (temp file + rename) as the commit marker naming them.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+
+use crate::ddpm::DdpmPolicy;
+use crate::error::ModelError;
+use crate::mlp::{MlpConfig, MlpPolicy};
+use crate::normalizer::Normalizer;
+use crate::scheduler::DdpmSchedulerConfig;
+use crate::train::{EpochReport, StudentKind, TrainConfig};
+use crate::unet::UnetConfig;
+
+/// Name of the commit-marker file.
+pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+/// Version of the checkpoint layout.
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+
+/// Files of one checkpoint, relative to its directory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointFiles {
+    /// Training weights.
+    pub model_weights: String,
+    /// Weights inference loads.
+    pub inference_weights: String,
+    /// Optimiser state.
+    pub optimizer_state: String,
+}
+
+/// Everything `checkpoint.json` records.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    /// Layout version.
+    pub format_version: u32,
+    /// Which student.
+    pub student_kind: StudentKind,
+    /// U-Net hyper-parameters (DDPM).
+    pub unet: Option<UnetConfig>,
+    /// MLP hyper-parameters (MLP).
+    pub mlp: Option<MlpConfig>,
+    /// Scheduler.
+    pub scheduler: DdpmSchedulerConfig,
+    /// Normaliser.
+    pub normalizer: Normalizer,
+    /// The whole training configuration.
+    pub train_config: TrainConfig,
+    /// Hash of the data set the student was trained on.
+    pub dataset_hash: String,
+    /// Completed epochs.
+    pub epoch: usize,
+    /// Optimisation steps made.
+    pub global_step: u64,
+    /// EMA updates made (DDPM).
+    pub ema_updates: u64,
+    /// One report per completed epoch.
+    pub losses: Vec<EpochReport>,
+    /// The weight files.
+    pub files: CheckpointFiles,
+}
+
+/// A loaded student.
+#[derive(Debug, Clone)]
+pub enum Student {
+    /// The diffusion student.
+    Ddpm(DdpmPolicy),
+    /// The multi-head MLP student.
+    Mlp(MlpPolicy),
+}
+
+impl Student {
+    /// Its normaliser.
+    pub fn normalizer(&self) -> &Normalizer {
+        match self {
+            Student::Ddpm(p) => p.normalizer(),
+            Student::Mlp(p) => p.normalizer(),
+        }
+    }
+
+    /// Which student.
+    pub fn kind(&self) -> StudentKind {
+        match self {
+            Student::Ddpm(_) => StudentKind::Ddpm,
+            Student::Mlp(_) => StudentKind::Mlp,
+        }
+    }
+}
+
+/// `dir/checkpoint.json` from a directory or the file itself.
+pub fn checkpoint_json_path(path: &Path) -> PathBuf {
+    if path.is_dir() {
+        path.join(CHECKPOINT_FILE)
+    } else {
+        path.to_path_buf()
+    }
+}
+
+/// Reads and checks `checkpoint.json`.
+pub fn read_checkpoint_meta(path: &Path) -> Result<CheckpointMeta, ModelError> {
+    let json_path = checkpoint_json_path(path);
+    let text = std::fs::read_to_string(&json_path).map_err(|e| ModelError::io(&json_path, e))?;
+    let meta: CheckpointMeta = serde_json::from_str(&text).map_err(|source| ModelError::Json {
+        path: json_path.clone(),
+        source,
+    })?;
+    if meta.format_version != CHECKPOINT_FORMAT_VERSION {
+        return Err(ModelError::Checkpoint {
+            path: json_path,
+            reason: format!(
+                "format_version {} (this build reads {CHECKPOINT_FORMAT_VERSION})",
+                meta.format_version
+            ),
+        });
+    }
+    let missing = match meta.student_kind {
+        StudentKind::Ddpm => meta.unet.is_none().then_some("unet"),
+        StudentKind::Mlp => meta.mlp.is_none().then_some("mlp"),
+    };
+    if let Some(field) = missing {
+        return Err(ModelError::Checkpoint {
+            path: json_path,
+            reason: format!("field `{field}` is missing"),
+        });
+    }
+    Ok(meta)
+}
+
+/// Loads burnpack weights into `module`, turning every failure into a [`ModelError`] that names the file.
+pub(crate) fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, ModelError> {
+    if !path.exists() {
+        return Err(ModelError::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "weights file missing"),
+        ));
+    }
+    let record =
+        burn::store::ModuleRecord::load(path).map_err(|e| ModelError::WeightsMismatch {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    module
+        .try_load_record(record)
+        .map_err(|e| ModelError::WeightsMismatch {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })
+}
+
+/// Loads the student of a checkpoint (directory or its `checkpoint.json`) for inference on `device`.
+pub fn load_student(checkpoint: &Path, device: &Device) -> Result<Student, ModelError> {
+    load_student_with_meta(checkpoint, device).map(|(s, _)| s)
+}
+
+/// [`load_student`] plus the checkpoint's metadata (data set hash, epoch, training config).
+pub fn load_student_with_meta(
+    checkpoint: &Path,
+    device: &Device,
+) -> Result<(Student, CheckpointMeta), ModelError> {
+    let json_path = checkpoint_json_path(checkpoint);
+    let meta = read_checkpoint_meta(&json_path)?;
+    let dir = json_path
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    let weights = dir.join(&meta.files.inference_weights);
+    let student = match meta.student_kind {
+        StudentKind::Ddpm => {
+            let cfg = meta.unet.clone().unwrap_or_default_unet();
+            cfg.validate().map_err(|e| ModelError::Checkpoint {
+                path: json_path.clone(),
+                reason: e.to_string(),
+            })?;
+            let model = load_weights(cfg.init(device), &weights)?;
+            Student::Ddpm(DdpmPolicy::new(
+                model,
+                cfg,
+                &meta.scheduler,
+                meta.normalizer.clone(),
+                device,
+            )?)
+        }
+        StudentKind::Mlp => {
+            let cfg = meta.mlp.clone().unwrap_or_else(MlpConfig::new);
+            cfg.validate().map_err(|e| ModelError::Checkpoint {
+                path: json_path.clone(),
+                reason: e.to_string(),
+            })?;
+            let model = load_weights(cfg.init(device), &weights)?;
+            Student::Mlp(MlpPolicy::new(model, cfg, meta.normalizer.clone())?)
+        }
+    };
+    Ok((student, meta))
+}
+
+trait UnwrapUnet {
+    fn unwrap_or_default_unet(self) -> UnetConfig;
+}
+
+impl UnwrapUnet for Option<UnetConfig> {
+    fn unwrap_or_default_unet(self) -> UnetConfig {
+        self.unwrap_or_else(UnetConfig::new)
+    }
+}
+
+/// Writes `bytes` to `path` atomically (temp file in the same directory, then rename).
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| ModelError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| ModelError::io(path, e))
+}

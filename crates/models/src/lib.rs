@@ -1,0 +1,39 @@
+//! The students of CGD: a FiLM U-Net DDPM and a Deep-PANTHER multi-head MLP, in Burn, with
+//! their normaliser, scheduler, training loop, checkpoints and fast CPU inference.
+
+pub mod assignment;
+pub mod checkpoint;
+pub mod ddpm;
+pub mod device;
+pub mod ema;
+pub mod error;
+pub mod layout;
+pub mod mlp;
+mod native;
+pub mod normalizer;
+pub mod scheduler;
+pub mod train;
+pub mod unet;
+
+#[cfg(test)]
+mod backend_tests;
+
+pub use burn::tensor::Device;
+pub use checkpoint::{
+    load_student, load_student_with_meta, read_checkpoint_meta, CheckpointMeta, Student,
+};
+pub use ddpm::{DdpmPolicy, DenoiseState, Engine};
+pub use device::{default_device, training_device, BackendChoice};
+pub use ema::{Ema, EmaConfig};
+pub use error::ModelError;
+pub use layout::{ACTION_DIM, OBSERVATION_DIM};
+pub use mlp::{Mlp, MlpConfig, MlpPolicy};
+pub use normalizer::Normalizer;
+pub use scheduler::{
+    BetaSchedule, DdpmSchedulerConfig, DiffusionScheduler, Scheduler, SchedulerKind,
+};
+pub use train::{
+    seeded_init, train, EpochReport, Example, MlpLossWeights, OptimizerConfig, StudentKind,
+    TrainConfig, TrainSummary,
+};
+pub use unet::{FilmUnet, UnetConfig};

@@ -1,0 +1,285 @@
+//! The guiding modules applied between denoising steps (the paper's Algorithm 1): goal
+//! conditioning, the t_f guide on the closed-form `dA_dyn/dt_f`, and the collision-avoidance
+//! guide. Each works on one trajectory's free variables in physical units.
+
+use cgd_scenario::Scenario;
+use cgd_trajectory::{
+    clamped_uniform_knots, Action, ConstraintShape, DynamicConstraints, InitialState,
+    FIRST_FREE_POSITION, POSITION_CONTROL_POINTS, POSITION_DEGREE,
+};
+use nalgebra::{Vector1, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Goal conditioning: the final position control point becomes the goal.
+pub fn condition_on_goal(action: &mut Action, goal: &Vector3<f64>) {
+    action.free_position[action.free_position.len() - 1] = *goal;
+}
+
+/// Settings of the t_f guide.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TfGuideConfig {
+    /// Step size α_tf (s per unit of relative slack gradient).
+    pub step_size_s: f64,
+    /// Gradient steps per denoising step (each stops early once no row is violated).
+    pub iterations: usize,
+    /// Bounds on t_f the guide keeps (s).
+    pub min_t_final_s: f64,
+    pub max_t_final_s: f64,
+}
+
+impl Default for TfGuideConfig {
+    fn default() -> Self {
+        Self {
+            step_size_s: 0.2,
+            iterations: 20,
+            min_t_final_s: 0.3,
+            max_t_final_s: 20.0,
+        }
+    }
+}
+
+/// The t_f guide's shapes and reusable constraint buffers.
+pub struct TfGuide {
+    config: TfGuideConfig,
+    position_shape: ConstraintShape,
+    yaw_shape: ConstraintShape,
+    position: DynamicConstraints<3>,
+    yaw: DynamicConstraints<1>,
+    position_points: Vec<Vector3<f64>>,
+    yaw_points: Vec<Vector1<f64>>,
+}
+
+impl TfGuide {
+    pub fn new(config: TfGuideConfig, limits: &cgd_trajectory::Limits) -> Self {
+        let position_shape = limits.position_shape();
+        let yaw_shape = limits.yaw_shape();
+        let position = position_shape.at::<3>(1.0);
+        let yaw = yaw_shape.at::<1>(1.0);
+        Self {
+            config,
+            position_shape,
+            yaw_shape,
+            position,
+            yaw,
+            position_points: Vec::with_capacity(POSITION_CONTROL_POINTS),
+            yaw_points: Vec::with_capacity(cgd_trajectory::YAW_CONTROL_POINTS),
+        }
+    }
+
+    /// Re-targets the guide at other limits (same shapes, new bounds).
+    pub fn set_limits(&mut self, limits: &cgd_trajectory::Limits) {
+        self.position_shape = limits.position_shape();
+        self.yaw_shape = limits.yaw_shape();
+        self.position = self.position_shape.at::<3>(1.0);
+        self.yaw = self.yaw_shape.at::<1>(1.0);
+    }
+
+    /// `t_f ← t_f + α_tf (df/dt_f)_j` at the most violated row `j` of `f = b − A(t_f) q`
+    /// (slack measured relative to each row's limit, so that velocity, acceleration, jerk and
+    /// yaw-rate rows compare), repeated while a row is violated. Returns the number of steps.
+    pub fn apply(&mut self, start: &InitialState, action: &mut Action) -> usize {
+        let mut steps = 0;
+        for _ in 0..self.config.iterations {
+            let t = action.t_final_s;
+            self.fill_points(start, action);
+            self.position_shape.assemble_into(t, &mut self.position);
+            self.yaw_shape.assemble_into(t, &mut self.yaw);
+            let (f_pos, df_pos) = most_violated_relative(&self.position, &self.position_points);
+            let (f_yaw, df_yaw) = most_violated_relative(&self.yaw, &self.yaw_points);
+            let (f, df) = if f_pos <= f_yaw {
+                (f_pos, df_pos)
+            } else {
+                (f_yaw, df_yaw)
+            };
+            if f >= 0.0 || !df.is_finite() {
+                break;
+            }
+            let next = (t + self.config.step_size_s * df)
+                .clamp(self.config.min_t_final_s, self.config.max_t_final_s);
+            if next == t {
+                break;
+            }
+            action.t_final_s = next;
+            steps += 1;
+        }
+        steps
+    }
+
+    fn fill_points(&mut self, start: &InitialState, action: &Action) {
+        let t = action.t_final_s;
+        self.position_points.clear();
+        self.position_points
+            .extend_from_slice(&start.pinned_position(t));
+        self.position_points
+            .extend_from_slice(&action.free_position);
+        let last = action.free_position[action.free_position.len() - 1];
+        self.position_points.push(last);
+        self.position_points.push(last);
+        self.yaw_points.clear();
+        self.yaw_points
+            .extend(start.pinned_yaw(t).iter().map(|&y| Vector1::new(y)));
+        self.yaw_points
+            .extend(action.free_yaw.iter().map(|&y| Vector1::new(y)));
+        let last_yaw = action.free_yaw[action.free_yaw.len() - 1];
+        self.yaw_points.push(Vector1::new(last_yaw));
+    }
+}
+
+/// The smallest relative slack `f_j / limit_j` and `(df/dt_f)_j / limit_j` at that row.
+fn most_violated_relative<const D: usize>(
+    constraints: &DynamicConstraints<D>,
+    points: &[nalgebra::SVector<f64, D>],
+) -> (f64, f64) {
+    let mut best = (f64::INFINITY, 0.0);
+    for r in 0..constraints.rows().len() {
+        let limit = constraints.row_limit(r);
+        let value = apply_row(constraints.operator_row(r), points);
+        let d_value = apply_row(constraints.d_operator_row_d_tf(r), points);
+        for axis in 0..D {
+            let upper = (limit - value[axis]) / limit;
+            if upper < best.0 {
+                best = (upper, -d_value[axis] / limit);
+            }
+            let lower = (limit + value[axis]) / limit;
+            if lower < best.0 {
+                best = (lower, d_value[axis] / limit);
+            }
+        }
+    }
+    best
+}
+
+fn apply_row<const D: usize>(
+    row: &[f64],
+    points: &[nalgebra::SVector<f64, D>],
+) -> nalgebra::SVector<f64, D> {
+    row.iter()
+        .zip(points)
+        .fold(nalgebra::SVector::zeros(), |acc, (c, p)| acc + p * *c)
+}
+
+/// Settings of the collision-avoidance guide.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CollisionGuideConfig {
+    /// Pushing scale α_obst (m²): a point at distance d moves by α_obst / d.
+    pub alpha_obst: f64,
+    /// Points farther than this from the obstacle's centre are left alone (m); infinite
+    /// pushes every point, as the paper does.
+    pub influence_radius_m: f64,
+    /// Largest single push (m), so a point next to the centre is not thrown away.
+    pub max_push_m: f64,
+}
+
+impl Default for CollisionGuideConfig {
+    fn default() -> Self {
+        Self {
+            alpha_obst: 1.0,
+            influence_radius_m: f64::INFINITY,
+            max_push_m: 1.0,
+        }
+    }
+}
+
+/// The time at which each free position control point "acts": its Greville abscissa.
+pub fn free_point_times(t_final_s: f64) -> [f64; 5] {
+    let knots = clamped_uniform_knots(POSITION_DEGREE, POSITION_CONTROL_POINTS, t_final_s);
+    let mut times = [0.0; 5];
+    for (k, time) in times.iter_mut().enumerate() {
+        let i = FIRST_FREE_POSITION + k;
+        *time = (knots[i + 1] + knots[i + 2] + knots[i + 3]) / 3.0;
+    }
+    times
+}
+
+/// Pushes each free position control point away from the obstacle's centre at that point's
+/// time: `q ← q + α_obst / ‖q − c‖ · (q − c) / ‖q − c‖`.
+pub fn push_from_obstacle(action: &mut Action, scenario: &Scenario, config: &CollisionGuideConfig) {
+    let times = free_point_times(action.t_final_s);
+    for (q, &t) in action.free_position.iter_mut().zip(&times) {
+        let center = scenario.obstacle.center_at(t);
+        let away = *q - center;
+        let distance = away.norm();
+        if distance > config.influence_radius_m {
+            continue;
+        }
+        let direction = if distance > 1e-9 {
+            away / distance
+        } else {
+            Vector3::z()
+        };
+        let push = (config.alpha_obst / distance.max(1e-9)).min(config.max_push_m);
+        *q += direction * push;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cgd_scenario::{Distribution, DistributionConfig};
+    use cgd_trajectory::{Limits, Trajectory};
+
+    fn action(t_final: f64, goal: Vector3<f64>) -> Action {
+        Action {
+            free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| goal * f),
+            free_yaw: [0.0; 6],
+            t_final_s: t_final,
+        }
+    }
+
+    #[test]
+    fn tf_guide_removes_violations_by_slowing_down() {
+        let limits = Limits::TRAINING.scaled(0.5);
+        let mut guide = TfGuide::new(TfGuideConfig::default(), &limits);
+        let start = InitialState::at_rest();
+        let mut a = action(0.8, Vector3::new(3.0, 0.0, 0.0));
+        let shape = limits.position_shape();
+        let before = Trajectory::from_action(&start, &a).unwrap();
+        let slack_before = shape
+            .at::<3>(0.8)
+            .slack(before.position.control_points())
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        assert!(slack_before < 0.0);
+        let steps = guide.apply(&start, &mut a);
+        assert!(steps > 0);
+        assert!(a.t_final_s > 0.8);
+        let after = Trajectory::from_action(&start, &a).unwrap();
+        let slack_after = shape
+            .at::<3>(a.t_final_s)
+            .slack(after.position.control_points())
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        assert!(slack_after > slack_before);
+        // already feasible: the guide leaves t_f alone
+        let mut slow = action(6.0, Vector3::new(3.0, 0.0, 0.0));
+        assert_eq!(guide.apply(&start, &mut slow), 0);
+        assert_eq!(slow.t_final_s, 6.0);
+    }
+
+    #[test]
+    fn collision_guide_pushes_away_with_inverse_distance() {
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 1)
+            .unwrap();
+        let mut a = action(2.0, s.goal);
+        let before = a;
+        push_from_obstacle(&mut a, &s, &CollisionGuideConfig::default());
+        let times = free_point_times(2.0);
+        for k in 0..5 {
+            let c = s.obstacle.center_at(times[k]);
+            let d0 = (before.free_position[k] - c).norm();
+            let d1 = (a.free_position[k] - c).norm();
+            let expected = (1.0 / d0).min(1.0);
+            assert!((d1 - d0 - expected).abs() < 1e-9, "point {k}: {d0} -> {d1}");
+        }
+    }
+
+    #[test]
+    fn goal_conditioning_overwrites_the_last_point() {
+        let mut a = action(2.0, Vector3::new(1.0, 1.0, 1.0));
+        condition_on_goal(&mut a, &Vector3::new(3.0, 0.5, 0.2));
+        assert_eq!(a.free_position[4], Vector3::new(3.0, 0.5, 0.2));
+    }
+}

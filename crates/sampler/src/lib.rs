@@ -1,0 +1,635 @@
+//! The constraint-guided sampler (the paper's Algorithm 1): N rollouts of a student, the DDPM's
+//! own denoising steps interleaved with goal conditioning, the t_f guide and the
+//! collision-avoidance guide (each switchable and started at a chosen denoising step), then the
+//! minimum-deviation QP, the metrics of every rollout and best-of-N selection. The MLP student
+//! goes through the same modules without a denoising loop.
+//!
+//! Data flow: scenario → observation → student → guided sampler → trajectories → metrics.
+
+pub mod envelope;
+pub mod guides;
+pub mod qp;
+
+use std::time::Instant;
+
+use cgd_metrics::{evaluate, select_best, CostConfig, Evaluation};
+use cgd_models::{ModelError, Student, ACTION_DIM};
+use cgd_scenario::{observation, Scenario};
+use cgd_trajectory::{Action, Limits, Trajectory};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+pub use envelope::ObservationEnvelope;
+pub use guides::{CollisionGuideConfig, TfGuide, TfGuideConfig};
+pub use qp::{MinimumDeviationQp, QpConfig, QpOutcome};
+
+/// Errors of the sampler.
+#[derive(Debug, thiserror::Error)]
+pub enum SamplerError {
+    #[error("student: {0}")]
+    Model(#[from] ModelError),
+    #[error("QP solver: {0}")]
+    Qp(String),
+    #[error("sampler config: field `{field}`: {reason}")]
+    Config { field: String, reason: String },
+    #[error("{0}")]
+    Envelope(String),
+}
+
+/// A module's switch and the denoising step at which it starts. Steps are counted as in the
+/// paper: `t = N, …, 1` (N = the student's inference steps); a module with `start_step = K`
+/// acts on every step with `t <= K`. `None` means from the first step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModuleSwitch {
+    pub enabled: bool,
+    pub start_step: Option<usize>,
+}
+
+impl Default for ModuleSwitch {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            start_step: None,
+        }
+    }
+}
+
+impl ModuleSwitch {
+    pub fn off() -> Self {
+        Self {
+            enabled: false,
+            start_step: None,
+        }
+    }
+    /// Whether the module acts at denoising step `t` (paper numbering) of `n_steps`.
+    pub fn active_at(&self, t: usize, n_steps: usize) -> bool {
+        self.enabled && t <= self.start_step.unwrap_or(n_steps)
+    }
+}
+
+/// Which modules run, as written on the command line (`goal,tf,collision,qp`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModuleSet {
+    pub goal: bool,
+    pub tf: bool,
+    pub collision: bool,
+    pub qp: bool,
+}
+
+impl ModuleSet {
+    pub const ALL: ModuleSet = ModuleSet {
+        goal: true,
+        tf: true,
+        collision: true,
+        qp: true,
+    };
+    pub const NONE: ModuleSet = ModuleSet {
+        goal: false,
+        tf: false,
+        collision: false,
+        qp: false,
+    };
+    pub fn label(&self) -> String {
+        let names: Vec<&str> = [
+            (self.goal, "goal"),
+            (self.tf, "tf"),
+            (self.collision, "collision"),
+            (self.qp, "qp"),
+        ]
+        .iter()
+        .filter(|(on, _)| *on)
+        .map(|(_, n)| *n)
+        .collect();
+        if names.is_empty() {
+            "none".into()
+        } else {
+            names.join(",")
+        }
+    }
+}
+
+impl std::str::FromStr for ModuleSet {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let mut set = ModuleSet::NONE;
+        for name in s.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+            match name {
+                "goal" => set.goal = true,
+                "tf" => set.tf = true,
+                "collision" => set.collision = true,
+                "qp" => set.qp = true,
+                "all" => set = ModuleSet::ALL,
+                "none" => {}
+                other => {
+                    return Err(format!(
+                        "unknown module `{other}` (expected goal, tf, collision, qp, all or none)"
+                    ))
+                }
+            }
+        }
+        Ok(set)
+    }
+}
+
+/// Everything the sampler does, defaults in one place.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplerConfig {
+    /// N: trajectories per query (DDPM: independent noise; MLP: its heads, at most).
+    pub rollouts: usize,
+    /// Seed of the DDPM's noise.
+    pub seed: u64,
+    pub goal_conditioning: ModuleSwitch,
+    pub tf_guide: ModuleSwitch,
+    pub collision_guide: ModuleSwitch,
+    pub qp_enabled: bool,
+    pub tf: TfGuideConfig,
+    pub collision: CollisionGuideConfig,
+    pub qp: QpConfig,
+    pub cost: CostConfig,
+}
+
+impl Default for SamplerConfig {
+    fn default() -> Self {
+        Self {
+            rollouts: 8,
+            seed: 0,
+            goal_conditioning: ModuleSwitch::default(),
+            tf_guide: ModuleSwitch::default(),
+            collision_guide: ModuleSwitch::default(),
+            qp_enabled: true,
+            tf: TfGuideConfig::default(),
+            collision: CollisionGuideConfig::default(),
+            qp: QpConfig::default(),
+            cost: CostConfig::default(),
+        }
+    }
+}
+
+impl SamplerConfig {
+    /// Switches modules on and off; `start_step` (paper numbering) applies to the three guides.
+    pub fn with_modules(mut self, modules: ModuleSet, start_step: Option<usize>) -> Self {
+        let switch = |on: bool| ModuleSwitch {
+            enabled: on,
+            start_step,
+        };
+        self.goal_conditioning = switch(modules.goal);
+        self.tf_guide = switch(modules.tf);
+        self.collision_guide = switch(modules.collision);
+        self.qp_enabled = modules.qp;
+        self
+    }
+
+    pub fn modules(&self) -> ModuleSet {
+        ModuleSet {
+            goal: self.goal_conditioning.enabled,
+            tf: self.tf_guide.enabled,
+            collision: self.collision_guide.enabled,
+            qp: self.qp_enabled,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), SamplerError> {
+        let bad = |field: &str, reason: &str| {
+            Err(SamplerError::Config {
+                field: field.into(),
+                reason: reason.into(),
+            })
+        };
+        if self.rollouts == 0 {
+            return bad("rollouts", "must be at least 1");
+        }
+        if !(self.tf.step_size_s.is_finite() && self.tf.step_size_s >= 0.0) {
+            return bad("tf.step_size_s", "must be finite and non-negative");
+        }
+        if !(self.tf.min_t_final_s > 0.0 && self.tf.max_t_final_s > self.tf.min_t_final_s) {
+            return bad("tf.min_t_final_s", "need 0 < min_t_final_s < max_t_final_s");
+        }
+        if !(self.collision.alpha_obst.is_finite() && self.collision.alpha_obst >= 0.0) {
+            return bad("collision.alpha_obst", "must be finite and non-negative");
+        }
+        if !(self.qp.t_final_raise_factor > 1.0) {
+            return bad("qp.t_final_raise_factor", "must be greater than 1");
+        }
+        if !(self.qp.position_weight > 0.0 && self.qp.yaw_weight > 0.0) {
+            return bad("qp.position_weight", "Q must be positive definite");
+        }
+        for (field, switch) in [
+            ("goal_conditioning.start_step", self.goal_conditioning),
+            ("tf_guide.start_step", self.tf_guide),
+            ("collision_guide.start_step", self.collision_guide),
+        ] {
+            if switch.start_step == Some(0) {
+                return bad(field, "denoising steps are numbered from 1");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What happened to one rollout.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "detail")]
+pub enum RolloutStatus {
+    Ok,
+    /// The network produced NaN or infinity.
+    NonFinite(String),
+    /// No t_f within the allowed raises made the QP feasible, or the solver failed.
+    QpFailed(String),
+}
+
+/// One of the N trajectories of a query.
+#[derive(Clone, Debug)]
+pub struct Rollout {
+    pub action: Action,
+    pub trajectory: Option<Trajectory>,
+    pub evaluation: Option<Evaluation>,
+    pub status: RolloutStatus,
+    /// How often the QP raised t_f for this rollout.
+    pub t_final_raises: usize,
+}
+
+/// Wall time of each module over one whole query (ms).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ModuleTiming {
+    pub network_ms: f64,
+    pub goal_ms: f64,
+    pub tf_guide_ms: f64,
+    pub collision_guide_ms: f64,
+    pub qp_ms: f64,
+    pub metrics_ms: f64,
+    pub total_ms: f64,
+}
+
+/// The outcome of a query.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanStatus {
+    /// The chosen rollout is collision-free and within every limit.
+    Feasible,
+    /// No rollout is both: the chosen one is the best infeasible, kept apart and marked.
+    NoFeasibleRollout,
+    /// Every rollout was non-finite: there is no trajectory at all.
+    NetworkFailure,
+}
+
+/// The result of one query.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub rollouts: Vec<Rollout>,
+    /// Index of the chosen rollout (best of N), if any rollout has a trajectory.
+    pub best: Option<usize>,
+    pub status: PlanStatus,
+    pub timing: ModuleTiming,
+    /// Out-of-training-range fields and other notes.
+    pub warnings: Vec<String>,
+}
+
+impl Plan {
+    pub fn best_rollout(&self) -> Option<&Rollout> {
+        self.best.map(|i| &self.rollouts[i])
+    }
+    pub fn best_evaluation(&self) -> Option<&Evaluation> {
+        self.best_rollout().and_then(|r| r.evaluation.as_ref())
+    }
+}
+
+/// The planner a robot's code keeps: built once from a student, then `plan` per query.
+pub struct Planner {
+    student: Student,
+    config: SamplerConfig,
+    envelope: Option<ObservationEnvelope>,
+    rng: ChaCha8Rng,
+    qp: Option<MinimumDeviationQp>,
+    tf_guide: Option<(Limits, TfGuide)>,
+    physical: Vec<f32>,
+    actions: Vec<Action>,
+}
+
+impl Planner {
+    pub fn new(student: Student, config: SamplerConfig) -> Result<Self, SamplerError> {
+        config.validate()?;
+        Ok(Self {
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            student,
+            config,
+            envelope: None,
+            qp: None,
+            tf_guide: None,
+            physical: Vec::new(),
+            actions: Vec::new(),
+        })
+    }
+
+    /// Loads the student of a checkpoint (directory or checkpoint.json) and the training
+    /// envelope recorded beside it.
+    pub fn from_checkpoint(
+        checkpoint: &std::path::Path,
+        config: SamplerConfig,
+        device: &cgd_models::Device,
+    ) -> Result<Self, SamplerError> {
+        let student = cgd_models::load_student(checkpoint, device)?;
+        let envelope = envelope::read_envelope(checkpoint).map_err(SamplerError::Envelope)?;
+        Ok(Self::new(student, config)?.with_envelope(envelope))
+    }
+
+    /// Attaches the checkpoint's training envelope (for out-of-range warnings).
+    pub fn with_envelope(mut self, envelope: Option<ObservationEnvelope>) -> Self {
+        self.envelope = envelope;
+        self
+    }
+
+    pub fn config(&self) -> &SamplerConfig {
+        &self.config
+    }
+    pub fn student(&self) -> &Student {
+        &self.student
+    }
+
+    /// Replaces the configuration (modules, start steps, rollouts); the student is kept.
+    pub fn set_config(&mut self, config: SamplerConfig) -> Result<(), SamplerError> {
+        config.validate()?;
+        if config.qp != self.config.qp {
+            self.qp = None;
+        }
+        if config.tf != self.config.tf {
+            self.tf_guide = None;
+        }
+        self.config = config;
+        Ok(())
+    }
+
+    /// Plans with the noise stream reset to `seed` (reproducible per query).
+    pub fn plan_seeded(&mut self, scenario: &Scenario, seed: u64) -> Result<Plan, SamplerError> {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.plan(scenario)
+    }
+
+    /// One whole query: every rollout, every module, metrics and selection.
+    pub fn plan(&mut self, scenario: &Scenario) -> Result<Plan, SamplerError> {
+        let started = Instant::now();
+        let mut timing = ModuleTiming::default();
+        let observation = observation(scenario);
+        let mut warnings = self
+            .envelope
+            .as_ref()
+            .map(|e| e.check(&observation))
+            .unwrap_or_default();
+        let observation_f32: Vec<f32> = observation.iter().map(|&v| v as f32).collect();
+        let normalizer = self.student.normalizer().clone();
+        let observation_normalized = normalizer.normalize_observation(&observation_f32)?;
+        self.ensure_modules(&scenario.limits);
+
+        let config = self.config.clone();
+        let mut non_finite = Vec::new();
+        match &self.student {
+            Student::Ddpm(policy) => {
+                let n_steps = policy.inference_steps();
+                let t0 = Instant::now();
+                let mut state =
+                    policy.begin(&observation_normalized, config.rollouts, &mut self.rng);
+                timing.network_ms += ms(t0);
+                for k in 0..n_steps {
+                    let t_paper = n_steps - k;
+                    let t0 = Instant::now();
+                    let stepped = policy.step(&mut state, k, &mut self.rng);
+                    timing.network_ms += ms(t0);
+                    if let Err(e) = stepped {
+                        warnings.push(format!("denoising step {t_paper}: {e}"));
+                    }
+                    let goal_on = config.goal_conditioning.active_at(t_paper, n_steps);
+                    let tf_on = config.tf_guide.active_at(t_paper, n_steps);
+                    let collision_on = config.collision_guide.active_at(t_paper, n_steps);
+                    if goal_on || tf_on || collision_on {
+                        to_actions(&normalizer, &state.x, &mut self.physical, &mut self.actions)?;
+                        let last = k + 1 == n_steps;
+                        apply_guides(
+                            &mut self.actions,
+                            self.tf_guide.as_mut().map(|(_, g)| g),
+                            &config,
+                            scenario,
+                            goal_on,
+                            tf_on,
+                            collision_on,
+                            last,
+                            &mut timing,
+                        );
+                        from_actions(&normalizer, &self.actions, &mut state.x)?;
+                    }
+                }
+                to_actions(&normalizer, &state.x, &mut self.physical, &mut self.actions)?;
+            }
+            Student::Mlp(policy) => {
+                let t0 = Instant::now();
+                let heads = policy.predict(&observation_normalized)?;
+                timing.network_ms += ms(t0);
+                let keep = config.rollouts.min(policy.heads()) * ACTION_DIM;
+                to_actions(
+                    &normalizer,
+                    &heads[..keep],
+                    &mut self.physical,
+                    &mut self.actions,
+                )?;
+                let modules = config.modules();
+                apply_guides(
+                    &mut self.actions,
+                    self.tf_guide.as_mut().map(|(_, g)| g),
+                    &config,
+                    scenario,
+                    modules.goal,
+                    modules.tf,
+                    modules.collision,
+                    false,
+                    &mut timing,
+                );
+            }
+        }
+        for (i, a) in self.actions.iter().enumerate() {
+            if !action_is_finite(a) {
+                non_finite.push(i);
+            }
+        }
+
+        // QP, metrics.
+        let mut rollouts = Vec::with_capacity(self.actions.len());
+        for (i, action) in self.actions.iter().enumerate() {
+            if non_finite.contains(&i) {
+                rollouts.push(Rollout {
+                    action: *action,
+                    trajectory: None,
+                    evaluation: None,
+                    status: RolloutStatus::NonFinite(
+                        "the network produced a non-finite value".into(),
+                    ),
+                    t_final_raises: 0,
+                });
+                continue;
+            }
+            let mut action = *action;
+            action.t_final_s = action
+                .t_final_s
+                .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
+            let mut status = RolloutStatus::Ok;
+            let mut raises = 0;
+            if config.qp_enabled {
+                let t0 = Instant::now();
+                if let Some(qp) = self.qp.as_mut() {
+                    let outcome = qp.project(&scenario.start, &action)?;
+                    raises = outcome.t_final_raises;
+                    if outcome.feasible {
+                        action = outcome.action;
+                    } else {
+                        status = RolloutStatus::QpFailed(format!(
+                            "no feasible QP after {} t_f raises (last status {})",
+                            outcome.t_final_raises, outcome.solver_status
+                        ));
+                    }
+                }
+                timing.qp_ms += ms(t0);
+            }
+            let t0 = Instant::now();
+            let trajectory = Trajectory::from_action(&scenario.start, &action).ok();
+            let evaluation = trajectory
+                .as_ref()
+                .map(|t| evaluate(t, scenario, &config.cost));
+            timing.metrics_ms += ms(t0);
+            rollouts.push(Rollout {
+                action,
+                trajectory,
+                evaluation,
+                status,
+                t_final_raises: raises,
+            });
+        }
+        let evaluated: Vec<(usize, Evaluation)> = rollouts
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| r.evaluation.map(|e| (i, e)))
+            .collect();
+        let evaluations: Vec<Evaluation> = evaluated.iter().map(|(_, e)| *e).collect();
+        let best = select_best(&evaluations).map(|k| evaluated[k].0);
+        let status = match best.and_then(|i| rollouts[i].evaluation) {
+            None => PlanStatus::NetworkFailure,
+            Some(e) if e.is_feasible() => PlanStatus::Feasible,
+            Some(_) => PlanStatus::NoFeasibleRollout,
+        };
+        if !non_finite.is_empty() {
+            warnings.push(format!(
+                "{} of {} rollouts were non-finite (NaN or infinity from the network)",
+                non_finite.len(),
+                rollouts.len()
+            ));
+        }
+        timing.total_ms = ms(started);
+        Ok(Plan {
+            rollouts,
+            best,
+            status,
+            timing,
+            warnings,
+        })
+    }
+
+    fn ensure_modules(&mut self, limits: &Limits) {
+        if self.qp.as_ref().map(|q| q.limits()) != Some(limits) {
+            self.qp = Some(MinimumDeviationQp::new(self.config.qp.clone(), limits));
+        }
+        if self.tf_guide.as_ref().map(|(l, _)| l) != Some(limits) {
+            self.tf_guide = Some((*limits, TfGuide::new(self.config.tf.clone(), limits)));
+        }
+    }
+}
+
+/// Goal → t_f guide → collision guide → goal again (except after the last step).
+#[allow(clippy::too_many_arguments)]
+fn apply_guides(
+    actions: &mut [Action],
+    tf_guide: Option<&mut TfGuide>,
+    config: &SamplerConfig,
+    scenario: &Scenario,
+    goal_on: bool,
+    tf_on: bool,
+    collision_on: bool,
+    last_step: bool,
+    timing: &mut ModuleTiming,
+) {
+    if goal_on {
+        let t0 = Instant::now();
+        for a in actions.iter_mut() {
+            guides::condition_on_goal(a, &scenario.goal);
+        }
+        timing.goal_ms += ms(t0);
+    }
+    if tf_on {
+        let t0 = Instant::now();
+        if let Some(guide) = tf_guide {
+            for a in actions.iter_mut().filter(|a| action_is_finite(a)) {
+                a.t_final_s = a
+                    .t_final_s
+                    .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
+                guide.apply(&scenario.start, a);
+            }
+        }
+        timing.tf_guide_ms += ms(t0);
+    }
+    if collision_on {
+        let t0 = Instant::now();
+        for a in actions.iter_mut() {
+            guides::push_from_obstacle(a, scenario, &config.collision);
+        }
+        timing.collision_guide_ms += ms(t0);
+    }
+    if goal_on && !last_step {
+        let t0 = Instant::now();
+        for a in actions.iter_mut() {
+            guides::condition_on_goal(a, &scenario.goal);
+        }
+        timing.goal_ms += ms(t0);
+    }
+}
+
+fn ms(t0: Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1e3
+}
+
+fn action_is_finite(a: &Action) -> bool {
+    a.to_flat().iter().all(|v| v.is_finite())
+}
+
+/// Normalised rows (f32) → physical actions, reusing buffers.
+fn to_actions(
+    normalizer: &cgd_models::Normalizer,
+    normalized: &[f32],
+    physical: &mut Vec<f32>,
+    actions: &mut Vec<Action>,
+) -> Result<(), SamplerError> {
+    physical.clear();
+    physical.extend_from_slice(normalized);
+    normalizer.denormalize_action_in_place(physical)?;
+    actions.clear();
+    for row in physical.chunks_exact(ACTION_DIM) {
+        let flat: Vec<f64> = row.iter().map(|&v| v as f64).collect();
+        actions.push(Action::from_flat(&flat).map_err(|e| SamplerError::Qp(e.to_string()))?);
+    }
+    Ok(())
+}
+
+/// Physical actions → normalised rows (f32), in place.
+fn from_actions(
+    normalizer: &cgd_models::Normalizer,
+    actions: &[Action],
+    normalized: &mut [f32],
+) -> Result<(), SamplerError> {
+    for (row, a) in normalized.chunks_exact_mut(ACTION_DIM).zip(actions) {
+        for (dst, src) in row.iter_mut().zip(a.to_flat()) {
+            *dst = src as f32;
+        }
+    }
+    normalizer.normalize_action_in_place(normalized)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests;

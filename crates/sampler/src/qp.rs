@@ -1,0 +1,488 @@
+//! The minimum-deviation QP (the paper's eq. 3), on clarabel:
+//! `min ½‖x − x_nn‖²_Q  s.t.  A_dyn(t_f) q(x) <= b_dyn` over the free position control points
+//! q3..q7 and the free yaw control points y2..y7, with the start state pinned (q0..q2, y0, y1
+//! follow from it) and the stop kept (q8 = q9 = q7, y8 = y7). Rows whose free coefficients are
+//! all zero are constants: checked, not sent to the solver. The sparsity pattern does not
+//! depend on t_f, so one solver is built per limit set and reused with `update_A/b/q` (its
+//! symbolic factorisation is kept).
+
+use cgd_trajectory::{
+    Action, InitialState, Limits, FIRST_FREE_POSITION, FIRST_FREE_YAW, FREE_POSITION_POINTS,
+    FREE_YAW_POINTS,
+};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus,
+};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::SamplerError;
+
+/// Settings of the QP module.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QpConfig {
+    /// Weight of position deviations in Q (1/m²).
+    pub position_weight: f64,
+    /// Weight of yaw deviations in Q (1/rad²).
+    pub yaw_weight: f64,
+    /// Limits are tightened by this fraction inside the QP, so solver tolerance never shows
+    /// up as a violation.
+    pub limit_margin: f64,
+    /// When infeasible at t_f, t_f is multiplied by this factor and the QP solved again ...
+    pub t_final_raise_factor: f64,
+    /// ... at most this many times.
+    pub max_t_final_raises: usize,
+}
+
+impl Default for QpConfig {
+    fn default() -> Self {
+        Self {
+            position_weight: 1.0,
+            yaw_weight: 0.1,
+            limit_margin: 1e-4,
+            t_final_raise_factor: 1.15,
+            max_t_final_raises: 12,
+        }
+    }
+}
+
+/// One structural nonzero of A, in CSC order.
+#[derive(Clone, Copy, Debug)]
+struct Entry {
+    unit_value: f64,
+    order: i32,
+}
+
+/// One constraint row: `sign · (coef · x_axis) <= limit − sign · constant(t_f)`.
+#[derive(Clone, Copy, Debug)]
+struct Row {
+    /// index into the shape's operator rows
+    operator_row: usize,
+    /// 0..3 for position axes, 3 for yaw
+    axis: usize,
+    sign: f64,
+    order: i32,
+}
+
+/// Outcome of one QP call.
+#[derive(Clone, Debug)]
+pub struct QpOutcome {
+    pub action: Action,
+    /// How many times t_f was raised before the QP became feasible.
+    pub t_final_raises: usize,
+    /// False when no t_f within the allowed raises made it feasible (the action is then the
+    /// input, unchanged in shape, at the last t_f tried) or the solver failed.
+    pub feasible: bool,
+    pub solver_status: String,
+    pub solves: usize,
+}
+
+/// The reusable QP for one set of limits.
+pub struct MinimumDeviationQp {
+    config: QpConfig,
+    limits: Limits,
+    /// Per-axis unit operators, row-major over all control points.
+    position_unit: Vec<Vec<f64>>,
+    yaw_unit: Vec<Vec<f64>>,
+    /// Position rows kept (with a free coefficient) / constant rows.
+    rows: Vec<Row>,
+    constant_rows: Vec<Row>,
+    entries: Vec<Entry>,
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    nzval: Vec<f64>,
+    b: Vec<f64>,
+    q: Vec<f64>,
+    solver: Option<DefaultSolver<f64>>,
+}
+
+const N_VARIABLES: usize = 3 * FREE_POSITION_POINTS + FREE_YAW_POINTS;
+
+fn settings() -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .iterative_refinement_enable(true)
+        .build()
+        .unwrap_or_default()
+}
+
+/// Free-variable coefficients of one operator row over all control points: q3..q6 as they
+/// are, q7 gathers q7, q8, q9 (the stop), and likewise y7 gathers y7, y8.
+fn free_coefficients(row: &[f64], first_free: usize, n_free: usize) -> Vec<f64> {
+    let mut out: Vec<f64> = row[first_free..first_free + n_free].to_vec();
+    let tail: f64 = row[first_free + n_free..].iter().sum();
+    if let Some(last) = out.last_mut() {
+        *last += tail;
+    }
+    out
+}
+
+impl MinimumDeviationQp {
+    pub fn new(config: QpConfig, limits: &Limits) -> Self {
+        let position_shape = limits.position_shape();
+        let yaw_shape = limits.yaw_shape();
+        let unit_p = position_shape.at::<3>(1.0);
+        let unit_y = yaw_shape.at::<1>(1.0);
+        let position_unit: Vec<Vec<f64>> = (0..unit_p.rows().len())
+            .map(|r| unit_p.operator_row(r).to_vec())
+            .collect();
+        let yaw_unit: Vec<Vec<f64>> = (0..unit_y.rows().len())
+            .map(|r| unit_y.operator_row(r).to_vec())
+            .collect();
+        let position_orders: Vec<usize> = unit_p.rows().iter().map(|r| r.order).collect();
+        let tol = 1e-9;
+        let mut rows = Vec::new();
+        let mut constant_rows = Vec::new();
+        for (r, op) in position_unit.iter().enumerate() {
+            let free = free_coefficients(op, FIRST_FREE_POSITION, FREE_POSITION_POINTS);
+            let structural = free.iter().any(|c| c.abs() > tol);
+            for axis in 0..3 {
+                for sign in [1.0, -1.0] {
+                    let row = Row {
+                        operator_row: r,
+                        axis,
+                        sign,
+                        order: position_orders[r] as i32,
+                    };
+                    if structural {
+                        rows.push(row);
+                    } else {
+                        constant_rows.push(row);
+                    }
+                }
+            }
+        }
+        for (r, op) in yaw_unit.iter().enumerate() {
+            let free = free_coefficients(op, FIRST_FREE_YAW, FREE_YAW_POINTS);
+            let structural = free.iter().any(|c| c.abs() > tol);
+            for sign in [1.0, -1.0] {
+                let row = Row {
+                    operator_row: r,
+                    axis: 3,
+                    sign,
+                    order: 1,
+                };
+                if structural {
+                    rows.push(row);
+                } else {
+                    constant_rows.push(row);
+                }
+            }
+        }
+        // CSC pattern: variables are axis-major: x = [q3x..q7x, q3y.., q3z.., y2..y7].
+        let mut colptr = vec![0usize];
+        let mut rowval = Vec::new();
+        let mut entries = Vec::new();
+        for col in 0..N_VARIABLES {
+            let (axis, k) = if col < 3 * FREE_POSITION_POINTS {
+                (col / FREE_POSITION_POINTS, col % FREE_POSITION_POINTS)
+            } else {
+                (3, col - 3 * FREE_POSITION_POINTS)
+            };
+            for (i, row) in rows.iter().enumerate() {
+                if row.axis != axis {
+                    continue;
+                }
+                let coefficient = if axis < 3 {
+                    free_coefficients(
+                        &position_unit[row.operator_row],
+                        FIRST_FREE_POSITION,
+                        FREE_POSITION_POINTS,
+                    )[k]
+                } else {
+                    free_coefficients(&yaw_unit[row.operator_row], FIRST_FREE_YAW, FREE_YAW_POINTS)
+                        [k]
+                };
+                if coefficient.abs() > tol {
+                    rowval.push(i);
+                    entries.push(Entry {
+                        unit_value: row.sign * coefficient,
+                        order: row.order,
+                    });
+                }
+            }
+            colptr.push(rowval.len());
+        }
+        let n_rows = rows.len();
+        Self {
+            config,
+            limits: *limits,
+            position_unit,
+            yaw_unit,
+            rows,
+            constant_rows,
+            nzval: vec![0.0; entries.len()],
+            entries,
+            colptr,
+            rowval,
+            b: vec![0.0; n_rows],
+            q: vec![0.0; N_VARIABLES],
+            solver: None,
+        }
+    }
+
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// Number of inequality rows sent to the solver.
+    pub fn n_rows(&self) -> usize {
+        self.rows.len()
+    }
+
+    fn limit_of(&self, row: &Row) -> f64 {
+        let base = if row.axis == 3 {
+            self.limits.yaw_rate
+        } else {
+            match row.order {
+                1 => self.limits.velocity,
+                2 => self.limits.acceleration,
+                _ => self.limits.jerk,
+            }
+        };
+        base * (1.0 - self.config.limit_margin)
+    }
+
+    /// The constant part of a row (pinned control points) at this t_f, before the sign.
+    fn constant_of(
+        &self,
+        row: &Row,
+        t_final_s: f64,
+        pinned_q: &[Vector3<f64>; 3],
+        pinned_y: &[f64; 2],
+    ) -> f64 {
+        let scale = t_final_s.powi(-row.order);
+        if row.axis == 3 {
+            let op = &self.yaw_unit[row.operator_row];
+            (op[0] * pinned_y[0] + op[1] * pinned_y[1]) * scale
+        } else {
+            let op = &self.position_unit[row.operator_row];
+            (0..FIRST_FREE_POSITION)
+                .map(|j| op[j] * pinned_q[j][row.axis])
+                .sum::<f64>()
+                * scale
+        }
+    }
+
+    /// Fills A (values), b and q for this t_f and target; false when a constant row is
+    /// violated (infeasible at this t_f whatever the free points).
+    fn assemble(&mut self, start: &InitialState, target: &Action) -> bool {
+        let t = target.t_final_s;
+        let pinned_q = start.pinned_position(t);
+        let pinned_y = start.pinned_yaw(t);
+        for (value, entry) in self.nzval.iter_mut().zip(&self.entries) {
+            *value = entry.unit_value * t.powi(-entry.order);
+        }
+        for i in 0..self.rows.len() {
+            let row = self.rows[i];
+            let constant = self.constant_of(&row, t, &pinned_q, &pinned_y);
+            self.b[i] = self.limit_of(&row) - row.sign * constant;
+        }
+        let feasible_constants = self.constant_rows.iter().all(|row| {
+            let constant = self.constant_of(row, t, &pinned_q, &pinned_y);
+            // compare against the untightened limit: constants are not the solver's to fix
+            row.sign * constant
+                <= self.limit_of(row) / (1.0 - self.config.limit_margin) * (1.0 + 1e-9)
+        });
+        for axis in 0..3 {
+            for k in 0..FREE_POSITION_POINTS {
+                self.q[axis * FREE_POSITION_POINTS + k] =
+                    -self.config.position_weight * target.free_position[k][axis];
+            }
+        }
+        for k in 0..FREE_YAW_POINTS {
+            self.q[3 * FREE_POSITION_POINTS + k] = -self.config.yaw_weight * target.free_yaw[k];
+        }
+        feasible_constants
+    }
+
+    fn solve_once(&mut self) -> Result<(SolverStatus, Vec<f64>), SamplerError> {
+        let solver_error = |e: String| SamplerError::Qp(e);
+        if let Some(solver) = self.solver.as_mut() {
+            solver
+                .update_A(&self.nzval)
+                .map_err(|e| solver_error(format!("update_A: {e:?}")))?;
+            solver
+                .update_b(&self.b)
+                .map_err(|e| solver_error(format!("update_b: {e:?}")))?;
+            solver
+                .update_q(&self.q)
+                .map_err(|e| solver_error(format!("update_q: {e:?}")))?;
+        } else {
+            let mut p_diag = Vec::with_capacity(N_VARIABLES);
+            p_diag.extend(std::iter::repeat_n(
+                self.config.position_weight,
+                3 * FREE_POSITION_POINTS,
+            ));
+            p_diag.extend(std::iter::repeat_n(self.config.yaw_weight, FREE_YAW_POINTS));
+            let p = CscMatrix::new(
+                N_VARIABLES,
+                N_VARIABLES,
+                (0..=N_VARIABLES).collect(),
+                (0..N_VARIABLES).collect(),
+                p_diag,
+            );
+            let a = CscMatrix::new(
+                self.rows.len(),
+                N_VARIABLES,
+                self.colptr.clone(),
+                self.rowval.clone(),
+                self.nzval.clone(),
+            );
+            let cones = [NonnegativeConeT(self.rows.len())];
+            let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings())
+                .map_err(|e| solver_error(format!("setup: {e:?}")))?;
+            self.solver = Some(solver);
+        }
+        let solver = self
+            .solver
+            .as_mut()
+            .ok_or_else(|| solver_error("no solver".into()))?;
+        solver.solve();
+        Ok((solver.solution.status, solver.solution.x.clone()))
+    }
+
+    /// Projects `target` onto the dynamically feasible set at its t_f, raising t_f when needed.
+    pub fn project(
+        &mut self,
+        start: &InitialState,
+        target: &Action,
+    ) -> Result<QpOutcome, SamplerError> {
+        let mut current = *target;
+        let mut solves = 0;
+        let mut last_status = String::from("not solved");
+        for raise in 0..=self.config.max_t_final_raises {
+            if raise > 0 {
+                current.t_final_s *= self.config.t_final_raise_factor;
+            }
+            if !self.assemble(start, &current) {
+                last_status = "start state infeasible at this t_f".into();
+                continue;
+            }
+            let (status, x) = self.solve_once()?;
+            solves += 1;
+            last_status = format!("{status:?}");
+            match status {
+                SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                    let mut action = current;
+                    for axis in 0..3 {
+                        for k in 0..FREE_POSITION_POINTS {
+                            action.free_position[k][axis] = x[axis * FREE_POSITION_POINTS + k];
+                        }
+                    }
+                    for k in 0..FREE_YAW_POINTS {
+                        action.free_yaw[k] = x[3 * FREE_POSITION_POINTS + k];
+                    }
+                    if action
+                        .free_position
+                        .iter()
+                        .all(|p| p.iter().all(|v| v.is_finite()))
+                    {
+                        return Ok(QpOutcome {
+                            action,
+                            t_final_raises: raise,
+                            feasible: true,
+                            solver_status: last_status,
+                            solves,
+                        });
+                    }
+                }
+                SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {}
+                _ => {
+                    return Ok(QpOutcome {
+                        action: current,
+                        t_final_raises: raise,
+                        feasible: false,
+                        solver_status: last_status,
+                        solves,
+                    })
+                }
+            }
+        }
+        Ok(QpOutcome {
+            action: current,
+            t_final_raises: self.config.max_t_final_raises,
+            feasible: false,
+            solver_status: last_status,
+            solves,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cgd_metrics::{evaluate, CostConfig};
+    use cgd_scenario::{Distribution, DistributionConfig};
+    use cgd_trajectory::Trajectory;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn qp_output_is_within_limits(
+            seed in 0u64..1000,
+            t_final in 0.6..4.0f64,
+            noise in proptest::collection::vec(-1.0..1.0f64, 21),
+            tight in proptest::bool::ANY,
+        ) {
+            let dist = if tight { Distribution::OodTight } else { Distribution::Id };
+            let s = DistributionConfig::default().sample(dist, seed).unwrap();
+            let mut target = Action {
+                free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
+                free_yaw: [0.0; 6],
+                t_final_s: t_final,
+            };
+            for k in 0..5 {
+                for a in 0..3 {
+                    target.free_position[k][a] += 0.5 * noise[3 * k + a];
+                }
+            }
+            for k in 0..6 {
+                target.free_yaw[k] += noise[15 + k];
+            }
+            let mut qp = MinimumDeviationQp::new(QpConfig::default(), &s.limits);
+            let out = qp.project(&s.start, &target).unwrap();
+            prop_assert!(out.feasible, "{}", out.solver_status);
+            prop_assert!(out.action.t_final_s >= t_final);
+            let traj = Trajectory::from_action(&s.start, &out.action).unwrap();
+            let e = evaluate(&traj, &s, &CostConfig::default());
+            prop_assert!(!e.dynamic_violation, "{:?}", e.control_point_usage);
+            // the start state is kept
+            prop_assert!((traj.position.derivative().value(0.0) - s.start.velocity).norm() < 1e-9);
+            // a feasible input at a generous t_f is returned (almost) unchanged
+            if out.t_final_raises == 0 {
+                let again = qp.project(&s.start, &out.action).unwrap();
+                for k in 0..5 {
+                    prop_assert!((again.action.free_position[k] - out.action.free_position[k]).norm() < 1e-4);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn feasible_input_is_a_fixed_point_and_solver_is_reused() {
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 3)
+            .unwrap();
+        let target = Action {
+            free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
+            free_yaw: [0.0; 6],
+            t_final_s: 6.0,
+        };
+        let mut qp = MinimumDeviationQp::new(QpConfig::default(), &s.limits);
+        for _ in 0..3 {
+            let out = qp.project(&s.start, &target).unwrap();
+            assert!(out.feasible);
+            assert_eq!(out.t_final_raises, 0);
+            for k in 0..5 {
+                assert!((out.action.free_position[k] - target.free_position[k]).norm() < 1e-5);
+            }
+        }
+        assert!(qp.solver.is_some());
+    }
+}

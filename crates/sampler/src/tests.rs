@@ -1,0 +1,147 @@
+//! Tests of the guided sampler with small untrained students (their outputs are arbitrary, so
+//! the assertions are about what the modules guarantee, not about plan quality).
+
+use super::*;
+use cgd_models::{
+    default_device, DdpmPolicy, DdpmSchedulerConfig, MlpConfig, MlpPolicy, Normalizer, UnetConfig,
+};
+use cgd_scenario::{Distribution, DistributionConfig};
+
+fn ddpm() -> Student {
+    let device = default_device();
+    let config = UnetConfig::new();
+    let model = config.init(&device);
+    let policy = DdpmPolicy::new(
+        model,
+        config,
+        &DdpmSchedulerConfig::default(),
+        Normalizer::default(),
+        &device,
+    )
+    .unwrap();
+    Student::Ddpm(policy)
+}
+
+fn mlp() -> Student {
+    let device = default_device();
+    let config = MlpConfig::new();
+    let model = config.init(&device);
+    Student::Mlp(MlpPolicy::new(model, config, Normalizer::default()).unwrap())
+}
+
+fn scenario(seed: u64) -> Scenario {
+    DistributionConfig::default()
+        .sample(Distribution::Id, seed)
+        .unwrap()
+}
+
+#[test]
+fn qp_guarantees_limits_for_every_rollout() {
+    for student in [ddpm(), mlp()] {
+        let mut planner = Planner::new(student, SamplerConfig::default()).unwrap();
+        for seed in 0..4 {
+            let s = scenario(seed);
+            let plan = planner.plan(&s).unwrap();
+            assert_eq!(plan.rollouts.len(), 8);
+            for r in &plan.rollouts {
+                if r.status == RolloutStatus::Ok {
+                    let e = r.evaluation.unwrap();
+                    assert!(!e.dynamic_violation, "{:?}", e.control_point_usage);
+                }
+            }
+            let best = plan.best_evaluation().unwrap();
+            match plan.status {
+                PlanStatus::Feasible => assert!(best.is_feasible()),
+                PlanStatus::NoFeasibleRollout => {
+                    assert!(plan
+                        .rollouts
+                        .iter()
+                        .all(|r| !r.evaluation.unwrap().is_feasible()))
+                }
+                PlanStatus::NetworkFailure => panic!("finite network"),
+            }
+            assert!(plan.timing.total_ms >= plan.timing.qp_ms);
+        }
+    }
+}
+
+#[test]
+fn goal_conditioning_alone_lands_on_the_goal() {
+    let s = scenario(5);
+    let config = SamplerConfig::default().with_modules(
+        ModuleSet {
+            goal: true,
+            ..ModuleSet::NONE
+        },
+        None,
+    );
+    for student in [ddpm(), mlp()] {
+        let mut planner = Planner::new(student, config.clone()).unwrap();
+        let plan = planner.plan(&s).unwrap();
+        for r in &plan.rollouts {
+            let t = r.trajectory.as_ref().unwrap();
+            let end = t.position.value(t.t_final_s());
+            assert!((end - s.goal).norm() < 1e-4, "{end:?} vs {:?}", s.goal);
+        }
+    }
+}
+
+#[test]
+fn start_step_controls_when_modules_act() {
+    let switch = ModuleSwitch {
+        enabled: true,
+        start_step: Some(2),
+    };
+    assert!(!switch.active_at(5, 5));
+    assert!(!switch.active_at(3, 5));
+    assert!(switch.active_at(2, 5));
+    assert!(switch.active_at(1, 5));
+    assert!(ModuleSwitch::default().active_at(5, 5));
+    assert!(!ModuleSwitch::off().active_at(1, 5));
+    assert_eq!("goal,qp".parse::<ModuleSet>().unwrap().label(), "goal,qp");
+    assert_eq!("all".parse::<ModuleSet>().unwrap(), ModuleSet::ALL);
+    assert!("goal,warp".parse::<ModuleSet>().is_err());
+    let mut bad = SamplerConfig::default();
+    bad.rollouts = 0;
+    assert!(bad.validate().is_err());
+    let bad = SamplerConfig::default().with_modules(ModuleSet::ALL, Some(0));
+    assert!(bad.validate().is_err());
+}
+
+#[test]
+fn seeded_plans_repeat_and_differ_across_seeds() {
+    let s = scenario(2);
+    let mut planner = Planner::new(ddpm(), SamplerConfig::default()).unwrap();
+    let a = planner.plan_seeded(&s, 7).unwrap();
+    let b = planner.plan_seeded(&s, 7).unwrap();
+    let c = planner.plan_seeded(&s, 8).unwrap();
+    assert_eq!(a.rollouts[0].action, b.rollouts[0].action);
+    assert_ne!(a.rollouts[0].action, c.rollouts[0].action);
+}
+
+#[test]
+fn nan_network_is_reported_never_passed_off() {
+    let device = default_device();
+    let config = UnetConfig::new();
+    let model = config.init(&device);
+    let params = cgd_models::ema::read_parameters(&model).unwrap();
+    let nan: Vec<Vec<f32>> = params.iter().map(|p| vec![f32::NAN; p.len()]).collect();
+    let model = cgd_models::ema::write_parameters(model, &nan, &device).unwrap();
+    let policy = DdpmPolicy::new(
+        model,
+        config,
+        &DdpmSchedulerConfig::default(),
+        Normalizer::default(),
+        &device,
+    )
+    .unwrap();
+    let mut planner = Planner::new(Student::Ddpm(policy), SamplerConfig::default()).unwrap();
+    let plan = planner.plan(&scenario(1)).unwrap();
+    assert_eq!(plan.status, PlanStatus::NetworkFailure);
+    assert!(plan.best.is_none());
+    assert!(plan
+        .rollouts
+        .iter()
+        .all(|r| matches!(r.status, RolloutStatus::NonFinite(_))));
+    assert!(plan.warnings.iter().any(|w| w.contains("non-finite")));
+}

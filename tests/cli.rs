@@ -1,0 +1,235 @@
+//! End-to-end tests of the `cgd` binary: scenario → expert → check, bad input and exit codes,
+//! and the whole pipeline generate → train → sample → check on tiny data.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn cgd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cgd"))
+        .args(args)
+        .output()
+        .expect("the cgd binary runs")
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().expect("utf-8 temp path")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn scenario_expert_check_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("s.json");
+    let plan = dir.path().join("p.json");
+    let plot = dir.path().join("p.png");
+    let o = cgd(&[
+        "scenario",
+        "--dist",
+        "id",
+        "--seed",
+        "3",
+        "--out",
+        path(&scenario),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = cgd(&[
+        "expert",
+        "--scenario",
+        path(&scenario),
+        "--all",
+        "--out",
+        path(&plan),
+        "--plot",
+        path(&plot),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
+    let o = cgd(&["check", path(&plan), "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(metrics["collision"], false);
+    assert_eq!(metrics["dynamic_violation"], false);
+    assert!(metrics["cost"].as_f64().unwrap() > 0.0);
+    assert!(metrics["cost_terms"]["time"].as_f64().unwrap() > 0.0);
+
+    // Move the obstacle onto the middle of the plan: check must now report a collision (exit 1).
+    let mut value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    let points = value["trajectory"]["position"]["control_points"]
+        .as_array()
+        .unwrap()
+        .clone();
+    let middle = points[5].clone();
+    for p in value["scenario"]["obstacle"]["path"]["control_points"]
+        .as_array_mut()
+        .unwrap()
+    {
+        *p = middle.clone();
+    }
+    let colliding = dir.path().join("colliding.json");
+    std::fs::write(&colliding, value.to_string()).unwrap();
+    let o = cgd(&["check", path(&colliding)]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("collides"), "{}", stderr(&o));
+}
+
+#[test]
+fn bad_input_names_the_file_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("s.json");
+    assert!(cgd(&["scenario", "--seed", "1", "--out", path(&scenario)])
+        .status
+        .success());
+    let mut value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&scenario).unwrap()).unwrap();
+    value["limits"]["snap"] = serde_json::json!(100.0);
+    let unknown = dir.path().join("unknown.json");
+    std::fs::write(&unknown, value.to_string()).unwrap();
+    let o = cgd(&[
+        "expert",
+        "--scenario",
+        path(&unknown),
+        "--out",
+        path(&dir.path().join("x.json")),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = stderr(&o);
+    assert!(e.contains("unknown.json") && e.contains("snap"), "{e}");
+    assert_eq!(e.trim().lines().count(), 1, "{e}");
+
+    value["limits"].as_object_mut().unwrap().remove("snap");
+    value["goal"] = value["obstacle"]["path"]["control_points"][0].clone();
+    let inside = dir.path().join("inside.json");
+    std::fs::write(&inside, value.to_string()).unwrap();
+    let o = cgd(&["sample", "--scenario", path(&inside)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("inside.json") && stderr(&o).contains("`goal`"),
+        "{}",
+        stderr(&o)
+    );
+
+    let text = std::fs::read_to_string(&scenario).unwrap();
+    let truncated = dir.path().join("truncated.json");
+    std::fs::write(&truncated, &text[..text.len() / 3]).unwrap();
+    let o = cgd(&["check", path(&truncated)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("truncated.json"));
+
+    let o = cgd(&[
+        "sample",
+        "--checkpoint",
+        path(&dir.path().join("missing")),
+        "--dist",
+        "id",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("missing"), "{}", stderr(&o));
+
+    let o = cgd(&["sample", "--modules", "goal,warp"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("warp"));
+}
+
+#[test]
+fn generate_train_sample_check_on_tiny_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = dir.path().join("tiny.mcap");
+    let dataset_config = dir.path().join("dataset.toml");
+    std::fs::write(
+        &dataset_config,
+        format!(
+            "name = \"tiny\"\noutput = \"{}\"\ndistribution = \"id\"\nscenarios = 12\nseed = 5\nthreads = 2\n",
+            path(&dataset)
+        ),
+    )
+    .unwrap();
+    let o = cgd(&["generate", "--config", path(&dataset_config), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // generating again is a no-op
+    let o = cgd(&["generate", "--config", path(&dataset_config), "--quiet"]);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("already complete"));
+
+    for student in ["ddpm", "mlp"] {
+        let checkpoint = dir.path().join(student);
+        let train_config = dir.path().join(format!("{student}.toml"));
+        std::fs::write(
+            &train_config,
+            format!(
+                r#"student = "{student}"
+datasets = ["{}"]
+output = "{}"
+
+[train]
+epochs = 2
+batch_size = 16
+progress_bar = false
+
+[train.unet]
+action_channels = 4
+observation_dim = 43
+observation_embedding_dim = 16
+step_embedding_dim = 8
+down_dims = [8, 16]
+kernel_size = 3
+group_norm_groups = 4
+
+[train.mlp]
+observation_dim = 43
+hidden_sizes = [32]
+heads = 4
+"#,
+                path(&dataset),
+                path(&checkpoint)
+            ),
+        )
+        .unwrap();
+        let o = cgd(&["train", "--config", path(&train_config)]);
+        assert!(o.status.success(), "{student}: {}", stderr(&o));
+        assert!(checkpoint.join("checkpoint.json").exists());
+        assert!(checkpoint.join("losses.csv").exists());
+        assert!(checkpoint.join("losses.png").exists());
+        assert!(checkpoint.join("envelope.json").exists());
+
+        let plan = dir.path().join(format!("{student}-plan.json"));
+        let o = cgd(&[
+            "sample",
+            "--checkpoint",
+            path(&checkpoint),
+            "--dist",
+            "ood-goal",
+            "--seed",
+            "4",
+            "--out",
+            path(&plan),
+            "--plot",
+            path(&dir.path().join(format!("{student}.png"))),
+            "--mcap",
+            path(&dir.path().join(format!("{student}.mcap"))),
+        ]);
+        let code = o.status.code();
+        assert!(
+            matches!(code, Some(0) | Some(1)),
+            "{student}: {}",
+            stderr(&o)
+        );
+        // the goal is beyond the tiny training set's radius: a warning names it
+        assert!(stderr(&o).contains("warning: goal"), "{}", stderr(&o));
+        let written: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+        let feasible = written["status"] == "feasible";
+        assert_eq!(feasible, code == Some(0));
+        // every plan `sample` reports feasible passes `check`; an infeasible one fails it
+        let o = cgd(&["check", path(&plan)]);
+        assert_eq!(
+            o.status.code(),
+            Some(if feasible { 0 } else { 1 }),
+            "{}",
+            stderr(&o)
+        );
+    }
+}
