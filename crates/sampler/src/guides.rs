@@ -170,6 +170,10 @@ pub struct CollisionGuideConfig {
     pub influence_radius_m: f64,
     /// Largest single push (m), so a point next to the centre is not thrown away.
     pub max_push_m: f64,
+    /// Whether the final control point (the goal) is pushed too. Off by default: pushing it
+    /// after the last goal conditioning only moves the plan's end off the goal (the paper's
+    /// Algorithm 1 does not re-apply goal conditioning after the last step).
+    pub push_final_point: bool,
 }
 
 impl Default for CollisionGuideConfig {
@@ -178,6 +182,7 @@ impl Default for CollisionGuideConfig {
             alpha_obst: 1.0,
             influence_radius_m: f64::INFINITY,
             max_push_m: 1.0,
+            push_final_point: false,
         }
     }
 }
@@ -197,7 +202,8 @@ pub fn free_point_times(t_final_s: f64) -> [f64; 5] {
 /// time: `q ← q + α_obst / ‖q − c‖ · (q − c) / ‖q − c‖`.
 pub fn push_from_obstacle(action: &mut Action, scenario: &Scenario, config: &CollisionGuideConfig) {
     let times = free_point_times(action.t_final_s);
-    for (q, &t) in action.free_position.iter_mut().zip(&times) {
+    let pushed = if config.push_final_point { 5 } else { 4 };
+    for (q, &t) in action.free_position.iter_mut().zip(&times).take(pushed) {
         let center = scenario.obstacle.center_at(t);
         let away = *q - center;
         let distance = away.norm();
@@ -267,7 +273,8 @@ mod tests {
         let before = a;
         push_from_obstacle(&mut a, &s, &CollisionGuideConfig::default());
         let times = free_point_times(2.0);
-        for k in 0..5 {
+        assert_eq!(a.free_position[4], before.free_position[4]);
+        for k in 0..4 {
             let c = s.obstacle.center_at(times[k]);
             let d0 = (before.free_position[k] - c).norm();
             let d1 = (a.free_position[k] - c).norm();

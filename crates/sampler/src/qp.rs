@@ -105,7 +105,7 @@ fn settings() -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .presolve_enable(false)
-        .iterative_refinement_enable(true)
+        .iterative_refinement_enable(false)
         .build()
         .unwrap_or_default()
 }
