@@ -397,7 +397,11 @@ impl Planner {
                     let stepped = policy.step(&mut state, k, &mut self.rng);
                     timing.network_ms += ms(t0);
                     if let Err(e) = stepped {
+                        // Never continue from a step the network could not make: every
+                        // rollout of this query is marked non-finite.
                         warnings.push(format!("denoising step {t_paper}: {e}"));
+                        state.x.fill(f32::NAN);
+                        break;
                     }
                     let goal_on = config.goal_conditioning.active_at(t_paper, n_steps);
                     let tf_on = config.tf_guide.active_at(t_paper, n_steps);
