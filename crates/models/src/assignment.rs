@@ -156,7 +156,7 @@ mod tests {
         let a = vec![0.1; ACTION_DIM];
         let mut b = vec![0.1; ACTION_DIM];
         b[0] = 0.5;
-        let demos = vec![a.clone(), a.clone(), b.clone(), vec![0.9; ACTION_DIM]];
+        let demos = vec![a.clone(), a.clone(), b.clone(), vec![-0.9; ACTION_DIM]];
         assert_eq!(distinct_demonstrations(&demos, 8), vec![0, 2, 3]);
         assert_eq!(distinct_demonstrations(&demos, 2), vec![0, 2]);
         let mut heads = vec![0.0; 3 * ACTION_DIM];
