@@ -27,7 +27,7 @@ pub enum Status {
     Infeasible,
 }
 
-/// The expert's counters for one scenario. Its wall time is not stored, so that a data set is
+/// The expert's counters for one scenario. Its wall times are not stored, so that a data set is
 /// byte-for-byte the same for a seed (the run's total expert time is in the generation
 /// summary).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -36,6 +36,9 @@ pub struct SolverStatsRecord {
     pub solver_failures: usize,
     pub infeasible_qps: usize,
     pub rejected_candidates: usize,
+    /// Interior-point iterations summed over every QP solve.
+    #[serde(default)]
+    pub qp_iterations: usize,
 }
 
 impl From<&SolveStats> for SolverStatsRecord {
@@ -45,6 +48,7 @@ impl From<&SolveStats> for SolverStatsRecord {
             solver_failures: s.solver_failures,
             infeasible_qps: s.infeasible_qps,
             rejected_candidates: s.rejected_candidates,
+            qp_iterations: s.qp_iterations,
         }
     }
 }
@@ -325,7 +329,7 @@ pub fn message_schema() -> Value {
                 "type": "object",
                 "properties": {
                     "qp_solves": count, "solver_failures": count, "infeasible_qps": count,
-                    "rejected_candidates": count
+                    "rejected_candidates": count, "qp_iterations": count
                 }
             },
             "demonstrations": {

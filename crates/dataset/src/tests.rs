@@ -21,6 +21,8 @@ fn fake_plan(scenario: &Scenario) -> Result<ExpertOutcome, ExpertError> {
         infeasible_qps: 1,
         rejected_candidates: 2,
         wall_time_ms: 0.123,
+        qp_iterations: 63,
+        ..Default::default()
     };
     let key = (scenario.goal.x * 1000.0).round() as i64;
     if key % 5 == 0 {
@@ -288,6 +290,7 @@ fn resume_after_truncation_at_any_byte_loses_and_duplicates_nothing() {
     let len = full_partial.len();
     let mut cuts: Vec<usize> = (0..24).map(|k| k * len / 24).collect();
     cuts.extend([1, 7, 8, 9, 20, len - 1, len]);
+    let mut most_resumed = 0;
     for cut in cuts {
         std::fs::write(config.partial_path(), &full_partial[..cut]).unwrap();
         let calls = AtomicUsize::new(0);
@@ -302,6 +305,7 @@ fn resume_after_truncation_at_any_byte_loses_and_duplicates_nothing() {
             "cut {cut}: resumed {}",
             summary.resumed
         );
+        most_resumed = most_resumed.max(summary.resumed);
         assert_eq!(
             calls.load(Ordering::Relaxed),
             total - summary.resumed,
@@ -315,6 +319,10 @@ fn resume_after_truncation_at_any_byte_loses_and_duplicates_nothing() {
         assert!(!config.partial_path().exists());
         std::fs::remove_file(config.output_path()).unwrap();
     }
+    assert!(
+        most_resumed >= 5,
+        "the whole partial gives back its scenarios"
+    );
 }
 
 #[test]
@@ -461,4 +469,77 @@ fn file_hash_is_sha256_hex() {
         file_hash(&dir.path().join("nope")),
         Err(DatasetError::Io { .. })
     ));
+}
+
+#[test]
+#[ignore = "runs the real expert (slow in debug builds)"]
+fn real_expert_small_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config_in(dir.path(), 3, 1);
+    let summary = generate(&config, false).unwrap();
+    eprintln!("{summary:?}");
+    let dataset = read_dataset(&config.output_path()).unwrap();
+    assert_eq!(dataset.records.len(), 3);
+    for record in &dataset.records {
+        for demo in &record.demonstrations {
+            assert!(!demo.collision && !demo.dynamic_violation);
+        }
+    }
+}
+
+/// Environment variable telling [`child_generates_slowly`] where to write (only set by
+/// [`sigkill_mid_run_then_resume`]).
+const CHILD_DIR_VAR: &str = "CGD_DATASET_TEST_CHILD_DIR";
+
+fn slow_plan(scenario: &Scenario) -> Result<ExpertOutcome, ExpertError> {
+    std::thread::sleep(std::time::Duration::from_millis(15));
+    fake_plan(scenario)
+}
+
+#[test]
+#[ignore = "child process of sigkill_mid_run_then_resume"]
+fn child_generates_slowly() {
+    if let Ok(dir) = std::env::var(CHILD_DIR_VAR) {
+        let config = config_in(Path::new(&dir), 60, 13);
+        generate_with_planner(&config, false, &slow_plan).unwrap();
+    }
+}
+
+#[test]
+fn sigkill_mid_run_then_resume() {
+    let reference_dir = tempfile::tempdir().unwrap();
+    let reference = config_in(reference_dir.path(), 60, 13);
+    generate_with_planner(&reference, false, &fake_plan).unwrap();
+    let reference_bytes = std::fs::read(reference.output_path()).unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    let config = config_in(dir.path(), 60, 13);
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "tests::child_generates_slowly",
+            "--ignored",
+            "--test-threads=1",
+        ])
+        .env(CHILD_DIR_VAR, dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // wait until a few scenarios are in the partial file, then SIGKILL
+    let started = std::time::Instant::now();
+    while std::fs::metadata(config.partial_path())
+        .map(|m| m.len() < 20_000)
+        .unwrap_or(true)
+    {
+        assert!(started.elapsed().as_secs() < 60, "the child wrote nothing");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(!config.output_path().exists(), "killed before the end");
+
+    let summary = generate_with_planner(&config, false, &fake_plan).unwrap();
+    assert!(summary.resumed > 0 && summary.resumed < 60, "{summary:?}");
+    assert!(std::fs::read(config.output_path()).unwrap() == reference_bytes);
 }

@@ -134,10 +134,15 @@ impl EvalConfig {
 
     /// Parses and validates config text; `path` names the source in errors.
     pub fn parse(text: &str, path: &Path) -> Result<EvalConfig, EvalError> {
-        let config: EvalConfig = toml::from_str(text).map_err(|e| EvalError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let config: EvalConfig = match toml::from_str(text) {
+            Ok(config) => config,
+            Err(e) => {
+                return Err(row_error(text, path).unwrap_or_else(|| EvalError::Parse {
+                    path: path.to_path_buf(),
+                    message: e.to_string().trim_end().to_string(),
+                }))
+            }
+        };
         config.validate(path)?;
         Ok(config)
     }
@@ -278,6 +283,22 @@ impl EvalConfig {
     pub fn scenario_seed(&self, index: usize) -> u64 {
         self.first_seed + index as u64
     }
+}
+
+/// When the whole file fails to parse, the first `[[rows]]` entry that fails on its own, as
+/// an error naming `rows[i]` (the TOML parser only points at the array of rows).
+fn row_error(text: &str, path: &Path) -> Option<EvalError> {
+    let table: toml::Table = toml::from_str(text).ok()?;
+    let rows = table.get("rows")?.as_array()?;
+    rows.iter().enumerate().find_map(|(i, row)| {
+        RowConfig::deserialize(row.clone())
+            .err()
+            .map(|e| EvalError::Config {
+                path: path.to_path_buf(),
+                field: format!("rows[{i}]"),
+                reason: e.message().trim_end().to_string(),
+            })
+    })
 }
 
 fn row_has_sampler(row: &RowConfig) -> bool {

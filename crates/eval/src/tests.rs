@@ -281,10 +281,13 @@ fn bad_configs_name_the_file_and_the_field() {
         &format!("scenarioz = 3\n{}", row("modules = \"qp\"")),
         &["scenarioz"],
     );
-    assert_config_error(&row("modules = \"qp\"\nstart_stepp = 2"), &["start_stepp"]);
+    assert_config_error(
+        &row("modules = \"qp\"\nstart_stepp = 2"),
+        &["rows[1]", "start_stepp"],
+    );
     assert_config_error(
         &row("modules = \"qp\"\n[rows.sampler]\nrolouts = 2"),
-        &["rolouts"],
+        &["rows[1]", "rolouts"],
     );
     // unknown module, distribution, kind
     assert_config_error(
@@ -297,12 +300,12 @@ fn bad_configs_name_the_file_and_the_field() {
     );
     assert_config_error(
         &row("modules = \"qp\"").replace("\"expert\"", "\"oracle\""),
-        &["oracle"],
+        &["rows[0]", "oracle"],
     );
     // missing and non-existent checkpoint
     assert_config_error(
         &format!("{head}[[rows]]\nkind = \"student\"\nmodules = \"qp\"\n"),
-        &["checkpoint"],
+        &["rows[0]", "missing field `checkpoint`"],
     );
     assert_config_error(
         &format!(
@@ -480,15 +483,24 @@ fn tiny_eval_and_compare_end_to_end() {
     assert_eq!(summary["rows"].as_array().map(Vec::len), Some(4));
     assert_eq!(summary["distribution"], "id");
 
-    // Parallel (timing = false) gives the same plans: the noise is seeded per scenario.
+    // Parallel (timing = false) gives the same plans: the noise is seeded per scenario. (Not
+    // bit for bit: a reused QP solver carries rounding from earlier queries, about 1e-8.)
     let mut parallel = config.clone();
     parallel.timing = false;
     parallel.rows.remove(0);
     let again =
         run_eval(&parallel, &dir.path().join("parallel"), false).unwrap_or_else(|e| panic!("{e}"));
     for (a, b) in report.rows[1..].iter().zip(&again.rows) {
-        let costs = |r: &RowReport| r.queries.iter().map(|q| q.cost).collect::<Vec<_>>();
-        assert_eq!(costs(a), costs(b), "{}", a.label);
+        for (qa, qb) in a.queries.iter().zip(&b.queries) {
+            assert_eq!(qa.seed, qb.seed);
+            assert_eq!(qa.status, qb.status, "{} seed {}", a.label, qa.seed);
+            let (ca, cb) = (qa.cost.unwrap_or(0.0), qb.cost.unwrap_or(0.0));
+            assert!(
+                (ca - cb).abs() <= 1e-6 * (1.0 + ca.abs()),
+                "{}: {ca} vs {cb}",
+                a.label
+            );
+        }
     }
 
     // compare: the two checkpoints side by side

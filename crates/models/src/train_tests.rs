@@ -90,7 +90,13 @@ fn run(
 fn ddpm_training_loss_drops() {
     let dir = tempfile::tempdir().unwrap();
     let data = examples(40, 1);
-    let s = run(StudentKind::Ddpm, &tiny_config(30), &data, dir.path(), false);
+    let s = run(
+        StudentKind::Ddpm,
+        &tiny_config(30),
+        &data,
+        dir.path(),
+        false,
+    );
     let first = s.reports[0].train_loss;
     let last = s.reports.last().unwrap().train_loss;
     assert!(last < 0.8 * first, "ddpm loss {first} -> {last}");
