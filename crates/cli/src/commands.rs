@@ -84,6 +84,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             scenarios,
             rollouts,
             out,
+            demonstrations,
         } => {
             let modules: ModuleSet = modules
                 .parse()
@@ -97,6 +98,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
                     modules,
                     scenarios,
                     rollouts,
+                    demonstrations,
                 },
                 &out,
                 true,

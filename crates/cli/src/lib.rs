@@ -167,6 +167,11 @@ pub enum Command {
         /// Output folder (table, CSV, cost-distribution plot).
         #[arg(long, default_value = "compare")]
         out: PathBuf,
+        /// Also plan every scenario with the expert and report how the rollouts sit among
+        /// its demonstrations: distance to the nearest one and modes covered (use with
+        /// `--modules none` to see what the student learned before any guide).
+        #[arg(long)]
+        demonstrations: bool,
     },
 }
 

@@ -14,13 +14,14 @@ use std::path::{Path, PathBuf};
 
 use cgd_sampler::{ModuleSet, Planner, SamplerConfig};
 use cgd_scenario::Distribution;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::output::{csv_line, csv_number, fmt_ms, fmt_opt, markdown_table};
 use crate::run::{
     on_one_thread, progress_bar, run_student_row, sample_scenarios, student_label, write_json,
 };
-use crate::stats::{summarize, QueryRecord, RowStats};
+use crate::stats::{match_demonstrations, summarize, DemonstrationMatch, QueryRecord, RowStats};
 use crate::{write_file, EvalError};
 
 /// What `cgd compare` asks for.
@@ -35,6 +36,42 @@ pub struct CompareConfig {
     pub scenarios: usize,
     /// Rollouts N per query.
     pub rollouts: usize,
+    /// Also run the expert on every scenario and measure how the rollouts sit among its
+    /// demonstrations (distance to the nearest one, modes covered).
+    pub demonstrations: bool,
+}
+
+/// A checkpoint's rollouts against the expert's demonstrations, averaged over the queries
+/// where both exist (see [`crate::stats::match_demonstrations`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct DemonstrationStats {
+    /// Queries that entered the means.
+    pub queries: usize,
+    /// Mean over queries of the rollouts' mean distance to their nearest demonstration (m).
+    pub nearest_distance_mean_m: f64,
+    /// Mean number of the expert's modes that some rollout takes.
+    pub modes_covered_mean: f64,
+    /// Mean number of distinct modes among the expert's demonstrations.
+    pub expert_modes_mean: f64,
+}
+
+impl DemonstrationStats {
+    fn from_matches(matches: &[DemonstrationMatch]) -> Option<Self> {
+        if matches.is_empty() {
+            return None;
+        }
+        let n = matches.len() as f64;
+        Some(Self {
+            queries: matches.len(),
+            nearest_distance_mean_m: matches
+                .iter()
+                .map(|m| m.nearest_distance_mean_m)
+                .sum::<f64>()
+                / n,
+            modes_covered_mean: matches.iter().map(|m| m.modes_covered as f64).sum::<f64>() / n,
+            expert_modes_mean: matches.iter().map(|m| m.expert_modes as f64).sum::<f64>() / n,
+        })
+    }
 }
 
 /// One checkpoint's column of the comparison.
@@ -48,6 +85,9 @@ pub struct CompareRow {
     /// Cost of the chosen plan of every query that produced one, in scenario order.
     pub costs: Vec<f64>,
     pub queries: Vec<QueryRecord>,
+    /// Present when the comparison was asked for `demonstrations`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub demonstrations: Option<DemonstrationStats>,
 }
 
 /// The result of `compare` (also what `compare.json` holds).
@@ -68,14 +108,22 @@ impl CompareReport {
         let mut out = format!(
             "## Checkpoint comparison — `{}`, modules `{}`\n\n{} scenarios (seeds 0..={}), N = {}; \
              cost = best of N per query; computation = median wall time of one query on one thread; \
-             modes = distinct obstacle-passing sides among a query's feasible rollouts (mean).\n\n",
+             modes = distinct obstacle-passing sides among a query's feasible rollouts (mean).{}\n\n",
             c.distribution,
             c.modules.label(),
             c.scenarios,
             c.scenarios.saturating_sub(1),
-            c.rollouts
+            c.rollouts,
+            if c.demonstrations {
+                " Against the expert (every rollout, before feasibility): demo distance = mean \
+                 shape distance of a rollout to its nearest demonstration (RMS over 50 instants \
+                 at equal fractions of t_f); modes covered = the expert's modes some rollout \
+                 takes, of the expert's modes."
+            } else {
+                ""
+            }
         );
-        let header = [
+        let mut header = vec![
             "Checkpoint",
             "Student",
             "N",
@@ -88,12 +136,15 @@ impl CompareReport {
             "Feasible rollouts",
             "Modes",
         ];
+        if c.demonstrations {
+            header.extend(["Demo distance [m]", "Modes covered / expert's"]);
+        }
         let rows: Vec<Vec<String>> = self
             .rows
             .iter()
             .map(|r| {
                 let s = &r.stats;
-                vec![
+                let mut cells = vec![
                     r.checkpoint.display().to_string(),
                     r.label.clone(),
                     s.rollouts_max.to_string(),
@@ -105,7 +156,18 @@ impl CompareReport {
                     fmt_ms(s.computation_median_ms),
                     fmt_opt(s.feasible_rollouts_mean, 2),
                     fmt_opt(s.modes_mean, 2),
-                ]
+                ];
+                if c.demonstrations {
+                    let d = r.demonstrations;
+                    cells.push(fmt_opt(d.map(|d| d.nearest_distance_mean_m), 3));
+                    cells.push(match d {
+                        Some(d) => {
+                            format!("{:.2} / {:.2}", d.modes_covered_mean, d.expert_modes_mean)
+                        }
+                        None => "–".into(),
+                    });
+                }
+                cells
             })
             .collect();
         out.push_str(&markdown_table(&header, &rows));
@@ -119,7 +181,7 @@ impl CompareReport {
 
     /// The comparison as CSV (what `compare.csv` holds).
     pub fn csv(&self) -> String {
-        let header = [
+        let mut header = vec![
             "checkpoint",
             "label",
             "kind",
@@ -138,11 +200,18 @@ impl CompareReport {
             "feasible_rollouts_mean",
             "modes_mean",
         ];
+        if self.config.demonstrations {
+            header.extend([
+                "demonstration_distance_mean_m",
+                "modes_covered_mean",
+                "expert_modes_mean",
+            ]);
+        }
         let mut out = csv_line(&header);
         out.push('\n');
         for r in &self.rows {
             let s = &r.stats;
-            let fields = vec![
+            let mut fields = vec![
                 r.checkpoint.display().to_string(),
                 r.label.clone(),
                 r.kind.clone(),
@@ -161,6 +230,12 @@ impl CompareReport {
                 csv_number(s.feasible_rollouts_mean),
                 csv_number(s.modes_mean),
             ];
+            if self.config.demonstrations {
+                let d = r.demonstrations;
+                fields.push(csv_number(d.map(|d| d.nearest_distance_mean_m)));
+                fields.push(csv_number(d.map(|d| d.modes_covered_mean)));
+                fields.push(csv_number(d.map(|d| d.expert_modes_mean)));
+            }
             out.push_str(&csv_line(&fields));
             out.push('\n');
         }
@@ -215,6 +290,23 @@ pub fn compare(
         (config.checkpoints.len() * scenarios.len()) as u64,
         progress,
     );
+    let demonstrations = if config.demonstrations {
+        let expert = cgd_expert::ExpertConfig::default();
+        let demos: Vec<Vec<cgd_trajectory::Trajectory>> = scenarios
+            .par_iter()
+            .map(|(_, s)| match cgd_expert::plan(s, &expert) {
+                Ok(outcome) => outcome
+                    .demonstrations
+                    .into_iter()
+                    .map(|d| d.trajectory)
+                    .collect(),
+                Err(_) => Vec::new(),
+            })
+            .collect();
+        Some(demos)
+    } else {
+        None
+    };
     let rows = on_one_thread(true, || -> Result<Vec<CompareRow>, EvalError> {
         let device = cgd_models::default_device();
         let mut rows = Vec::with_capacity(config.checkpoints.len());
@@ -230,6 +322,26 @@ pub fn compare(
             let outcomes =
                 run_student_row(&mut planner, checkpoint, &scenarios, false, &label, &bar)?;
             let queries: Vec<QueryRecord> = outcomes.into_iter().map(|(q, _)| q).collect();
+            let demonstration_stats = match &demonstrations {
+                Some(demos) => {
+                    let mut matches = Vec::with_capacity(scenarios.len());
+                    for ((seed, scenario), demos) in scenarios.iter().zip(demos) {
+                        // The same seed gives the same rollouts as the timed query above.
+                        let Ok(plan) = planner.plan_seeded(scenario, *seed) else {
+                            continue;
+                        };
+                        let rollouts: Vec<&cgd_trajectory::Trajectory> = plan
+                            .rollouts
+                            .iter()
+                            .filter_map(|r| r.trajectory.as_ref())
+                            .collect();
+                        let demos: Vec<&cgd_trajectory::Trajectory> = demos.iter().collect();
+                        matches.extend(match_demonstrations(&rollouts, &demos, scenario));
+                    }
+                    DemonstrationStats::from_matches(&matches)
+                }
+                None => None,
+            };
             rows.push(CompareRow {
                 checkpoint: checkpoint.clone(),
                 label,
@@ -240,6 +352,7 @@ pub fn compare(
                 stats: summarize(&queries),
                 costs: queries.iter().filter_map(|q| q.cost).collect(),
                 queries,
+                demonstrations: demonstration_stats,
             });
         }
         Ok(rows)

@@ -229,3 +229,70 @@ pub fn mode_count<'a>(
     }
     seen.iter().filter(|s| **s).count()
 }
+
+/// Instants at which [`shape_distance`] compares two trajectories.
+pub const SHAPE_SAMPLES: usize = 50;
+
+/// Shape distance between two trajectories (m): the root mean square, over
+/// [`SHAPE_SAMPLES`] instants at the same fractions of their own durations, of the distance
+/// between their positions. Independent of how fast each one flies its path.
+pub fn shape_distance(a: &Trajectory, b: &Trajectory) -> f64 {
+    let (ta, tb) = (a.t_final_s(), b.t_final_s());
+    let sum: f64 = (0..SHAPE_SAMPLES)
+        .map(|k| {
+            let f = k as f64 / (SHAPE_SAMPLES - 1) as f64;
+            (a.position.value(f * ta) - b.position.value(f * tb)).norm_squared()
+        })
+        .sum();
+    (sum / SHAPE_SAMPLES as f64).sqrt()
+}
+
+/// How a query's rollouts sit among the expert's demonstrations of the same scenario.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DemonstrationMatch {
+    /// Mean over rollouts of the [`shape_distance`] to the nearest demonstration (m).
+    pub nearest_distance_mean_m: f64,
+    /// Distinct modes ([`passing_side`]) of the demonstrations that some rollout also takes.
+    pub modes_covered: usize,
+    /// Distinct modes among the demonstrations.
+    pub expert_modes: usize,
+}
+
+/// Matches every rollout (feasible or not: this measures what the student learned, before
+/// any guide) against the demonstrations. `None` when either side is empty.
+pub fn match_demonstrations(
+    rollouts: &[&Trajectory],
+    demonstrations: &[&Trajectory],
+    scenario: &Scenario,
+) -> Option<DemonstrationMatch> {
+    if rollouts.is_empty() || demonstrations.is_empty() {
+        return None;
+    }
+    let nearest_sum: f64 = rollouts
+        .iter()
+        .map(|r| {
+            demonstrations
+                .iter()
+                .map(|d| shape_distance(r, d))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .sum();
+    let side_index = |t: &Trajectory| {
+        let (left, up) = passing_side(t, scenario);
+        usize::from(left) * 2 + usize::from(up)
+    };
+    let mut expert = [false; 4];
+    for d in demonstrations {
+        expert[side_index(d)] = true;
+    }
+    let mut covered = [false; 4];
+    for r in rollouts {
+        let side = side_index(r);
+        covered[side] = expert[side];
+    }
+    Some(DemonstrationMatch {
+        nearest_distance_mean_m: nearest_sum / rollouts.len() as f64,
+        modes_covered: covered.iter().filter(|c| **c).count(),
+        expert_modes: expert.iter().filter(|e| **e).count(),
+    })
+}

@@ -150,6 +150,47 @@ fn modes_count_the_sides_passed() {
     );
 }
 
+#[test]
+fn rollouts_match_their_nearest_demonstration_and_its_mode() {
+    use crate::stats::{match_demonstrations, shape_distance};
+    let goal = Vector3::new(4.0, 0.0, 0.0);
+    let scenario = Scenario {
+        start: InitialState::at_rest(),
+        goal,
+        obstacle: Obstacle::fixed(Vector3::new(2.0, 0.0, 0.0), Vector3::repeat(1.0)),
+        limits: Limits::TRAINING,
+    };
+    let left = bent(goal, Vector3::new(0.0, 1.0, 0.1).normalize(), 1.5);
+    let right = bent(goal, Vector3::new(0.0, -1.0, 0.1).normalize(), 1.5);
+    let near_left = bent(goal, Vector3::new(0.0, 1.0, 0.1).normalize(), 1.3);
+    // the same path flown slower has distance zero; a different bump a positive one
+    let mut slower = left.clone();
+    slower = Trajectory::from_action(
+        &InitialState::at_rest(),
+        &Action {
+            free_position: std::array::from_fn(|i| slower.position.control_points()[3 + i]),
+            free_yaw: [0.0; 6],
+            t_final_s: 4.5,
+        },
+    )
+    .unwrap();
+    assert!(shape_distance(&left, &slower) < 1e-12);
+    let d = shape_distance(&left, &near_left);
+    assert!(d > 0.01 && d < 0.2, "{d}");
+    assert!((shape_distance(&left, &right) - shape_distance(&right, &left)).abs() < 1e-12);
+
+    let m = match_demonstrations(&[&near_left, &near_left], &[&left, &right], &scenario).unwrap();
+    assert!((m.nearest_distance_mean_m - d).abs() < 1e-12);
+    assert_eq!((m.modes_covered, m.expert_modes), (1, 2));
+    let both = match_demonstrations(&[&near_left, &right], &[&left, &right], &scenario).unwrap();
+    assert!((both.nearest_distance_mean_m - d / 2.0).abs() < 1e-12);
+    assert_eq!((both.modes_covered, both.expert_modes), (2, 2));
+    // a rollout on a side no demonstration takes covers nothing
+    let only_left = match_demonstrations(&[&right], &[&left], &scenario).unwrap();
+    assert_eq!((only_left.modes_covered, only_left.expert_modes), (0, 1));
+    assert!(match_demonstrations(&[], &[&left], &scenario).is_none());
+}
+
 /// A folder with an (empty) `checkpoint.json`: enough for config validation.
 fn fake_checkpoint(dir: &Path, name: &str) -> PathBuf {
     let path = dir.join(name);
@@ -511,6 +552,7 @@ fn tiny_eval_and_compare_end_to_end() {
             modules: "qp".parse().unwrap(),
             scenarios: 3,
             rollouts: 4,
+            demonstrations: true,
         },
         &dir.path().join("compare"),
         false,
@@ -532,6 +574,15 @@ fn tiny_eval_and_compare_end_to_end() {
     assert!(cmp_dir.join("costs.png").is_file());
     let md = compared.markdown();
     assert!(md.contains("Modes") && md.contains("Feasible rollouts"));
+    assert!(md.contains("Demo distance [m]"));
+    for row in &compared.rows {
+        let d = row
+            .demonstrations
+            .expect("the expert solves these scenarios");
+        assert_eq!(d.queries, 3);
+        assert!(d.nearest_distance_mean_m.is_finite() && d.nearest_distance_mean_m >= 0.0);
+        assert!(d.modes_covered_mean <= d.expert_modes_mean && d.expert_modes_mean <= 4.0);
+    }
     assert_eq!(
         std::fs::read_to_string(cmp_dir.join("compare.csv"))
             .unwrap()
@@ -547,6 +598,7 @@ fn tiny_eval_and_compare_end_to_end() {
             modules: cgd_sampler::ModuleSet::ALL,
             scenarios: 1,
             rollouts: 1,
+            demonstrations: false,
         },
         &dir.path().join("compare2"),
         false,

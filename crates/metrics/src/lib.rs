@@ -155,7 +155,8 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
         let to_obstacle = center - p;
         let distance = to_obstacle.norm();
         let cos_angle = if distance > 1e-9 {
-            (to_obstacle.x * psi.cos() + to_obstacle.y * psi.sin()) / distance
+            let (sin_psi, cos_psi) = psi.sin_cos();
+            (to_obstacle.x * cos_psi + to_obstacle.y * sin_psi) / distance
         } else {
             1.0
         };

@@ -96,7 +96,13 @@ pub struct MinimumDeviationQp {
     nzval: Vec<f64>,
     b: Vec<f64>,
     q: Vec<f64>,
+    /// The target's free variables in solver order (for the feasibility shortcut).
+    x_target: Vec<f64>,
+    /// Scratch: A x_target.
+    ax: Vec<f64>,
     solver: Option<DefaultSolver<f64>>,
+    /// How many times a solver was set up (once per limit set when the reuse works).
+    setups: usize,
 }
 
 const N_VARIABLES: usize = 3 * FREE_POSITION_POINTS + FREE_YAW_POINTS;
@@ -221,7 +227,10 @@ impl MinimumDeviationQp {
             rowval,
             b: vec![0.0; n_rows],
             q: vec![0.0; N_VARIABLES],
+            x_target: vec![0.0; N_VARIABLES],
+            ax: Vec::with_capacity(n_rows),
             solver: None,
+            setups: 0,
         }
     }
 
@@ -297,7 +306,34 @@ impl MinimumDeviationQp {
         for k in 0..FREE_YAW_POINTS {
             self.q[3 * FREE_POSITION_POINTS + k] = -self.config.yaw_weight * target.free_yaw[k];
         }
+        for axis in 0..3 {
+            for k in 0..FREE_POSITION_POINTS {
+                self.x_target[axis * FREE_POSITION_POINTS + k] = target.free_position[k][axis];
+            }
+        }
+        for k in 0..FREE_YAW_POINTS {
+            self.x_target[3 * FREE_POSITION_POINTS + k] = target.free_yaw[k];
+        }
         feasible_constants
+    }
+
+    /// Whether the target already satisfies every (tightened) row: then it is the QP's
+    /// minimiser itself (the objective is zero there and positive elsewhere), exactly.
+    fn target_is_feasible(&mut self) -> bool {
+        self.ax.clear();
+        self.ax.resize(self.rows.len(), 0.0);
+        for col in 0..N_VARIABLES {
+            let x = self.x_target[col];
+            for k in self.colptr[col]..self.colptr[col + 1] {
+                self.ax[self.rowval[k]] += self.nzval[k] * x;
+            }
+        }
+        self.ax.iter().zip(&self.b).all(|(a, b)| a <= b)
+    }
+
+    /// Number of solver set-ups so far (one per limit set while the reuse works).
+    pub fn setups(&self) -> usize {
+        self.setups
     }
 
     fn solve_once(&mut self) -> Result<(SolverStatus, Vec<f64>), SamplerError> {
@@ -337,6 +373,7 @@ impl MinimumDeviationQp {
             let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings())
                 .map_err(|e| solver_error(format!("setup: {e:?}")))?;
             self.solver = Some(solver);
+            self.setups += 1;
         }
         let solver = self
             .solver
@@ -362,6 +399,15 @@ impl MinimumDeviationQp {
             if !self.assemble(start, &current) {
                 last_status = "start state infeasible at this t_f".into();
                 continue;
+            }
+            if self.target_is_feasible() {
+                return Ok(QpOutcome {
+                    action: current,
+                    t_final_raises: raise,
+                    feasible: true,
+                    solver_status: "target already feasible".into(),
+                    solves,
+                });
             }
             let (status, x) = self.solve_once()?;
             solves += 1;
@@ -465,7 +511,7 @@ mod tests {
     }
 
     #[test]
-    fn feasible_input_is_a_fixed_point_and_solver_is_reused() {
+    fn feasible_input_is_returned_exactly_and_matches_the_solver() {
         let s = DistributionConfig::default()
             .sample(Distribution::Id, 3)
             .unwrap();
@@ -475,14 +521,36 @@ mod tests {
             t_final_s: 6.0,
         };
         let mut qp = MinimumDeviationQp::new(QpConfig::default(), &s.limits);
-        for _ in 0..3 {
-            let out = qp.project(&s.start, &target).unwrap();
-            assert!(out.feasible);
-            assert_eq!(out.t_final_raises, 0);
-            for k in 0..5 {
-                assert!((out.action.free_position[k] - target.free_position[k]).norm() < 1e-5);
-            }
+        let out = qp.project(&s.start, &target).unwrap();
+        assert!(out.feasible);
+        assert_eq!((out.t_final_raises, out.solves), (0, 0));
+        assert_eq!(out.action, target);
+        // the solver, asked anyway, lands on the same point
+        assert!(qp.assemble(&s.start, &target));
+        let (status, x) = qp.solve_once().unwrap();
+        assert_eq!(status, SolverStatus::Solved);
+        for (a, b) in x.iter().zip(&qp.x_target) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
         }
-        assert!(qp.solver.is_some());
+    }
+
+    #[test]
+    fn solver_is_set_up_once_and_reused() {
+        let s = DistributionConfig::default()
+            .sample(Distribution::OodTight, 5)
+            .unwrap();
+        let mut qp = MinimumDeviationQp::new(QpConfig::default(), &s.limits);
+        for (i, t_final) in [1.0, 1.3, 0.9, 1.6].into_iter().enumerate() {
+            // far too fast for the halved limits: every call needs the solver
+            let target = Action {
+                free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
+                free_yaw: [0.0, 0.5, 1.0, 1.5, 2.0, 2.5],
+                t_final_s: t_final,
+            };
+            let out = qp.project(&s.start, &target).unwrap();
+            assert!(out.feasible, "{}", out.solver_status);
+            assert!(out.solves >= 1, "call {i}");
+            assert_eq!(qp.setups(), 1, "call {i}");
+        }
     }
 }

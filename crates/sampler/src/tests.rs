@@ -111,12 +111,28 @@ fn start_step_controls_when_modules_act() {
 #[test]
 fn seeded_plans_repeat_and_differ_across_seeds() {
     let s = scenario(2);
-    let mut planner = Planner::new(ddpm(), SamplerConfig::default()).unwrap();
+    // Without the QP, bit for bit.
+    let no_qp = SamplerConfig::default().with_modules("goal,tf,collision".parse().unwrap(), None);
+    let mut planner = Planner::new(ddpm(), no_qp).unwrap();
     let a = planner.plan_seeded(&s, 7).unwrap();
     let b = planner.plan_seeded(&s, 7).unwrap();
     let c = planner.plan_seeded(&s, 8).unwrap();
-    assert_eq!(a.rollouts[0].action, b.rollouts[0].action);
-    assert_ne!(a.rollouts[0].action, c.rollouts[0].action);
+    let actions = |p: &Plan| p.rollouts.iter().map(|r| r.action).collect::<Vec<_>>();
+    assert_eq!(actions(&a), actions(&b));
+    assert_ne!(actions(&a), actions(&c));
+    // With it, to the solver's rounding: the reused solver keeps the scaling of its first
+    // problem, so a repeated query may differ in the last digits.
+    let mut planner = Planner::new(ddpm(), SamplerConfig::default()).unwrap();
+    let a = planner.plan_seeded(&s, 7).unwrap();
+    let b = planner.plan_seeded(&s, 7).unwrap();
+    for (ra, rb) in a.rollouts.iter().zip(&b.rollouts) {
+        assert!((ra.action.t_final_s - rb.action.t_final_s).abs() < 1e-9);
+        for k in 0..5 {
+            let d = (ra.action.free_position[k] - rb.action.free_position[k]).norm();
+            assert!(d < 1e-6, "rollout control point {k} moved {d} m");
+        }
+    }
+    assert_eq!(a.best, b.best);
 }
 
 #[test]

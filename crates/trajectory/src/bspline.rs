@@ -325,41 +325,60 @@ mod tests {
 
 /// A B-spline converted to one polynomial per segment (power basis in the local time
 /// `τ = t − t_segment_start`), for fast dense evaluation of the value and its derivatives.
+/// The coefficients of every derivative are formed once, so an evaluation is one Horner pass.
 #[derive(Clone, Debug)]
 pub struct PiecewisePolynomial<const D: usize> {
     degree: usize,
+    segments: usize,
     segment_duration_s: f64,
-    /// `coefficients[s * (degree + 1) + k]` multiplies `τ^k` on segment `s`.
-    coefficients: Vec<SVector<f64, D>>,
+    /// `coefficients[order][s * (degree + 1) + m]` multiplies `τ^m` in the `order`-th
+    /// derivative on segment `s` (terms past `degree − order` are zero).
+    coefficients: Vec<Vec<SVector<f64, D>>>,
 }
 
 impl<const D: usize> PiecewisePolynomial<D> {
     pub fn from_spline(spline: &BSpline<D>) -> Self {
         let p = spline.degree();
         let h = spline.segment_duration_s();
-        let derivatives: Vec<BSpline<D>> = (0..=p).map(|k| spline.nth_derivative(k)).collect();
-        let mut coefficients = Vec::with_capacity(spline.segments() * (p + 1));
-        let mut factorial = vec![1.0; p + 1];
-        for k in 1..=p {
-            factorial[k] = factorial[k - 1] * k as f64;
-        }
-        for s in 0..spline.segments() {
-            let t0 = s as f64 * h;
-            for k in 0..=p {
-                let piece = s.min(derivatives[k].segments() - 1);
-                coefficients.push(derivatives[k].value_on_segment(piece, t0) / factorial[k]);
+        let segments = spline.segments();
+        // Taylor coefficients c_k = f^(k)(t0) / k! of each segment, from the derivative splines.
+        let mut taylor = vec![SVector::<f64, D>::zeros(); segments * (p + 1)];
+        let mut derivative = spline.clone();
+        let mut factorial = 1.0;
+        for k in 0..=p {
+            if k > 0 {
+                derivative = derivative.derivative();
+                factorial *= k as f64;
+            }
+            for s in 0..segments {
+                let piece = s.min(derivative.segments() - 1);
+                taylor[s * (p + 1) + k] =
+                    derivative.value_on_segment(piece, s as f64 * h) / factorial;
             }
         }
+        // d^order/dτ^order of Σ c_k τ^k = Σ_m c_(m+order) (m+order)!/m! τ^m
+        let coefficients = (0..=p)
+            .map(|order| {
+                let mut out = vec![SVector::<f64, D>::zeros(); segments * (p + 1)];
+                for s in 0..segments {
+                    for m in 0..=(p - order) {
+                        let falling: f64 = ((m + 1)..=(m + order)).map(|i| i as f64).product();
+                        out[s * (p + 1) + m] = taylor[s * (p + 1) + m + order] * falling;
+                    }
+                }
+                out
+            })
+            .collect();
         Self {
             degree: p,
+            segments,
             segment_duration_s: h,
             coefficients,
         }
     }
 
     fn locate(&self, t_s: f64) -> (usize, f64) {
-        let segments = self.coefficients.len() / (self.degree + 1);
-        let s = ((t_s.max(0.0) / self.segment_duration_s) as usize).min(segments - 1);
+        let s = ((t_s.max(0.0) / self.segment_duration_s) as usize).min(self.segments - 1);
         (s, t_s - s as f64 * self.segment_duration_s)
     }
 
@@ -369,14 +388,11 @@ impl<const D: usize> PiecewisePolynomial<D> {
             return SVector::zeros();
         }
         let (s, tau) = self.locate(t_s);
-        let c = &self.coefficients[s * (self.degree + 1)..(s + 1) * (self.degree + 1)];
-        let mut acc = SVector::zeros();
-        for k in (order..=self.degree).rev() {
-            // d^order/dτ^order τ^k = k!/(k-order)! τ^(k-order)
-            let falling: f64 = ((k - order + 1)..=k).map(|m| m as f64).product();
-            acc = acc * tau + c[k] * falling;
-        }
-        acc
+        let start = s * (self.degree + 1);
+        let c = &self.coefficients[order][start..start + self.degree + 1 - order];
+        c.iter()
+            .rev()
+            .fold(SVector::zeros(), |acc, ck| acc * tau + ck)
     }
 
     pub fn value(&self, t_s: f64) -> SVector<f64, D> {

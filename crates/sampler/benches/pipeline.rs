@@ -1,0 +1,129 @@
+//! Whole planning queries with the shipped checkpoints (8 rollouts, every module, one thread)
+//! and the minimum-deviation QP alone, per trajectory. Before the criterion runs it prints
+//! the per-module split (median over 200 queries) that BENCHMARKS.md reports.
+//!
+//! `RAYON_NUM_THREADS=1 cargo bench -p cgd-sampler --bench pipeline`
+
+use std::path::PathBuf;
+
+use cgd_sampler::qp::{MinimumDeviationQp, QpConfig};
+use cgd_sampler::{ModuleSet, ModuleTiming, Planner, SamplerConfig};
+use cgd_scenario::{Distribution, DistributionConfig, Scenario};
+use cgd_trajectory::Action;
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+
+fn checkpoint(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../checkpoints")
+        .join(name)
+}
+
+fn planner(name: &str, modules: ModuleSet) -> Planner {
+    let config = SamplerConfig::default().with_modules(modules, None);
+    Planner::from_checkpoint(&checkpoint(name), config, &cgd_models::default_device())
+        .unwrap_or_else(|e| panic!("checkpoint {name}: {e}"))
+}
+
+fn scenarios(n: u64) -> Vec<Scenario> {
+    let config = DistributionConfig::default();
+    (0..n)
+        .map(|s| config.sample(Distribution::Id, s).expect("id sampler"))
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median of every module's time over `queries` queries.
+fn split(planner: &mut Planner, scenarios: &[Scenario], label: &str) {
+    let timings: Vec<ModuleTiming> = scenarios
+        .iter()
+        .enumerate()
+        .map(|(i, s)| planner.plan_seeded(s, i as u64).expect("plan").timing)
+        .collect();
+    let m = |f: fn(&ModuleTiming) -> f64| median(timings.iter().map(f).collect());
+    eprintln!(
+        "{label}: median over {} queries (ms): total {:.3} | network {:.3} | goal {:.4} | \
+         t_f guide {:.3} | collision guide {:.4} | QP {:.3} | metrics {:.3}",
+        timings.len(),
+        m(|t| t.total_ms),
+        m(|t| t.network_ms),
+        m(|t| t.goal_ms),
+        m(|t| t.tf_guide_ms),
+        m(|t| t.collision_guide_ms),
+        m(|t| t.qp_ms),
+        m(|t| t.metrics_ms),
+    );
+}
+
+fn bench(c: &mut Criterion) {
+    let scenarios = scenarios(200);
+    for (name, label) in [("ddpm", "DDPM"), ("mlp", "MLP")] {
+        let mut p = planner(name, ModuleSet::ALL);
+        split(&mut p, &scenarios, &format!("{label}, every module, N = 8"));
+        let mut i = 0usize;
+        c.bench_function(&format!("{label} query, every module, N = 8"), |b| {
+            b.iter(|| {
+                i = (i + 1) % scenarios.len();
+                black_box(p.plan_seeded(&scenarios[i], i as u64).expect("plan"))
+            })
+        });
+    }
+
+    // The QP alone, on the DDPM's raw rollouts (no guide: most need the solver).
+    let mut raw = planner("ddpm", ModuleSet::NONE);
+    let targets: Vec<(usize, Action)> = scenarios
+        .iter()
+        .enumerate()
+        .take(50)
+        .flat_map(|(i, s)| {
+            let plan = raw.plan_seeded(s, i as u64).expect("plan");
+            plan.rollouts
+                .into_iter()
+                .map(move |r| (i, r.action))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let limits = scenarios[0].limits;
+    assert!(scenarios.iter().all(|s| s.limits == limits));
+    let mut qp = MinimumDeviationQp::new(QpConfig::default(), &limits);
+    let needing_solver: Vec<(usize, Action)> = targets
+        .iter()
+        .filter(|(i, a)| {
+            qp.project(&scenarios[*i].start, a)
+                .map(|o| o.solves > 0)
+                .unwrap_or(false)
+        })
+        .copied()
+        .collect();
+    eprintln!(
+        "QP: {} of {} raw DDPM rollouts need the solver",
+        needing_solver.len(),
+        targets.len()
+    );
+    let targets = if needing_solver.is_empty() {
+        targets
+    } else {
+        needing_solver
+    };
+    let mut k = 0usize;
+    c.bench_function(
+        "QP per trajectory (raw DDPM rollouts that need the solver)",
+        |b| {
+            b.iter(|| {
+                k = (k + 1) % targets.len();
+                let (i, a) = &targets[k];
+                black_box(qp.project(&scenarios[*i].start, a).expect("qp"))
+            })
+        },
+    );
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = bench
+}
+criterion_main!(benches);
