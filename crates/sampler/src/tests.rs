@@ -161,3 +161,68 @@ fn nan_network_is_reported_never_passed_off() {
         .all(|r| matches!(r.status, RolloutStatus::NonFinite(_))));
     assert!(plan.warnings.iter().any(|w| w.contains("non-finite")));
 }
+
+/// Counts the bytes this thread holds from the heap, so that a test can see whether repeated
+/// queries make the planner grow (other test threads do not disturb the count).
+mod heap {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    pub struct ThreadCounting;
+
+    thread_local! {
+        static LIVE_BYTES: Cell<i64> = const { Cell::new(0) };
+    }
+
+    fn add(delta: i64) {
+        // `try_with`: the count is simply skipped while the thread is being torn down.
+        let _ = LIVE_BYTES.try_with(|b| b.set(b.get() + delta));
+    }
+
+    pub fn live_bytes() -> i64 {
+        LIVE_BYTES.try_with(|b| b.get()).unwrap_or(0)
+    }
+
+    unsafe impl GlobalAlloc for ThreadCounting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            add(layout.size() as i64);
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            add(-(layout.size() as i64));
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            add(new_size as i64 - layout.size() as i64);
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    #[global_allocator]
+    static ALLOCATOR: ThreadCounting = ThreadCounting;
+}
+
+#[test]
+fn repeated_queries_do_not_grow_the_planner() {
+    for student in [ddpm(), mlp()] {
+        let mut planner = Planner::new(student, SamplerConfig::default()).unwrap();
+        let scenarios: Vec<Scenario> = (0..6).map(scenario).collect();
+        // Warm up: the first queries size the planner's buffers and build the QP solver.
+        for (i, s) in scenarios.iter().enumerate() {
+            drop(planner.plan_seeded(s, i as u64).unwrap());
+        }
+        let before = heap::live_bytes();
+        for round in 0..5 {
+            for (i, s) in scenarios.iter().enumerate() {
+                let plan = planner.plan_seeded(s, (round * 10 + i) as u64).unwrap();
+                assert_eq!(plan.rollouts.len(), 8);
+                drop(plan);
+            }
+        }
+        let growth = heap::live_bytes() - before;
+        assert!(
+            growth <= 0,
+            "the planner kept {growth} more bytes after 30 more queries"
+        );
+    }
+}
