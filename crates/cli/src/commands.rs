@@ -37,6 +37,8 @@ pub fn run(command: Command) -> Result<(), Failure> {
             rollouts,
             modules,
             start_step,
+            inference_steps,
+            scheduler,
             config,
             out,
             plot,
@@ -58,6 +60,20 @@ pub fn run(command: Command) -> Result<(), Failure> {
             sampler = sampler.with_modules(modules, start_step);
             sampler.rollouts = rollouts;
             sampler.seed = seed;
+            if inference_steps.is_some() {
+                sampler.inference_steps = inference_steps;
+            }
+            if let Some(kind) = scheduler {
+                sampler.inference_scheduler = Some(match kind.as_str() {
+                    "ddpm" => cgd_models::SchedulerKind::Ddpm,
+                    "ddim" => cgd_models::SchedulerKind::Ddim,
+                    other => {
+                        return Err(
+                            anyhow!("--scheduler: `{other}` is neither `ddpm` nor `ddim`").into(),
+                        )
+                    }
+                });
+            }
             sample(SampleArgs {
                 checkpoint: &checkpoint,
                 scenario: &scenario,

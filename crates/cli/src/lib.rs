@@ -116,6 +116,12 @@ pub enum Command {
         /// Denoising step (paper numbering t = N..1) at which the guides start; all steps when absent.
         #[arg(long)]
         start_step: Option<usize>,
+        /// DDPM only: denoising steps per query instead of the checkpoint's.
+        #[arg(long)]
+        inference_steps: Option<usize>,
+        /// DDPM only: sample with `ddpm` or `ddim` instead of the checkpoint's scheduler.
+        #[arg(long)]
+        scheduler: Option<String>,
         /// Sampler config (TOML) with module parameters; the flags above override it.
         #[arg(long)]
         config: Option<PathBuf>,

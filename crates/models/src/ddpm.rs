@@ -91,6 +91,29 @@ impl DdpmPolicy {
         self.engine
     }
 
+    /// The same network with another inference schedule: only `kind`, `num_inference_steps`,
+    /// `ddim_eta` and `clip_sample_range` may differ from the checkpoint's scheduler; the
+    /// training part (betas, number of train timesteps) is what the network learned.
+    pub fn with_scheduler(
+        mut self,
+        scheduler_config: &DdpmSchedulerConfig,
+    ) -> Result<Self, ModelError> {
+        let trained = self.scheduler.config();
+        if scheduler_config.num_train_timesteps != trained.num_train_timesteps
+            || scheduler_config.beta_schedule != trained.beta_schedule
+            || scheduler_config.beta_start != trained.beta_start
+            || scheduler_config.beta_end != trained.beta_end
+        {
+            return Err(ModelError::config(
+                "scheduler",
+                "only kind, num_inference_steps, ddim_eta and clip_sample_range may differ \
+                 from the checkpoint's scheduler",
+            ));
+        }
+        self.scheduler = scheduler_config.build()?;
+        Ok(self)
+    }
+
     /// Number of denoising steps of one run.
     pub fn inference_steps(&self) -> usize {
         self.scheduler.timesteps().len()

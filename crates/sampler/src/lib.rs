@@ -13,7 +13,7 @@ pub mod qp;
 use std::time::Instant;
 
 use cgd_metrics::{evaluate, select_best, CostConfig, Evaluation};
-use cgd_models::{ModelError, Student, ACTION_DIM};
+use cgd_models::{DdpmSchedulerConfig, ModelError, SchedulerKind, Student, ACTION_DIM};
 use cgd_scenario::{observation, Scenario};
 use cgd_trajectory::{Action, Limits, Trajectory};
 use rand::SeedableRng;
@@ -149,6 +149,11 @@ pub struct SamplerConfig {
     pub collision: CollisionGuideConfig,
     pub qp: QpConfig,
     pub cost: CostConfig,
+    /// DDPM students only (an MLP ignores it): denoising steps per query instead of the
+    /// checkpoint's (at most its number of train timesteps).
+    pub inference_steps: Option<usize>,
+    /// DDPM students only: `ddpm` or `ddim` sampling instead of the checkpoint's.
+    pub inference_scheduler: Option<SchedulerKind>,
 }
 
 impl Default for SamplerConfig {
@@ -164,6 +169,8 @@ impl Default for SamplerConfig {
             collision: CollisionGuideConfig::default(),
             qp: QpConfig::default(),
             cost: CostConfig::default(),
+            inference_steps: None,
+            inference_scheduler: None,
         }
     }
 }
@@ -200,6 +207,9 @@ impl SamplerConfig {
         };
         if self.rollouts == 0 {
             return bad("rollouts", "must be at least 1");
+        }
+        if self.inference_steps == Some(0) {
+            return bad("inference_steps", "must be at least 1");
         }
         if !(self.tf.step_size_s.is_finite() && self.tf.step_size_s >= 0.0) {
             return bad("tf.step_size_s", "must be finite and non-negative");
@@ -306,12 +316,18 @@ pub struct Planner {
     tf_guide: Option<(Limits, TfGuide)>,
     physical: Vec<f32>,
     actions: Vec<Action>,
+    /// The DDPM checkpoint's own scheduler, which `inference_*` overrides start from.
+    trained_scheduler: Option<DdpmSchedulerConfig>,
 }
 
 impl Planner {
     pub fn new(student: Student, config: SamplerConfig) -> Result<Self, SamplerError> {
         config.validate()?;
-        Ok(Self {
+        let trained_scheduler = match &student {
+            Student::Ddpm(policy) => Some(policy.scheduler().config().clone()),
+            Student::Mlp(_) => None,
+        };
+        let mut planner = Self {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             student,
             config,
@@ -320,7 +336,38 @@ impl Planner {
             tf_guide: None,
             physical: Vec::new(),
             actions: Vec::new(),
-        })
+            trained_scheduler,
+        };
+        planner.apply_inference_schedule()?;
+        Ok(planner)
+    }
+
+    /// Gives a DDPM student the inference schedule the config asks for (the checkpoint's
+    /// where it asks for nothing).
+    fn apply_inference_schedule(&mut self) -> Result<(), SamplerError> {
+        let (Student::Ddpm(policy), Some(trained)) = (&self.student, &self.trained_scheduler)
+        else {
+            return Ok(());
+        };
+        let mut wanted = trained.clone();
+        if let Some(steps) = self.config.inference_steps {
+            wanted.num_inference_steps = steps;
+        }
+        if let Some(kind) = self.config.inference_scheduler {
+            wanted.kind = kind;
+        }
+        if &wanted != policy.scheduler().config() {
+            let policy =
+                policy
+                    .clone()
+                    .with_scheduler(&wanted)
+                    .map_err(|e| SamplerError::Config {
+                        field: "inference_steps".into(),
+                        reason: e.to_string(),
+                    })?;
+            self.student = Student::Ddpm(policy);
+        }
+        Ok(())
     }
 
     /// Loads the student of a checkpoint (directory or checkpoint.json) and the training
@@ -358,7 +405,7 @@ impl Planner {
             self.tf_guide = None;
         }
         self.config = config;
-        Ok(())
+        self.apply_inference_schedule()
     }
 
     /// Plans with the noise stream reset to `seed` (reproducible per query).

@@ -226,3 +226,34 @@ fn repeated_queries_do_not_grow_the_planner() {
         );
     }
 }
+
+#[test]
+fn inference_schedule_can_be_overridden_and_restored() {
+    let steps = |p: &Planner| match p.student() {
+        Student::Ddpm(policy) => (policy.inference_steps(), policy.scheduler().config().kind),
+        Student::Mlp(_) => panic!("a DDPM"),
+    };
+    let mut config = SamplerConfig::default();
+    config.inference_steps = Some(3);
+    config.inference_scheduler = Some(cgd_models::SchedulerKind::Ddim);
+    let mut planner = Planner::new(ddpm(), config.clone()).unwrap();
+    assert_eq!(steps(&planner), (3, cgd_models::SchedulerKind::Ddim));
+    let plan = planner.plan_seeded(&scenario(1), 1).unwrap();
+    assert!(plan.rollouts.iter().all(|r| r.trajectory.is_some()));
+    // back to the checkpoint's own schedule
+    planner.set_config(SamplerConfig::default()).unwrap();
+    assert_eq!(steps(&planner), (5, cgd_models::SchedulerKind::Ddpm));
+    // bad values name the field
+    config.inference_steps = Some(0);
+    assert!(matches!(
+        Planner::new(ddpm(), config.clone()),
+        Err(SamplerError::Config { ref field, .. }) if field == "inference_steps"
+    ));
+    config.inference_steps = Some(1000);
+    assert!(matches!(
+        Planner::new(ddpm(), config.clone()),
+        Err(SamplerError::Config { ref field, .. }) if field == "inference_steps"
+    ));
+    // an MLP ignores it
+    assert!(Planner::new(mlp(), config).is_ok());
+}
