@@ -269,6 +269,8 @@ fn shipped_configs_reproduce_the_papers_rows() {
             expected.push(s(ck, m, None));
         }
     }
+    // ours, beyond the paper: every module from the last denoising step
+    expected.push(s("ddpm", goal_all, Some(1)));
     assert_eq!(row_summary(&t2), expected);
 
     let t3 = parse_shipped("table3_ood_goal.toml", dir.path());
@@ -282,12 +284,41 @@ fn shipped_configs_reproduce_the_papers_rows() {
     for k in 1..=5 {
         expected.push(s("ddpm", goal_tf, Some(k)));
     }
+    // ours, beyond the paper: every module, for both students
+    expected.push(s("mlp", goal_all, None));
+    for k in 1..=5 {
+        expected.push(s("ddpm", goal_all, Some(k)));
+    }
     assert_eq!(row_summary(&t3), expected);
     for c in [&t1, &t2, &t3] {
         assert_eq!((c.first_seed, c.scenarios), (0, 100));
         // no row of the paper's tables changes the sampler beyond its modules
         assert!(c.sampler.is_none());
+        assert!(c.rows.iter().all(|r| matches!(
+            r,
+            RowConfig::Expert { .. } | RowConfig::Student { sampler: None, .. }
+        )));
     }
+
+    // the inference-schedule ablation of Table I's DDPM + QP row
+    let steps = parse_shipped("table1_inference_steps.toml", dir.path());
+    assert_eq!(steps.distribution, Distribution::Id);
+    let schedules: Vec<(Option<usize>, Option<cgd_models::SchedulerKind>)> = (0..steps.rows.len())
+        .map(|i| {
+            let sampler = steps.sampler_config(i).expect("student rows");
+            (sampler.inference_steps, sampler.inference_scheduler)
+        })
+        .collect();
+    use cgd_models::SchedulerKind::Ddim;
+    assert_eq!(
+        schedules,
+        vec![
+            (None, None),
+            (Some(10), None),
+            (Some(20), None),
+            (Some(10), Some(Ddim))
+        ]
+    );
 }
 
 fn assert_config_error(text: &str, needles: &[&str]) {
