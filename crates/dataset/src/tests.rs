@@ -285,7 +285,11 @@ fn resume_after_truncation_at_any_byte_loses_and_duplicates_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let config = config_in(dir.path(), total, 9);
 
-    interrupted_run(&config, 7);
+    // One worker, so that the crash at scenario 7 leaves exactly scenarios 0..7 behind (with
+    // more, the crash may come before earlier scenarios are written).
+    let mut one_worker = config.clone();
+    one_worker.threads = Some(1);
+    interrupted_run(&one_worker, 7);
     let full_partial = std::fs::read(config.partial_path()).unwrap();
     let len = full_partial.len();
     let mut cuts: Vec<usize> = (0..24).map(|k| k * len / 24).collect();
@@ -319,9 +323,9 @@ fn resume_after_truncation_at_any_byte_loses_and_duplicates_nothing() {
         assert!(!config.partial_path().exists());
         std::fs::remove_file(config.output_path()).unwrap();
     }
-    assert!(
-        most_resumed >= 5,
-        "the whole partial gives back its scenarios"
+    assert_eq!(
+        most_resumed, 7,
+        "the whole partial gives back its seven scenarios"
     );
 }
 
