@@ -29,8 +29,7 @@ fn flex_and_ndarray_agree() {
         .with_observation_embedding_dim(8);
     let a = seeded_init(&flex, 1, |d| cfg.init(d));
     let bytes = a.clone().into_record().into_bytes().unwrap();
-    let b = cfg
-        .init(&nd)
+    let b = crate::locked_init(&nd, |d| cfg.init(d))
         .load_record(ModuleRecord::from_bytes(bytes).unwrap());
     let run = |m: &crate::unet::FilmUnet, d: &Device| {
         let x = Tensor::<3>::from_data(TensorData::new(values(2 * 32, 1), [2, 4, 8]), d);
@@ -47,8 +46,7 @@ fn flex_and_ndarray_agree() {
     let mcfg = MlpConfig::new().with_hidden_sizes(vec![16]).with_heads(2);
     let ma = seeded_init(&flex, 2, |d| mcfg.init(d));
     let bytes = ma.clone().into_record().into_bytes().unwrap();
-    let mb = mcfg
-        .init(&nd)
+    let mb = crate::locked_init(&nd, |d| mcfg.init(d))
         .load_record(ModuleRecord::from_bytes(bytes).unwrap());
     let obs = values(3 * 43, 4);
     let ya = ma

@@ -179,7 +179,7 @@ pub fn load_student_with_meta(
                 path: json_path.clone(),
                 reason: e.to_string(),
             })?;
-            let model = load_weights(cfg.init(device), &weights)?;
+            let model = load_weights(crate::locked_init(device, |d| cfg.init(d)), &weights)?;
             Student::Ddpm(DdpmPolicy::new(
                 model,
                 cfg,
@@ -194,7 +194,7 @@ pub fn load_student_with_meta(
                 path: json_path.clone(),
                 reason: e.to_string(),
             })?;
-            let model = load_weights(cfg.init(device), &weights)?;
+            let model = load_weights(crate::locked_init(device, |d| cfg.init(d)), &weights)?;
             Student::Mlp(MlpPolicy::new(model, cfg, meta.normalizer.clone())?)
         }
     };

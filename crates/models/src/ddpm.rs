@@ -311,7 +311,7 @@ mod tests {
             .with_down_dims(vec![8, 16])
             .with_step_embedding_dim(8)
             .with_observation_embedding_dim(8);
-        let model = cfg.init(&device);
+        let model = crate::locked_init(&device, |d| cfg.init(d));
         DdpmPolicy::new(
             model,
             cfg,

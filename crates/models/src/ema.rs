@@ -215,8 +215,8 @@ mod tests {
 
         let device = crate::default_device();
         let cfg = MlpConfig::new().with_hidden_sizes(vec![4]).with_heads(1);
-        let a = cfg.init(&device);
-        let b = cfg.init(&device);
+        let a = crate::locked_init(&device, |d| cfg.init(d));
+        let b = crate::locked_init(&device, |d| cfg.init(d));
         let mut ema = Ema::new(c.clone(), &a).unwrap();
         ema.update(&b).unwrap(); // decay 0: copy of b
         let vb = read_parameters(&b).unwrap();

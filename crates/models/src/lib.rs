@@ -33,7 +33,7 @@ pub use scheduler::{
     BetaSchedule, DdpmSchedulerConfig, DiffusionScheduler, Scheduler, SchedulerKind,
 };
 pub use train::{
-    seeded_init, train, EpochReport, Example, MlpLossWeights, OptimizerConfig, StudentKind,
-    TrainConfig, TrainSummary,
+    locked_init, seeded_init, train, EpochReport, Example, MlpLossWeights, OptimizerConfig,
+    StudentKind, TrainConfig, TrainSummary,
 };
 pub use unet::{FilmUnet, UnetConfig};

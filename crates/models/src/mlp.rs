@@ -179,7 +179,7 @@ mod tests {
         let cfg = MlpConfig::new()
             .with_hidden_sizes(vec![16, 12])
             .with_heads(3);
-        let model = cfg.init(&device);
+        let model = crate::locked_init(&device, |d| cfg.init(d));
         let obs: Vec<f32> = (0..43).map(|i| (i as f32 * 0.7).sin()).collect();
         let burn_out = model
             .forward(Tensor::<2>::from_data(

@@ -269,7 +269,26 @@ pub fn seeded_init<M: Module>(device: &Device, seed: u64, init: impl FnOnce(&Dev
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
     device.seed(seed);
-    init(device).materialize()
+    draw_every_parameter(init(device))
+}
+
+/// Makes every parameter draw its values now (parameters are lazy, and clones share their
+/// initialisation, so recording a clone initialises the module itself).
+fn draw_every_parameter<M: Module>(module: M) -> M {
+    let module = module.materialize();
+    drop(module.clone().into_record());
+    module
+}
+
+/// Builds a module without seeding, under the same lock, with its parameters drawn at once.
+/// Burn initialises parameters lazily from its global generator, so any model built another
+/// way (a template about to receive loaded weights, a test's network) could draw numbers in
+/// the middle of a [`seeded_init`] elsewhere in the process and change that model.
+pub fn locked_init<M: Module>(device: &Device, init: impl FnOnce(&Device) -> M) -> M {
+    let _guard = INIT_LOCK
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    draw_every_parameter(init(device))
 }
 
 struct Prepared {

@@ -145,7 +145,7 @@ fn save_then_load_gives_identical_outputs() {
     let model = seeded_init(&device, 5, |d| cfg.unet.init(d));
     let path = dir.path().join("u.bpk");
     save_module(model.clone(), &path).unwrap();
-    let loaded = load_weights(cfg.unet.init(&device), &path).unwrap();
+    let loaded = load_weights(crate::locked_init(&device, |d| cfg.unet.init(d)), &path).unwrap();
     let p1 = DdpmPolicy::new(
         model,
         cfg.unet.clone(),
@@ -174,7 +174,7 @@ fn save_then_load_gives_identical_outputs() {
     let mlp = seeded_init(&device, 6, |d| cfg.mlp.init(d));
     let path = dir.path().join("m.bpk");
     save_module(mlp.clone(), &path).unwrap();
-    let loaded = load_weights(cfg.mlp.init(&device), &path).unwrap();
+    let loaded = load_weights(crate::locked_init(&device, |d| cfg.mlp.init(d)), &path).unwrap();
     let q1 = MlpPolicy::new(mlp, cfg.mlp.clone(), cfg.normalizer.clone()).unwrap();
     let q2 = MlpPolicy::new(loaded, cfg.mlp.clone(), cfg.normalizer.clone()).unwrap();
     assert_eq!(q1.predict(&obs).unwrap(), q2.predict(&obs).unwrap());

@@ -701,7 +701,7 @@ mod tests {
             tiny(),
             tiny().with_down_dims(vec![8, 16, 16]).with_kernel_size(5),
         ] {
-            let net = cfg.init(&device);
+            let net = crate::locked_init(&device, |d| cfg.init(d));
             for (batch, horizon) in [(1, 8), (3, 16), (8, 4)] {
                 if horizon % (1 << (cfg.down_dims.len() - 1)) != 0 {
                     continue;
@@ -722,7 +722,7 @@ mod tests {
     fn native_forward_matches_burn() {
         let device = crate::default_device();
         let cfg = tiny();
-        let net = cfg.init(&device);
+        let net = crate::locked_init(&device, |d| cfg.init(d));
         let native = NativeUnet::from_burn(&net).unwrap();
         let batch = 3;
         let actions: Vec<f32> = (0..batch * ACTION_DIM)
