@@ -300,6 +300,19 @@ fn shipped_configs_reproduce_the_papers_rows() {
         )));
     }
 
+    // every module in distribution, from t = 5, 2 and 1
+    let every = parse_shipped("id_every_module.toml", dir.path());
+    assert_eq!(every.distribution, Distribution::Id);
+    assert_eq!(
+        row_summary(&every),
+        vec![
+            s("mlp", goal_all, None),
+            s("ddpm", goal_all, None),
+            s("ddpm", goal_all, Some(2)),
+            s("ddpm", goal_all, Some(1)),
+        ]
+    );
+
     // the inference-schedule ablation of Table I's DDPM + QP row
     let steps = parse_shipped("table1_inference_steps.toml", dir.path());
     assert_eq!(steps.distribution, Distribution::Id);
