@@ -476,7 +476,6 @@ fn file_hash_is_sha256_hex() {
 }
 
 #[test]
-#[ignore = "runs the real expert (slow in debug builds)"]
 fn real_expert_small_dataset() {
     let dir = tempfile::tempdir().unwrap();
     let config = config_in(dir.path(), 3, 1);
@@ -500,8 +499,9 @@ fn slow_plan(scenario: &Scenario) -> Result<ExpertOutcome, ExpertError> {
     fake_plan(scenario)
 }
 
+/// The child half of [`sigkill_mid_run_then_resume`]: it only generates when that test
+/// starts it (with [`CHILD_DIR_VAR`] set); in an ordinary run it returns at once.
 #[test]
-#[ignore = "child process of sigkill_mid_run_then_resume"]
 fn child_generates_slowly() {
     if let Ok(dir) = std::env::var(CHILD_DIR_VAR) {
         let config = config_in(Path::new(&dir), 60, 13);
@@ -522,7 +522,6 @@ fn sigkill_mid_run_then_resume() {
         .args([
             "--exact",
             "tests::child_generates_slowly",
-            "--ignored",
             "--test-threads=1",
         ])
         .env(CHILD_DIR_VAR, dir.path())
