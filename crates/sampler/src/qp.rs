@@ -127,6 +127,30 @@ fn free_coefficients(row: &[f64], first_free: usize, n_free: usize) -> Vec<f64> 
     out
 }
 
+/// The free variables of `action` in solver order: `[q3x..q7x, q3y.., q3z.., y2..y7]`.
+fn pack(action: &Action, x: &mut [f64]) {
+    for axis in 0..3 {
+        for k in 0..FREE_POSITION_POINTS {
+            x[axis * FREE_POSITION_POINTS + k] = action.free_position[k][axis];
+        }
+    }
+    for k in 0..FREE_YAW_POINTS {
+        x[3 * FREE_POSITION_POINTS + k] = action.free_yaw[k];
+    }
+}
+
+/// The inverse of [`pack`]: writes the solver's variables back into `action`.
+fn unpack(x: &[f64], action: &mut Action) {
+    for axis in 0..3 {
+        for k in 0..FREE_POSITION_POINTS {
+            action.free_position[k][axis] = x[axis * FREE_POSITION_POINTS + k];
+        }
+    }
+    for k in 0..FREE_YAW_POINTS {
+        action.free_yaw[k] = x[3 * FREE_POSITION_POINTS + k];
+    }
+}
+
 impl MinimumDeviationQp {
     pub fn new(config: QpConfig, limits: &Limits) -> Self {
         let position_shape = limits.position_shape();
@@ -297,22 +321,15 @@ impl MinimumDeviationQp {
             row.sign * constant
                 <= self.limit_of(row) / (1.0 - self.config.limit_margin) * (1.0 + 1e-9)
         });
-        for axis in 0..3 {
-            for k in 0..FREE_POSITION_POINTS {
-                self.q[axis * FREE_POSITION_POINTS + k] =
-                    -self.config.position_weight * target.free_position[k][axis];
-            }
-        }
-        for k in 0..FREE_YAW_POINTS {
-            self.q[3 * FREE_POSITION_POINTS + k] = -self.config.yaw_weight * target.free_yaw[k];
-        }
-        for axis in 0..3 {
-            for k in 0..FREE_POSITION_POINTS {
-                self.x_target[axis * FREE_POSITION_POINTS + k] = target.free_position[k][axis];
-            }
-        }
-        for k in 0..FREE_YAW_POINTS {
-            self.x_target[3 * FREE_POSITION_POINTS + k] = target.free_yaw[k];
+        pack(target, &mut self.x_target);
+        // q = −Q x_target for the diagonal Q of position and yaw weights
+        for (i, (q, x)) in self.q.iter_mut().zip(&self.x_target).enumerate() {
+            let weight = if i < 3 * FREE_POSITION_POINTS {
+                self.config.position_weight
+            } else {
+                self.config.yaw_weight
+            };
+            *q = -weight * x;
         }
         feasible_constants
     }
@@ -415,14 +432,7 @@ impl MinimumDeviationQp {
             match status {
                 SolverStatus::Solved | SolverStatus::AlmostSolved => {
                     let mut action = current;
-                    for axis in 0..3 {
-                        for k in 0..FREE_POSITION_POINTS {
-                            action.free_position[k][axis] = x[axis * FREE_POSITION_POINTS + k];
-                        }
-                    }
-                    for k in 0..FREE_YAW_POINTS {
-                        action.free_yaw[k] = x[3 * FREE_POSITION_POINTS + k];
-                    }
+                    unpack(&x, &mut action);
                     if action
                         .free_position
                         .iter()
