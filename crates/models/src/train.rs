@@ -265,19 +265,10 @@ static INIT_LOCK: Mutex<()> = Mutex::new(());
 /// Builds a module with weights drawn from `seed` (Burn's initialiser RNG is global, so the
 /// seeding and the drawing happen under one lock).
 pub fn seeded_init<M: Module>(device: &Device, seed: u64, init: impl FnOnce(&Device) -> M) -> M {
-    let _guard = INIT_LOCK
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner());
-    device.seed(seed);
-    draw_every_parameter(init(device))
-}
-
-/// Makes every parameter draw its values now (parameters are lazy, and clones share their
-/// initialisation, so recording a clone initialises the module itself).
-fn draw_every_parameter<M: Module>(module: M) -> M {
-    let module = module.materialize();
-    drop(module.clone().into_record());
-    module
+    locked_init(device, |d| {
+        d.seed(seed);
+        init(d)
+    })
 }
 
 /// Builds a module without seeding, under the same lock, with its parameters drawn at once.
@@ -288,7 +279,11 @@ pub fn locked_init<M: Module>(device: &Device, init: impl FnOnce(&Device) -> M) 
     let _guard = INIT_LOCK
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
-    draw_every_parameter(init(device))
+    let module = init(device).materialize();
+    // `materialize` leaves lazy parameters undrawn; clones share their initialisation, so
+    // recording a clone makes every parameter of `module` draw its values now.
+    drop(module.clone().into_record());
+    module
 }
 
 struct Prepared {
