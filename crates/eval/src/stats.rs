@@ -224,10 +224,15 @@ pub fn mode_count<'a>(
 ) -> usize {
     let mut seen = [false; 4];
     for t in trajectories {
-        let (left, up) = passing_side(t, scenario);
-        seen[usize::from(left) * 2 + usize::from(up)] = true;
+        seen[mode_index(t, scenario)] = true;
     }
     seen.iter().filter(|s| **s).count()
+}
+
+/// The [`passing_side`] sign pattern as an index 0..4.
+fn mode_index(trajectory: &Trajectory, scenario: &Scenario) -> usize {
+    let (left, up) = passing_side(trajectory, scenario);
+    usize::from(left) * 2 + usize::from(up)
 }
 
 /// Instants at which [`shape_distance`] compares two trajectories.
@@ -277,17 +282,13 @@ pub fn match_demonstrations(
                 .fold(f64::INFINITY, f64::min)
         })
         .sum();
-    let side_index = |t: &Trajectory| {
-        let (left, up) = passing_side(t, scenario);
-        usize::from(left) * 2 + usize::from(up)
-    };
     let mut expert = [false; 4];
     for d in demonstrations {
-        expert[side_index(d)] = true;
+        expert[mode_index(d, scenario)] = true;
     }
     let mut covered = [false; 4];
     for r in rollouts {
-        let side = side_index(r);
+        let side = mode_index(r, scenario);
         covered[side] = expert[side];
     }
     Some(DemonstrationMatch {
