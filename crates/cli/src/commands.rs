@@ -64,15 +64,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
                 sampler.inference_steps = inference_steps;
             }
             if let Some(kind) = scheduler {
-                sampler.inference_scheduler = Some(match kind.as_str() {
-                    "ddpm" => cgd_models::SchedulerKind::Ddpm,
-                    "ddim" => cgd_models::SchedulerKind::Ddim,
-                    other => {
-                        return Err(
-                            anyhow!("--scheduler: `{other}` is neither `ddpm` nor `ddim`").into(),
-                        )
-                    }
-                });
+                sampler.inference_scheduler = Some(kind.into());
             }
             sample(SampleArgs {
                 checkpoint: &checkpoint,

@@ -31,6 +31,24 @@ pub enum Backend {
     Ndarray,
 }
 
+/// How a DDPM student samples at inference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum InferenceScheduler {
+    /// Ancestral DDPM sampling.
+    Ddpm,
+    /// DDIM sampling.
+    Ddim,
+}
+
+impl From<InferenceScheduler> for cgd_models::SchedulerKind {
+    fn from(s: InferenceScheduler) -> Self {
+        match s {
+            InferenceScheduler::Ddpm => cgd_models::SchedulerKind::Ddpm,
+            InferenceScheduler::Ddim => cgd_models::SchedulerKind::Ddim,
+        }
+    }
+}
+
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Write one scenario (a planning query) drawn from a distribution, as JSON.
@@ -119,9 +137,9 @@ pub enum Command {
         /// DDPM only: denoising steps per query instead of the checkpoint's.
         #[arg(long)]
         inference_steps: Option<usize>,
-        /// DDPM only: sample with `ddpm` or `ddim` instead of the checkpoint's scheduler.
-        #[arg(long)]
-        scheduler: Option<String>,
+        /// DDPM only: sample with this scheduler instead of the checkpoint's.
+        #[arg(long, value_enum)]
+        scheduler: Option<InferenceScheduler>,
         /// Sampler config (TOML) with module parameters; the flags above override it.
         #[arg(long)]
         config: Option<PathBuf>,
