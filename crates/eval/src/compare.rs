@@ -11,6 +11,7 @@
 //! reports its mean over queries.
 
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use cgd_sampler::{ModuleSet, Planner, SamplerConfig};
 use cgd_scenario::Distribution;
@@ -319,29 +320,42 @@ pub fn compare(
             let kind = planner.student().kind();
             let label = student_label(kind, config.modules, None);
             bar.set_message(format!("{} ({label})", checkpoint.display()));
-            let outcomes =
-                run_student_row(&mut planner, checkpoint, &scenarios, false, &label, &bar)?;
-            let queries: Vec<QueryRecord> = outcomes.into_iter().map(|(q, _)| q).collect();
-            let demonstration_stats = match &demonstrations {
-                Some(demos) => {
-                    let mut matches = Vec::with_capacity(scenarios.len());
-                    for ((seed, scenario), demos) in scenarios.iter().zip(demos) {
-                        // The same seed gives the same rollouts as the timed query above.
-                        let Ok(plan) = planner.plan_seeded(scenario, *seed) else {
-                            continue;
-                        };
-                        let rollouts: Vec<&cgd_trajectory::Trajectory> = plan
-                            .rollouts
-                            .iter()
-                            .filter_map(|r| r.trajectory.as_ref())
-                            .collect();
-                        let demos: Vec<&cgd_trajectory::Trajectory> = demos.iter().collect();
-                        matches.extend(match_demonstrations(&rollouts, &demos, scenario));
-                    }
-                    DemonstrationStats::from_matches(&matches)
+            // Each query's rollouts against its demonstrations, matched after it was timed.
+            let matches: Mutex<Vec<Option<DemonstrationMatch>>> =
+                Mutex::new(vec![None; scenarios.len()]);
+            let inspect = |i: usize, plan: &cgd_sampler::Plan| {
+                let Some(demos) = &demonstrations else {
+                    return;
+                };
+                let rollouts: Vec<&cgd_trajectory::Trajectory> = plan
+                    .rollouts
+                    .iter()
+                    .filter_map(|r| r.trajectory.as_ref())
+                    .collect();
+                let demos: Vec<&cgd_trajectory::Trajectory> = demos[i].iter().collect();
+                let found = match_demonstrations(&rollouts, &demos, &scenarios[i].1);
+                if let Ok(mut all) = matches.lock() {
+                    all[i] = found;
                 }
-                None => None,
             };
+            let outcomes = run_student_row(
+                &mut planner,
+                checkpoint,
+                &scenarios,
+                false,
+                &label,
+                &bar,
+                &inspect,
+            )?;
+            let queries: Vec<QueryRecord> = outcomes.into_iter().map(|(q, _)| q).collect();
+            let matches: Vec<DemonstrationMatch> = matches
+                .into_inner()
+                .unwrap_or_default()
+                .into_iter()
+                .flatten()
+                .collect();
+            // empty, hence `None`, unless `demonstrations` was asked for
+            let demonstration_stats = DemonstrationStats::from_matches(&matches);
             rows.push(CompareRow {
                 checkpoint: checkpoint.clone(),
                 label,

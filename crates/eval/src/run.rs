@@ -272,16 +272,28 @@ fn status_name(status: QueryStatus) -> Value {
     serde_json::to_value(status).unwrap_or(Value::Null)
 }
 
-/// One student query: plan with the noise seeded by the scenario seed, time it, score it.
+/// Looks at a student query's whole plan (every rollout) after it was timed; `compare` uses
+/// it to match rollouts against demonstrations. Called with the query's index in the row.
+pub(crate) type PlanInspector<'a> = &'a (dyn Fn(usize, &cgd_sampler::Plan) + Sync);
+
+/// No inspection.
+pub(crate) const IGNORE_PLANS: PlanInspector<'static> = &|_, _| {};
+
+/// One student query: plan with the noise seeded by the scenario seed, time it, show the plan
+/// to `inspect`, score it.
 pub(crate) fn student_query(
     planner: &mut Planner,
     scenario: &Scenario,
     seed: u64,
     row_label: &str,
+    inspect: impl FnOnce(&cgd_sampler::Plan),
 ) -> QueryOutcome {
     let t0 = Instant::now();
     let result = planner.plan_seeded(scenario, seed);
     let computation_ms = elapsed_ms(t0);
+    if let Ok(plan) = &result {
+        inspect(plan);
+    }
     let plan = match result {
         Ok(plan) => plan,
         Err(e) => {
@@ -527,12 +539,14 @@ pub(crate) fn run_student_row(
     parallel: bool,
     label: &str,
     bar: &ProgressBar,
+    inspect: PlanInspector,
 ) -> Result<Vec<QueryOutcome>, EvalError> {
     if !parallel {
         return Ok(scenarios
             .iter()
-            .map(|(seed, s)| {
-                let outcome = student_query(planner, s, *seed, label);
+            .enumerate()
+            .map(|(i, (seed, s))| {
+                let outcome = student_query(planner, s, *seed, label, |plan| inspect(i, plan));
                 bar.inc(1);
                 outcome
             })
@@ -545,19 +559,20 @@ pub(crate) fn run_student_row(
     let config = planner.config().clone();
     let outcomes: Result<Vec<QueryOutcome>, cgd_sampler::SamplerError> = scenarios
         .par_iter()
+        .enumerate()
         .map_init(
             || {
                 Planner::new(student.clone(), config.clone())
                     .map(|p| p.with_envelope(envelope.clone()))
             },
-            |worker, (seed, s)| {
+            |worker, (i, (seed, s))| {
                 let worker = worker
                     .as_mut()
                     .map_err(|e| cgd_sampler::SamplerError::Config {
                         field: "sampler".into(),
                         reason: e.to_string(),
                     })?;
-                let outcome = student_query(worker, s, *seed, label);
+                let outcome = student_query(worker, s, *seed, label, |plan| inspect(i, plan));
                 bar.inc(1);
                 Ok(outcome)
             },
@@ -702,8 +717,15 @@ fn run_rows(
                     .clone()
                     .unwrap_or_else(|| student_label(kind, modules, *start_step));
                 bar.set_message(label.clone());
-                let outcomes =
-                    run_student_row(planner, checkpoint, scenarios, parallel, &label, bar)?;
+                let outcomes = run_student_row(
+                    planner,
+                    checkpoint,
+                    scenarios,
+                    parallel,
+                    &label,
+                    bar,
+                    IGNORE_PLANS,
+                )?;
                 (
                     label,
                     kind_name(kind).to_string(),
