@@ -250,8 +250,14 @@ fn complete_output_is_recognised_and_left_alone() {
     }
 }
 
-/// Leaves a partial file with the first scenarios of `config` (the run fails at `fail_at`).
+/// Runs `config` with an expert that fails at scenario `fail_at`, on one worker, so that the
+/// partial file left behind holds exactly scenarios `0..fail_at` (with more workers the
+/// failure may come before earlier scenarios are written).
 fn interrupted_run(config: &DatasetConfig, fail_at: u64) {
+    let config = &DatasetConfig {
+        threads: Some(1),
+        ..config.clone()
+    };
     let fail_goal_x = config
         .scenario
         .sample(config.distribution, scenario_seed(config.seed, fail_at))
@@ -285,11 +291,7 @@ fn resume_after_truncation_at_any_byte_loses_and_duplicates_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let config = config_in(dir.path(), total, 9);
 
-    // One worker, so that the crash at scenario 7 leaves exactly scenarios 0..7 behind (with
-    // more, the crash may come before earlier scenarios are written).
-    let mut one_worker = config.clone();
-    one_worker.threads = Some(1);
-    interrupted_run(&one_worker, 7);
+    interrupted_run(&config, 7);
     let full_partial = std::fs::read(config.partial_path()).unwrap();
     let len = full_partial.len();
     let mut cuts: Vec<usize> = (0..24).map(|k| k * len / 24).collect();
