@@ -154,7 +154,11 @@ fn generate_train_sample_check_on_tiny_data() {
     assert!(o.status.success());
     assert!(String::from_utf8_lossy(&o.stdout).contains("already complete"));
 
-    for student in ["ddpm", "mlp"] {
+    // the DDPM as the shipped configs train it, the MLP with the defaults
+    for (student, frame, prediction) in [
+        ("ddpm", "goal_line", "sample"),
+        ("mlp", "absolute", "epsilon"),
+    ] {
         let checkpoint = dir.path().join(student);
         let train_config = dir.path().join(format!("{student}.toml"));
         std::fs::write(
@@ -182,6 +186,12 @@ group_norm_groups = 4
 observation_dim = 43
 hidden_sizes = [32]
 heads = 4
+
+[train.normalizer]
+action_position_frame = "{frame}"
+
+[train.scheduler]
+prediction_type = "{prediction}"
 "#,
                 path(&dataset),
                 path(&checkpoint)
@@ -190,7 +200,12 @@ heads = 4
         .unwrap();
         let o = cgd(&["train", "--config", path(&train_config)]);
         assert!(o.status.success(), "{student}: {}", stderr(&o));
-        assert!(checkpoint.join("checkpoint.json").exists());
+        let meta: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(checkpoint.join("checkpoint.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(meta["normalizer"]["action_position_frame"], frame);
+        assert_eq!(meta["scheduler"]["prediction_type"], prediction);
         assert!(checkpoint.join("losses.csv").exists());
         assert!(checkpoint.join("losses.png").exists());
         assert!(checkpoint.join("envelope.json").exists());

@@ -93,7 +93,8 @@ impl DdpmPolicy {
 
     /// The same network with another inference schedule: only `kind`, `num_inference_steps`,
     /// `ddim_eta` and `clip_sample_range` may differ from the checkpoint's scheduler; the
-    /// training part (betas, number of train timesteps) is what the network learned.
+    /// training part (betas, number of train timesteps, what the network predicts) is what
+    /// the network learned.
     pub fn with_scheduler(
         mut self,
         scheduler_config: &DdpmSchedulerConfig,
@@ -103,6 +104,7 @@ impl DdpmPolicy {
             || scheduler_config.beta_schedule != trained.beta_schedule
             || scheduler_config.beta_start != trained.beta_start
             || scheduler_config.beta_end != trained.beta_end
+            || scheduler_config.prediction_type != trained.prediction_type
         {
             return Err(ModelError::config(
                 "scheduler",

@@ -28,9 +28,9 @@ pub use ema::{Ema, EmaConfig};
 pub use error::ModelError;
 pub use layout::{ACTION_DIM, OBSERVATION_DIM};
 pub use mlp::{Mlp, MlpConfig, MlpPolicy};
-pub use normalizer::Normalizer;
+pub use normalizer::{ActionPositionFrame, Normalizer};
 pub use scheduler::{
-    BetaSchedule, DdpmSchedulerConfig, DiffusionScheduler, Scheduler, SchedulerKind,
+    BetaSchedule, DdpmSchedulerConfig, DiffusionScheduler, PredictionType, Scheduler, SchedulerKind,
 };
 pub use train::{
     locked_init, seeded_init, train, EpochReport, Example, MlpLossWeights, OptimizerConfig,

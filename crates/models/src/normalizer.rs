@@ -1,8 +1,12 @@
 //! Fixed per-block affine maps between physical units and the network's roughly [-1, 1] space.
 //!
 //! `normalised = (physical - offset) / half_range`. One position map (per-axis offset, one
-//! scalar half range) serves the goal, the obstacle control points and the action's position
-//! control points, so that overwriting q7 with the goal is exact in normalised space.
+//! scalar half range) serves the goal and the obstacle control points. The action's free
+//! position control points q3..q7 are mapped in one of two frames ([`ActionPositionFrame`]):
+//! `absolute` uses the same position map (overwriting q7 with the goal is exact because both
+//! share it); `goal_line` subtracts each point's place on the straight line from the start to
+//! the goal first and scales the residual by its own, smaller half range, so q7 = goal is a
+//! residual of exactly zero and goal conditioning stays exact.
 //! The defaults cover the training distribution (SPEC §1): goals 2–4 m ahead along +x, the
 //! OOD goal at 6 m still inside [-1, 1] on x; |v0| ≤ 1.25 m/s; |a0| ≤ 1.65 m/s²;
 //! |yaw rate| ≤ 5 rad/s; box about 1 m; yaw within ±π; t_final in 0–6 s.
@@ -11,6 +15,24 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
 use crate::layout::*;
+
+/// How the action's free position control points are expressed before scaling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionPositionFrame {
+    /// Agent-frame positions, through the observation's position map.
+    #[default]
+    Absolute,
+    /// Each free point minus `s_i · goal` (its place on the start–goal line, `s_i` the point's
+    /// Greville abscissa, 1 for q7), divided by `position_residual_half_range_m`.
+    GoalLine,
+}
+
+/// Fraction of the start–goal line at which each free position control point q3..q7 sits on a
+/// straight, uniformly parametrised 7-segment cubic: the Greville abscissae 2/7..5/7, and 1 for
+/// q7 (= q8 = q9 = the goal).
+pub const GOAL_LINE_FRACTIONS: [f32; POSITION_POINT_COUNT] =
+    [2.0 / 7.0, 3.0 / 7.0, 4.0 / 7.0, 5.0 / 7.0, 1.0];
 
 /// The normalisation constants, stored in every checkpoint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,6 +58,11 @@ pub struct Normalizer {
     pub t_final_offset_s: f32,
     /// t_final half range (s).
     pub t_final_half_range_s: f32,
+    /// Frame of the action's free position control points (checkpoints written before this
+    /// field existed read as `absolute`).
+    pub action_position_frame: ActionPositionFrame,
+    /// Half range (m) of a position residual in the `goal_line` frame (unused by `absolute`).
+    pub position_residual_half_range_m: f32,
 }
 
 impl Default for Normalizer {
@@ -51,6 +78,8 @@ impl Default for Normalizer {
             yaw_half_range_rad: std::f32::consts::PI,
             t_final_offset_s: 3.0,
             t_final_half_range_s: 3.0,
+            action_position_frame: ActionPositionFrame::Absolute,
+            position_residual_half_range_m: 2.0,
         }
     }
 }
@@ -91,6 +120,10 @@ impl Normalizer {
             ),
             ("normalizer.yaw_half_range_rad", self.yaw_half_range_rad),
             ("normalizer.t_final_half_range_s", self.t_final_half_range_s),
+            (
+                "normalizer.position_residual_half_range_m",
+                self.position_residual_half_range_m,
+            ),
         ];
         for (field, value) in ranges {
             if !(value.is_finite() && value > 0.0) {
@@ -151,10 +184,18 @@ impl Normalizer {
         }
     }
 
-    /// (offset, half range) for each action index.
-    fn action_map(&self, index: usize) -> (f32, f32) {
+    /// (offset, half range) for each action index, given the goal (m) of the query.
+    fn action_map(&self, index: usize, goal_m: [f32; 3]) -> (f32, f32) {
         match index {
-            i if i < ACT_YAW => (self.position_offset_m[i % 3], self.position_half_range_m),
+            i if i < ACT_YAW => match self.action_position_frame {
+                ActionPositionFrame::Absolute => {
+                    (self.position_offset_m[i % 3], self.position_half_range_m)
+                }
+                ActionPositionFrame::GoalLine => (
+                    GOAL_LINE_FRACTIONS[i / 3] * goal_m[i % 3],
+                    self.position_residual_half_range_m,
+                ),
+            },
             i if i < ACT_T_FINAL => (0.0, self.yaw_half_range_rad),
             _ => (self.t_final_offset_s, self.t_final_half_range_s),
         }
@@ -180,64 +221,91 @@ impl Normalizer {
         Ok(out)
     }
 
-    /// Normalises one or more actions in place (a multiple of 22 values, row-major).
-    pub fn normalize_action_in_place(&self, actions: &mut [f32]) -> Result<(), ModelError> {
-        if actions.len() % ACTION_DIM != 0 {
-            return Err(ModelError::input(
-                "action",
-                format!("length {} is not a multiple of {ACTION_DIM}", actions.len()),
-            ));
-        }
+    /// Normalises one or more actions of one query (goal in m, agent frame) in place (a
+    /// multiple of 22 values, row-major).
+    pub fn normalize_action_in_place(
+        &self,
+        actions: &mut [f32],
+        goal_m: [f32; 3],
+    ) -> Result<(), ModelError> {
+        check_action_len(actions.len())?;
         for (i, v) in actions.iter_mut().enumerate() {
-            let (o, s) = self.action_map(i % ACTION_DIM);
+            let (o, s) = self.action_map(i % ACTION_DIM, goal_m);
             *v = (*v - o) / s;
         }
         Ok(())
     }
 
-    /// Maps one or more normalised actions back to physical units in place.
-    pub fn denormalize_action_in_place(&self, actions: &mut [f32]) -> Result<(), ModelError> {
-        if actions.len() % ACTION_DIM != 0 {
-            return Err(ModelError::input(
-                "action",
-                format!("length {} is not a multiple of {ACTION_DIM}", actions.len()),
-            ));
-        }
+    /// Maps one or more normalised actions of one query (goal in m) back to physical units in
+    /// place.
+    pub fn denormalize_action_in_place(
+        &self,
+        actions: &mut [f32],
+        goal_m: [f32; 3],
+    ) -> Result<(), ModelError> {
+        check_action_len(actions.len())?;
         for (i, v) in actions.iter_mut().enumerate() {
-            let (o, s) = self.action_map(i % ACTION_DIM);
+            let (o, s) = self.action_map(i % ACTION_DIM, goal_m);
             *v = *v * s + o;
         }
         Ok(())
     }
 
-    /// Normalises actions (a multiple of 22 physical values).
-    pub fn normalize_action(&self, actions: &[f32]) -> Result<Vec<f32>, ModelError> {
+    /// Normalises actions of one query (a multiple of 22 physical values; goal in m).
+    pub fn normalize_action(
+        &self,
+        actions: &[f32],
+        goal_m: [f32; 3],
+    ) -> Result<Vec<f32>, ModelError> {
         let mut out = actions.to_vec();
-        self.normalize_action_in_place(&mut out)?;
+        self.normalize_action_in_place(&mut out, goal_m)?;
         Ok(out)
     }
 
-    /// Maps normalised actions back to physical units.
-    pub fn denormalize_action(&self, actions: &[f32]) -> Result<Vec<f32>, ModelError> {
+    /// Maps normalised actions of one query (goal in m) back to physical units.
+    pub fn denormalize_action(
+        &self,
+        actions: &[f32],
+        goal_m: [f32; 3],
+    ) -> Result<Vec<f32>, ModelError> {
         let mut out = actions.to_vec();
-        self.denormalize_action_in_place(&mut out)?;
+        self.denormalize_action_in_place(&mut out, goal_m)?;
         Ok(out)
     }
+}
+
+fn check_action_len(len: usize) -> Result<(), ModelError> {
+    if len % ACTION_DIM != 0 {
+        return Err(ModelError::input(
+            "action",
+            format!("length {len} is not a multiple of {ACTION_DIM}"),
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    fn goal_line() -> Normalizer {
+        Normalizer {
+            action_position_frame: ActionPositionFrame::GoalLine,
+            ..Normalizer::default()
+        }
+    }
 
     #[test]
     fn goal_and_final_position_share_one_map() {
         let n = Normalizer::default();
+        let goal = [3.1, -0.7, 0.4];
         let mut obs = vec![0.0; OBSERVATION_DIM];
-        obs[OBS_GOAL..OBS_GOAL + 3].copy_from_slice(&[3.1, -0.7, 0.4]);
+        obs[OBS_GOAL..OBS_GOAL + 3].copy_from_slice(&goal);
         let mut act = vec![0.0; ACTION_DIM];
-        act[ACT_FINAL_POSITION..ACT_FINAL_POSITION + 3].copy_from_slice(&[3.1, -0.7, 0.4]);
+        act[ACT_FINAL_POSITION..ACT_FINAL_POSITION + 3].copy_from_slice(&goal);
         let on = n.normalize_observation(&obs).unwrap();
-        let an = n.normalize_action(&act).unwrap();
+        let an = n.normalize_action(&act, goal).unwrap();
         assert_eq!(
             &on[OBS_GOAL..OBS_GOAL + 3],
             &an[ACT_FINAL_POSITION..ACT_FINAL_POSITION + 3]
@@ -245,22 +313,74 @@ mod tests {
     }
 
     #[test]
-    fn action_round_trip_and_range() {
-        let n = Normalizer::default();
-        let mut act: Vec<f32> = (0..2 * ACTION_DIM)
-            .map(|i| (i as f32 * 0.37).sin() * 2.0 + 1.0)
-            .collect();
-        act[ACT_T_FINAL] = 2.5;
-        let back = n
-            .denormalize_action(&n.normalize_action(&act).unwrap())
-            .unwrap();
-        for (a, b) in act.iter().zip(&back) {
-            assert!((a - b).abs() < 1e-5);
+    fn goal_line_frame_maps_the_goal_to_a_zero_residual_and_the_line_to_zero() {
+        let n = goal_line();
+        let goal = [3.1f32, -0.7, 0.4];
+        let mut act = vec![0.0; ACTION_DIM];
+        for (k, s) in GOAL_LINE_FRACTIONS.iter().enumerate() {
+            for axis in 0..3 {
+                act[ACT_POSITION + 3 * k + axis] = s * goal[axis];
+            }
         }
+        let an = n.normalize_action(&act, goal).unwrap();
+        assert!(an[..ACT_YAW].iter().all(|v| *v == 0.0), "{an:?}");
+        // Overwriting q7 with the goal in metres is a residual of exactly zero.
+        assert_eq!(&an[ACT_FINAL_POSITION..ACT_FINAL_POSITION + 3], &[0.0; 3]);
+        // A residual of 0.3 m on q4.y is 0.3 / half range, whatever the goal.
+        act[ACT_POSITION + 3 + 1] += 0.3;
+        let an = n.normalize_action(&act, goal).unwrap();
+        let expected = 0.3 / n.position_residual_half_range_m;
+        assert!((an[ACT_POSITION + 4] - expected).abs() < 1e-6);
+    }
+
+    #[test]
+    fn checkpoints_without_the_frame_read_as_absolute() {
+        let mut json = serde_json::to_value(Normalizer::default()).unwrap();
+        let map = json.as_object_mut().unwrap();
+        map.remove("action_position_frame");
+        map.remove("position_residual_half_range_m");
+        let n: Normalizer = serde_json::from_value(json).unwrap();
+        assert_eq!(n.action_position_frame, ActionPositionFrame::Absolute);
+        let frame: Normalizer =
+            serde_json::from_str(r#"{"action_position_frame": "goal_line"}"#).unwrap();
+        assert_eq!(frame.action_position_frame, ActionPositionFrame::GoalLine);
+    }
+
+    #[test]
+    fn bad_residual_range_is_named() {
+        let n = Normalizer {
+            position_residual_half_range_m: 0.0,
+            ..goal_line()
+        };
+        let err = n.validate().unwrap_err().to_string();
+        assert!(err.contains("position_residual_half_range_m"), "{err}");
+    }
+
+    proptest! {
+        #[test]
+        fn action_round_trip_in_both_frames(
+            values in proptest::collection::vec(-3.0f32..3.0, 2 * ACTION_DIM),
+            goal in proptest::array::uniform3(-6.0f32..6.0),
+            frame_is_goal_line in any::<bool>(),
+        ) {
+            let n = if frame_is_goal_line { goal_line() } else { Normalizer::default() };
+            let back = n
+                .denormalize_action(&n.normalize_action(&values, goal).unwrap(), goal)
+                .unwrap();
+            for (a, b) in values.iter().zip(&back) {
+                prop_assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn action_range_and_length() {
+        let n = Normalizer::default();
         // ID goals (2–4 m) and the OOD goal (6 m) stay in [-1, 1].
         for x in [2.0, 4.0, 6.0] {
             assert!(n.normalize_position([x, 0.0, 0.0])[0].abs() <= 1.0);
         }
-        assert!(n.normalize_action(&act[..5]).is_err());
+        assert!(n.normalize_action(&[0.0; 5], [0.0; 3]).is_err());
+        assert!(n.denormalize_action(&[0.0; 23], [0.0; 3]).is_err());
     }
 }

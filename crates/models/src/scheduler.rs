@@ -1,6 +1,7 @@
 //! DDPM / DDIM noise schedulers on plain `f32` slices (candle's style, diffusers' arithmetic).
 //!
-//! squaredcos_cap_v2 (or linear) betas, epsilon prediction, x̂0 clipped to
+//! squaredcos_cap_v2 (or linear) betas, the network predicting the noise (`epsilon`) or the
+//! clean sample (`sample`, as Janner et al.'s Diffuser does for trajectories), x̂0 clipped to
 //! `[-clip_sample_range, clip_sample_range]`, DDPM "fixed_small" variance, and strided
 //! inference timesteps `(0..n).map(|i| i * (T / n)).rev()` ("leading" spacing) when the
 //! inference steps are fewer than the training steps: T = 100, n = 5 → [80, 60, 40, 20, 0].
@@ -31,6 +32,19 @@ pub enum BetaSchedule {
     Linear,
 }
 
+/// What the network predicts (diffusers' `prediction_type`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PredictionType {
+    /// The noise ε that was added (DDPM's original parametrisation).
+    #[default]
+    Epsilon,
+    /// The clean sample x0 itself: a dimension every demonstration shares (q7 in the
+    /// `goal_line` frame is always 0) is then a constant for the network to output, where ε
+    /// prediction must reproduce `x_t / sqrt(1 - ᾱ_t)` through the network.
+    Sample,
+}
+
 /// Scheduler hyper-parameters (stored in the checkpoint).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -51,6 +65,9 @@ pub struct DdpmSchedulerConfig {
     pub clip_sample_range: Option<f32>,
     /// DDIM's eta (0 = deterministic).
     pub ddim_eta: f32,
+    /// What the network predicts (checkpoints written before this field existed read as
+    /// `epsilon`).
+    pub prediction_type: PredictionType,
 }
 
 impl Default for DdpmSchedulerConfig {
@@ -64,6 +81,7 @@ impl Default for DdpmSchedulerConfig {
             beta_end: 0.02,
             clip_sample_range: Some(1.0),
             ddim_eta: 0.0,
+            prediction_type: PredictionType::Epsilon,
         }
     }
 }
@@ -118,9 +136,10 @@ pub trait Scheduler {
     fn timesteps(&self) -> &[usize];
     /// `x_t = sqrt(ᾱ_t) x0 + sqrt(1 - ᾱ_t) noise`.
     fn add_noise(&self, x0: &[f32], noise: &[f32], t: usize) -> Vec<f32>;
-    /// One reverse step from `x_t` given the predicted noise `eps`; `noise` is a standard
-    /// normal draw of the same length (used only by stochastic steps).
-    fn step(&self, eps: &[f32], t: usize, x_t: &[f32], noise: &[f32]) -> Vec<f32>;
+    /// One reverse step from `x_t` given the network's output (noise or clean sample, as the
+    /// config's `prediction_type` says); `noise` is a standard normal draw of the same length
+    /// (used only by stochastic steps).
+    fn step(&self, model_output: &[f32], t: usize, x_t: &[f32], noise: &[f32]) -> Vec<f32>;
 }
 
 /// DDPM or DDIM scheduler.
@@ -212,8 +231,17 @@ impl DiffusionScheduler {
         }
     }
 
+    /// The training target for a clean sample `x0` noised with `noise`: what the network
+    /// learns to predict.
+    pub fn training_target(&self, x0: f32, noise: f32) -> f32 {
+        match self.config.prediction_type {
+            PredictionType::Epsilon => noise,
+            PredictionType::Sample => x0,
+        }
+    }
+
     /// In-place variant of [`Scheduler::step`]: `x` holds `x_t` on entry and `x_{prev}` on exit.
-    pub fn step_in_place(&self, eps: &[f32], t: usize, x: &mut [f32], noise: &[f32]) {
+    pub fn step_in_place(&self, model_output: &[f32], t: usize, x: &mut [f32], noise: &[f32]) {
         let t = t.min(self.alphas_cumprod.len() - 1);
         let prev = self.previous_timestep(t);
         let a_t = self.alphas_cumprod[t];
@@ -225,11 +253,23 @@ impl DiffusionScheduler {
         let beta_prod_t = 1.0 - a_t;
         let beta_prod_prev = 1.0 - a_prev;
         let clip = self.config.clip_sample_range;
-        let x0_of = |xt: f32, e: f32| -> f32 {
-            let x0 = ((xt as f64 - beta_prod_t.sqrt() * e as f64) / a_t.sqrt()) as f32;
+        let prediction = self.config.prediction_type;
+        // (x̂0 clipped, ε̂) from x_t and the network's output, as diffusers computes them:
+        // ε̂ comes from the unclipped x̂0.
+        let x0_eps_of = |xt: f32, out: f32| -> (f32, f32) {
+            let (x0, eps) = match prediction {
+                PredictionType::Epsilon => (
+                    ((xt as f64 - beta_prod_t.sqrt() * out as f64) / a_t.sqrt()) as f32,
+                    out,
+                ),
+                PredictionType::Sample => (
+                    out,
+                    ((xt as f64 - a_t.sqrt() * out as f64) / beta_prod_t.sqrt()) as f32,
+                ),
+            };
             match clip {
-                Some(r) => x0.clamp(-r, r),
-                None => x0,
+                Some(r) => (x0.clamp(-r, r), eps),
+                None => (x0, eps),
             }
         };
         match self.config.kind {
@@ -241,7 +281,7 @@ impl DiffusionScheduler {
                 let variance = (beta_prod_prev / beta_prod_t * current_beta).max(1e-20);
                 let sigma = if t > 0 { variance.sqrt() as f32 } else { 0.0 };
                 for (i, xi) in x.iter_mut().enumerate() {
-                    let x0 = x0_of(*xi, eps[i]);
+                    let (x0, _) = x0_eps_of(*xi, model_output[i]);
                     let mean = coef_x0 * x0 + coef_xt * *xi;
                     *xi = if sigma > 0.0 {
                         mean + sigma * noise[i]
@@ -257,8 +297,8 @@ impl DiffusionScheduler {
                 let sa = a_prev.sqrt() as f32;
                 let sd = std_dev as f32;
                 for (i, xi) in x.iter_mut().enumerate() {
-                    let x0 = x0_of(*xi, eps[i]);
-                    let mut v = sa * x0 + dir * eps[i];
+                    let (x0, eps) = x0_eps_of(*xi, model_output[i]);
+                    let mut v = sa * x0 + dir * eps;
                     if sd > 0.0 && t > 0 {
                         v += sd * noise[i];
                     }
@@ -280,9 +320,9 @@ impl Scheduler for DiffusionScheduler {
         out
     }
 
-    fn step(&self, eps: &[f32], t: usize, x_t: &[f32], noise: &[f32]) -> Vec<f32> {
+    fn step(&self, model_output: &[f32], t: usize, x_t: &[f32], noise: &[f32]) -> Vec<f32> {
         let mut out = x_t.to_vec();
-        self.step_in_place(eps, t, &mut out, noise);
+        self.step_in_place(model_output, t, &mut out, noise);
         out
     }
 }
@@ -365,6 +405,51 @@ mod tests {
         let x0 = ((0.4 - (1.0 - a_t).sqrt() * 0.2) / a_t.sqrt()).clamp(-1.0, 1.0);
         let want = a_p.sqrt() * x0 + (1.0 - a_p).sqrt() * 0.2;
         assert!((got[0] as f64 - want).abs() < 1e-5);
+    }
+
+    proptest::proptest! {
+        /// A network that predicts x0 and one that predicts the matching noise make the same
+        /// step, for both samplers and with or without clipping.
+        #[test]
+        fn sample_and_epsilon_prediction_make_the_same_step(
+            x0 in -0.9f32..0.9,
+            eps in -2.0f32..2.0,
+            noise in -2.0f32..2.0,
+            t_index in 0usize..5,
+            ddim in proptest::bool::ANY,
+        ) {
+            let kind = if ddim { SchedulerKind::Ddim } else { SchedulerKind::Ddpm };
+            let config = |prediction_type| DdpmSchedulerConfig {
+                kind,
+                prediction_type,
+                ddim_eta: 0.5,
+                ..Default::default()
+            };
+            let by_eps = config(PredictionType::Epsilon).build().unwrap();
+            let by_x0 = config(PredictionType::Sample).build().unwrap();
+            let t = by_eps.timesteps()[t_index];
+            let x_t = by_eps.add_noise(&[x0], &[eps], t);
+            let a = by_eps.step(&[eps], t, &x_t, &[noise])[0];
+            let b = by_x0.step(&[x0], t, &x_t, &[noise])[0];
+            proptest::prop_assert!((a - b).abs() < 1e-3, "t {t}: {a} vs {b}");
+            proptest::prop_assert_eq!(by_x0.training_target(x0, eps), x0);
+            proptest::prop_assert_eq!(by_eps.training_target(x0, eps), eps);
+        }
+    }
+
+    #[test]
+    fn sample_prediction_last_step_returns_the_clipped_prediction() {
+        let s = DdpmSchedulerConfig {
+            prediction_type: PredictionType::Sample,
+            ..Default::default()
+        }
+        .build()
+        .unwrap();
+        let out = s.step(&[0.25, 1.7], 0, &[0.9, -0.3], &[3.0, 3.0]);
+        assert!(
+            (out[0] - 0.25).abs() < 1e-6 && (out[1] - 1.0).abs() < 1e-6,
+            "{out:?}"
+        );
     }
 
     #[test]

@@ -7,7 +7,8 @@
 //! resumed from the checkpoint of epoch `e` continues exactly as the uninterrupted run.
 //!
 //! DDPM: every (scenario, demonstration) pair is one training item (diffusion handles the
-//! multimodality); loss = MSE between predicted and true noise on the 22 used cells.
+//! multimodality); loss = MSE between the network output and its target (the noise, or the
+//! clean action, as `scheduler.prediction_type` says) on the 22 used cells.
 //! MLP: each scenario is one item; loss = Deep-PANTHER's assignment loss (see
 //! [`crate::assignment`]). Validation loss: the DDPM's EMA weights on fixed noise and steps;
 //! the MLP's weights on the same assignment loss.
@@ -35,7 +36,7 @@ use crate::ddpm::DdpmPolicy;
 use crate::ema::{read_parameters, Ema, EmaConfig};
 use crate::error::ModelError;
 use crate::layout::{
-    ACTION_DIM, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM, POSITION_VALUES, YAW_POINT_COUNT,
+    ACTION_DIM, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM, OBS_GOAL, POSITION_VALUES, YAW_POINT_COUNT,
 };
 use crate::mlp::{Mlp, MlpConfig, MlpPolicy};
 use crate::normalizer::Normalizer;
@@ -327,6 +328,11 @@ fn prepare(examples: &[Example], normalizer: &Normalizer) -> Result<Prepared, Mo
             });
         }
         observations.push(normalizer.normalize_observation(&e.observation)?);
+        let goal_m = [
+            e.observation[OBS_GOAL],
+            e.observation[OBS_GOAL + 1],
+            e.observation[OBS_GOAL + 2],
+        ];
         let mut demos = Vec::new();
         for (j, d) in e.demonstrations.iter().enumerate() {
             if d.len() != ACTION_DIM {
@@ -334,7 +340,7 @@ fn prepare(examples: &[Example], normalizer: &Normalizer) -> Result<Prepared, Mo
                     reason: format!("example {i} demonstration {j}: {} values", d.len()),
                 });
             }
-            demos.push(normalizer.normalize_action(d)?);
+            demos.push(normalizer.normalize_action(d, goal_m)?);
         }
         demonstrations.push(demos);
     }
@@ -392,8 +398,9 @@ fn scalar(t: Tensor<1>, stage: &str) -> Result<f64, ModelError> {
     Ok(x)
 }
 
-/// The DDPM noise-prediction loss on a batch of normalised (observation, action) items:
-/// random steps and noise from `rng`, MSE on the 22 used cells.
+/// The DDPM loss on a batch of normalised (observation, action) items: random steps and noise
+/// from `rng`, MSE between the network's output and its target (the noise, or the clean
+/// action with `prediction_type = "sample"`) on the 22 used cells.
 pub fn ddpm_loss(
     model: &FilmUnet,
     scheduler: &DiffusionScheduler,
@@ -407,7 +414,7 @@ pub fn ddpm_loss(
     let d = model.step_embedding_dim();
     let t_count = scheduler.alphas_cumprod().len();
     let mut x_cells = vec![0.0f32; b * per];
-    let mut eps_cells = vec![0.0f32; b * per];
+    let mut target_cells = vec![0.0f32; b * per];
     let mut mask = vec![0.0f32; b * per];
     let mut emb = vec![0.0f32; b * d];
     let mut obs = Vec::with_capacity(b * OBSERVATION_DIM);
@@ -423,7 +430,7 @@ pub fn ddpm_loss(
             let (c, s) = action_to_cell(i);
             let cell = r * per + c * UNET_HORIZON + s;
             x_cells[cell] = noisy[i];
-            eps_cells[cell] = noise[i];
+            target_cells[cell] = scheduler.training_target(a[i], noise[i]);
             mask[cell] = 1.0;
         }
         sinusoidal_embedding(t as f32, d, &mut emb[r * d..(r + 1) * d]);
@@ -431,7 +438,7 @@ pub fn ddpm_loss(
     }
     let shape = [b, UNET_CHANNELS, UNET_HORIZON];
     let x = Tensor::<3>::from_data(TensorData::new(x_cells, shape), device);
-    let target = Tensor::<3>::from_data(TensorData::new(eps_cells, shape), device);
+    let target = Tensor::<3>::from_data(TensorData::new(target_cells, shape), device);
     let mask = Tensor::<3>::from_data(TensorData::new(mask, shape), device);
     let e = Tensor::<2>::from_data(TensorData::new(emb, [b, d]), device);
     let o = Tensor::<2>::from_data(TensorData::new(obs, [b, OBSERVATION_DIM]), device);

@@ -223,8 +223,16 @@ impl SamplerConfig {
         if !(self.qp.t_final_raise_factor > 1.0) {
             return bad("qp.t_final_raise_factor", "must be greater than 1");
         }
-        if !(self.qp.position_weight > 0.0 && self.qp.yaw_weight > 0.0) {
-            return bad("qp.position_weight", "Q must be positive definite");
+        let weights = [
+            ("qp.position_weight", self.qp.position_weight),
+            ("qp.final_position_weight", self.qp.final_position_weight),
+            ("qp.yaw_weight", self.qp.yaw_weight),
+        ];
+        if let Some((field, _)) = weights.iter().find(|(_, w)| !(w.is_finite() && *w > 0.0)) {
+            return bad(
+                field,
+                "Q must be positive definite: every weight finite and > 0",
+            );
         }
         for (field, switch) in [
             ("goal_conditioning.start_step", self.goal_conditioning),
@@ -427,6 +435,11 @@ impl Planner {
         let observation_f32: Vec<f32> = observation.iter().map(|&v| v as f32).collect();
         let normalizer = self.student.normalizer().clone();
         let observation_normalized = normalizer.normalize_observation(&observation_f32)?;
+        let goal_m = [
+            scenario.goal.x as f32,
+            scenario.goal.y as f32,
+            scenario.goal.z as f32,
+        ];
         self.ensure_modules(&scenario.limits);
 
         let config = self.config.clone();
@@ -454,7 +467,13 @@ impl Planner {
                     let tf_on = config.tf_guide.active_at(t_paper, n_steps);
                     let collision_on = config.collision_guide.active_at(t_paper, n_steps);
                     if goal_on || tf_on || collision_on {
-                        to_actions(&normalizer, &state.x, &mut self.physical, &mut self.actions)?;
+                        to_actions(
+                            &normalizer,
+                            goal_m,
+                            &state.x,
+                            &mut self.physical,
+                            &mut self.actions,
+                        )?;
                         let last = k + 1 == n_steps;
                         apply_guides(
                             &mut self.actions,
@@ -467,10 +486,16 @@ impl Planner {
                             last,
                             &mut timing,
                         );
-                        from_actions(&normalizer, &self.actions, &mut state.x)?;
+                        from_actions(&normalizer, goal_m, &self.actions, &mut state.x)?;
                     }
                 }
-                to_actions(&normalizer, &state.x, &mut self.physical, &mut self.actions)?;
+                to_actions(
+                    &normalizer,
+                    goal_m,
+                    &state.x,
+                    &mut self.physical,
+                    &mut self.actions,
+                )?;
             }
             Student::Mlp(policy) => {
                 let t0 = Instant::now();
@@ -479,6 +504,7 @@ impl Planner {
                 let keep = config.rollouts.min(policy.heads()) * ACTION_DIM;
                 to_actions(
                     &normalizer,
+                    goal_m,
                     &heads[..keep],
                     &mut self.physical,
                     &mut self.actions,
@@ -649,16 +675,17 @@ fn action_is_finite(a: &Action) -> bool {
     a.to_flat().iter().all(|v| v.is_finite())
 }
 
-/// Normalised rows (f32) → physical actions, reusing buffers.
+/// Normalised rows (f32) of one query (goal in m) → physical actions, reusing buffers.
 fn to_actions(
     normalizer: &cgd_models::Normalizer,
+    goal_m: [f32; 3],
     normalized: &[f32],
     physical: &mut Vec<f32>,
     actions: &mut Vec<Action>,
 ) -> Result<(), SamplerError> {
     physical.clear();
     physical.extend_from_slice(normalized);
-    normalizer.denormalize_action_in_place(physical)?;
+    normalizer.denormalize_action_in_place(physical, goal_m)?;
     actions.clear();
     for row in physical.chunks_exact(ACTION_DIM) {
         let flat: Vec<f64> = row.iter().map(|&v| v as f64).collect();
@@ -667,9 +694,10 @@ fn to_actions(
     Ok(())
 }
 
-/// Physical actions → normalised rows (f32), in place.
+/// Physical actions of one query (goal in m) → normalised rows (f32), in place.
 fn from_actions(
     normalizer: &cgd_models::Normalizer,
+    goal_m: [f32; 3],
     actions: &[Action],
     normalized: &mut [f32],
 ) -> Result<(), SamplerError> {
@@ -678,7 +706,7 @@ fn from_actions(
             *dst = src as f32;
         }
     }
-    normalizer.normalize_action_in_place(normalized)?;
+    normalizer.normalize_action_in_place(normalized, goal_m)?;
     Ok(())
 }
 

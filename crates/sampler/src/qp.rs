@@ -1,5 +1,6 @@
 //! The minimum-deviation QP (the paper's eq. 3), on clarabel:
-//! `min ½‖x − x_nn‖²_Q  s.t.  A_dyn(t_f) q(x) <= b_dyn` over the free position control points
+//! `min ½‖x − x_nn‖²_Q  s.t.  A_dyn(t_f) q(x) <= b_dyn` (Q diagonal: one weight for the
+//! position points, a larger one for the final point q7, one for yaw) over the free position control points
 //! q3..q7 and the free yaw control points y2..y7, with the start state pinned (q0..q2, y0, y1
 //! follow from it) and the stop kept (q8 = q9 = q7, y8 = y7). Rows whose free coefficients are
 //! all zero are constants: checked, not sent to the solver. The sparsity pattern does not
@@ -24,8 +25,13 @@ use crate::SamplerError;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct QpConfig {
-    /// Weight of position deviations in Q (1/m²).
+    /// Weight of position deviations in Q (1/m²), for q3..q6.
     pub position_weight: f64,
+    /// Weight of the final position q7's deviations in Q (1/m²). The cost charges moving the
+    /// end point through α_gp = 1e3 per m² while the interior points only reach it through
+    /// the jerk (α_j = 1e-6), so a feasible correction should bend the path rather than move
+    /// its end.
+    pub final_position_weight: f64,
     /// Weight of yaw deviations in Q (1/rad²).
     pub yaw_weight: f64,
     /// Limits are tightened by this fraction inside the QP, so solver tolerance never shows
@@ -41,6 +47,7 @@ impl Default for QpConfig {
     fn default() -> Self {
         Self {
             position_weight: 1.0,
+            final_position_weight: 100.0,
             yaw_weight: 0.1,
             limit_margin: 1e-4,
             t_final_raise_factor: 1.15,
@@ -136,6 +143,17 @@ fn pack(action: &Action, x: &mut [f64]) {
     }
     for k in 0..FREE_YAW_POINTS {
         x[3 * FREE_POSITION_POINTS + k] = action.free_yaw[k];
+    }
+}
+
+/// Q's diagonal entry for solver variable `i` (the order of [`pack`]).
+fn weight_of(config: &QpConfig, i: usize) -> f64 {
+    if i >= 3 * FREE_POSITION_POINTS {
+        config.yaw_weight
+    } else if i % FREE_POSITION_POINTS == FREE_POSITION_POINTS - 1 {
+        config.final_position_weight
+    } else {
+        config.position_weight
     }
 }
 
@@ -322,14 +340,9 @@ impl MinimumDeviationQp {
                 <= self.limit_of(row) / (1.0 - self.config.limit_margin) * (1.0 + 1e-9)
         });
         pack(target, &mut self.x_target);
-        // q = −Q x_target for the diagonal Q of position and yaw weights
+        // q = −Q x_target for the diagonal Q
         for (i, (q, x)) in self.q.iter_mut().zip(&self.x_target).enumerate() {
-            let weight = if i < 3 * FREE_POSITION_POINTS {
-                self.config.position_weight
-            } else {
-                self.config.yaw_weight
-            };
-            *q = -weight * x;
+            *q = -weight_of(&self.config, i) * x;
         }
         feasible_constants
     }
@@ -366,12 +379,9 @@ impl MinimumDeviationQp {
                 .update_q(&self.q)
                 .map_err(|e| solver_error(format!("update_q: {e:?}")))?;
         } else {
-            let mut p_diag = Vec::with_capacity(N_VARIABLES);
-            p_diag.extend(std::iter::repeat_n(
-                self.config.position_weight,
-                3 * FREE_POSITION_POINTS,
-            ));
-            p_diag.extend(std::iter::repeat_n(self.config.yaw_weight, FREE_YAW_POINTS));
+            let p_diag: Vec<f64> = (0..N_VARIABLES)
+                .map(|i| weight_of(&self.config, i))
+                .collect();
             let p = CscMatrix::new(
                 N_VARIABLES,
                 N_VARIABLES,
@@ -517,6 +527,53 @@ mod tests {
                     prop_assert!((again.action.free_position[k] - out.action.free_position[k]).norm() < 1e-4);
                 }
             }
+        }
+    }
+
+    /// ½‖x − x_target‖²_Q with the weights of `config`.
+    fn objective(config: &QpConfig, x: &Action, target: &Action) -> f64 {
+        let (mut a, mut b) = ([0.0; N_VARIABLES], [0.0; N_VARIABLES]);
+        pack(x, &mut a);
+        pack(target, &mut b);
+        (0..N_VARIABLES)
+            .map(|i| 0.5 * weight_of(config, i) * (a[i] - b[i]).powi(2))
+            .sum()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// Each weighting's answer is the minimiser of its own objective (the other one's
+        /// answer, feasible at the same t_f, costs no less), and the heavier end weight moves
+        /// q7 no more than the unit one.
+        #[test]
+        fn final_point_weight_is_minimised_and_keeps_the_end(
+            seed in 0u64..1000,
+            noise in proptest::collection::vec(-1.0..1.0f64, 21),
+        ) {
+            let s = DistributionConfig::default().sample(Distribution::OodTight, seed).unwrap();
+            let mut target = Action {
+                free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
+                free_yaw: [0.0; 6],
+                t_final_s: 3.5,
+            };
+            for k in 0..5 {
+                for a in 0..3 {
+                    target.free_position[k][a] += 0.6 * noise[3 * k + a];
+                }
+            }
+            for k in 0..6 {
+                target.free_yaw[k] += noise[15 + k];
+            }
+            let unit = QpConfig { final_position_weight: 1.0, ..QpConfig::default() };
+            let heavy = QpConfig { final_position_weight: 100.0, ..QpConfig::default() };
+            let a = MinimumDeviationQp::new(unit.clone(), &s.limits).project(&s.start, &target).unwrap();
+            let b = MinimumDeviationQp::new(heavy.clone(), &s.limits).project(&s.start, &target).unwrap();
+            prop_assume!(a.feasible && b.feasible && a.action.t_final_s == b.action.t_final_s);
+            let tol = 1e-4 * (1.0 + objective(&heavy, &a.action, &target));
+            prop_assert!(objective(&heavy, &b.action, &target) <= objective(&heavy, &a.action, &target) + tol);
+            prop_assert!(objective(&unit, &a.action, &target) <= objective(&unit, &b.action, &target) + tol);
+            let moved = |o: &QpOutcome| (o.action.free_position[4] - target.free_position[4]).norm();
+            prop_assert!(moved(&b) <= moved(&a) + 1e-3, "{} vs {}", moved(&b), moved(&a));
         }
     }
 

@@ -8,6 +8,10 @@ use cgd_models::{
 use cgd_scenario::{Distribution, DistributionConfig};
 
 fn ddpm() -> Student {
+    ddpm_with(Normalizer::default())
+}
+
+fn ddpm_with(normalizer: Normalizer) -> Student {
     let device = default_device();
     let config = UnetConfig::new();
     // seeded: the tests see the same (untrained) network on every run
@@ -16,7 +20,7 @@ fn ddpm() -> Student {
         model,
         config,
         &DdpmSchedulerConfig::default(),
-        Normalizer::default(),
+        normalizer,
         &device,
     )
     .unwrap();
@@ -24,10 +28,25 @@ fn ddpm() -> Student {
 }
 
 fn mlp() -> Student {
+    mlp_with(Normalizer::default())
+}
+
+fn mlp_with(normalizer: Normalizer) -> Student {
     let device = default_device();
     let config = MlpConfig::new();
     let model = cgd_models::seeded_init(&device, 12, |d| config.init(d));
-    Student::Mlp(MlpPolicy::new(model, config, Normalizer::default()).unwrap())
+    Student::Mlp(MlpPolicy::new(model, config, normalizer).unwrap())
+}
+
+/// The normaliser of each action position frame.
+fn both_frames() -> [Normalizer; 2] {
+    [
+        Normalizer::default(),
+        Normalizer {
+            action_position_frame: cgd_models::ActionPositionFrame::GoalLine,
+            ..Normalizer::default()
+        },
+    ]
 }
 
 fn scenario(seed: u64) -> Scenario {
@@ -76,13 +95,20 @@ fn goal_conditioning_alone_lands_on_the_goal() {
         },
         None,
     );
-    for student in [ddpm(), mlp()] {
-        let mut planner = Planner::new(student, config.clone()).unwrap();
-        let plan = planner.plan(&s).unwrap();
-        for r in &plan.rollouts {
-            let t = r.trajectory.as_ref().unwrap();
-            let end = t.position.value(t.t_final_s());
-            assert!((end - s.goal).norm() < 1e-4, "{end:?} vs {:?}", s.goal);
+    for normalizer in both_frames() {
+        let frame = normalizer.action_position_frame;
+        for student in [ddpm_with(normalizer.clone()), mlp_with(normalizer.clone())] {
+            let mut planner = Planner::new(student, config.clone()).unwrap();
+            let plan = planner.plan(&s).unwrap();
+            for r in &plan.rollouts {
+                let t = r.trajectory.as_ref().unwrap();
+                let end = t.position.value(t.t_final_s());
+                assert!(
+                    (end - s.goal).norm() < 1e-4,
+                    "{frame:?}: {end:?} vs {:?}",
+                    s.goal
+                );
+            }
         }
     }
 }
@@ -149,7 +175,7 @@ fn nan_network_is_reported_never_passed_off() {
         model,
         config,
         &DdpmSchedulerConfig::default(),
-        Normalizer::default(),
+        normalizer,
         &device,
     )
     .unwrap();
