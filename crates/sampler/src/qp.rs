@@ -578,6 +578,41 @@ mod tests {
     }
 
     #[test]
+    fn end_weight_moves_the_path_instead_of_its_end() {
+        // a student-like path that zigzags sideways: too much acceleration and jerk at this
+        // t_f, which bending the interior alone can remove
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 3)
+            .unwrap();
+        let mut target = Action {
+            free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
+            free_yaw: [0.0; 6],
+            t_final_s: 2.0,
+        };
+        for (k, side) in [(1, 0.6), (2, -0.6), (3, 0.6)] {
+            target.free_position[k].y += side;
+        }
+        let moved = |final_position_weight: f64| {
+            let config = QpConfig {
+                final_position_weight,
+                max_t_final_raises: 0,
+                ..QpConfig::default()
+            };
+            let out = MinimumDeviationQp::new(config, &s.limits)
+                .project(&s.start, &target)
+                .unwrap();
+            assert!(out.feasible, "{}", out.solver_status);
+            (out.action.free_position[4] - target.free_position[4]).norm()
+        };
+        let (unit, heavy) = (moved(1.0), moved(100.0));
+        assert!(unit > 0.05, "the unit-weight QP moves q7 by {unit} m");
+        assert!(
+            heavy < 0.05 * unit,
+            "q7 moved {heavy} m with the end weight, {unit} m without"
+        );
+    }
+
+    #[test]
     fn feasible_input_is_returned_exactly_and_matches_the_solver() {
         let s = DistributionConfig::default()
             .sample(Distribution::Id, 3)

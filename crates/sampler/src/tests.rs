@@ -175,7 +175,7 @@ fn nan_network_is_reported_never_passed_off() {
         model,
         config,
         &DdpmSchedulerConfig::default(),
-        normalizer,
+        Normalizer::default(),
         &device,
     )
     .unwrap();
