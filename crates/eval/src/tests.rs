@@ -115,15 +115,20 @@ fn bent(goal: Vector3<f64>, lateral: Vector3<f64>, side: f64) -> Trajectory {
     }
 }
 
-#[test]
-fn modes_count_the_sides_passed() {
-    let goal = Vector3::new(4.0, 0.0, 0.0);
-    let scenario = Scenario {
+/// A start at rest, `goal`, and a fixed 1 m box at (2, 0, 0), on the straight line to a goal on x.
+fn blocked(goal: Vector3<f64>) -> Scenario {
+    Scenario {
         start: InitialState::at_rest(),
         goal,
         obstacle: Obstacle::fixed(Vector3::new(2.0, 0.0, 0.0), Vector3::repeat(1.0)),
         limits: Limits::TRAINING,
-    };
+    }
+}
+
+#[test]
+fn modes_count_the_sides_passed() {
+    let goal = Vector3::new(4.0, 0.0, 0.0);
+    let scenario = blocked(goal);
     let diagonal = |y: f64, z: f64| Vector3::new(0.0, y, z).normalize();
     let up_left = bent(goal, diagonal(1.0, 1.0), 1.5);
     let up_left_again = bent(goal, diagonal(1.0, 1.0), 1.2);
@@ -154,12 +159,7 @@ fn modes_count_the_sides_passed() {
 fn rollouts_match_their_nearest_demonstration_and_its_mode() {
     use crate::stats::{match_demonstrations, shape_distance};
     let goal = Vector3::new(4.0, 0.0, 0.0);
-    let scenario = Scenario {
-        start: InitialState::at_rest(),
-        goal,
-        obstacle: Obstacle::fixed(Vector3::new(2.0, 0.0, 0.0), Vector3::repeat(1.0)),
-        limits: Limits::TRAINING,
-    };
+    let scenario = blocked(goal);
     let left = bent(goal, Vector3::new(0.0, 1.0, 0.1).normalize(), 1.5);
     let right = bent(goal, Vector3::new(0.0, -1.0, 0.1).normalize(), 1.5);
     let near_left = bent(goal, Vector3::new(0.0, 1.0, 0.1).normalize(), 1.3);

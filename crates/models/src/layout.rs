@@ -42,3 +42,14 @@ pub const ACT_YAW: usize = 15;
 pub const YAW_POINT_COUNT: usize = 6;
 /// Action: total time t_final (s).
 pub const ACT_T_FINAL: usize = 21;
+
+/// The goal (m, agent frame) of an observation of [`OBSERVATION_DIM`] values (callers check the
+/// length first): the reference the `goal_line` action frame is measured from, in training and
+/// at deployment alike.
+pub fn observation_goal_m(observation: &[f32]) -> [f32; 3] {
+    [
+        observation[OBS_GOAL],
+        observation[OBS_GOAL + 1],
+        observation[OBS_GOAL + 2],
+    ]
+}

@@ -36,7 +36,8 @@ use crate::ddpm::DdpmPolicy;
 use crate::ema::{read_parameters, Ema, EmaConfig};
 use crate::error::ModelError;
 use crate::layout::{
-    ACTION_DIM, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM, OBS_GOAL, POSITION_VALUES, YAW_POINT_COUNT,
+    observation_goal_m, ACTION_DIM, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM, POSITION_VALUES,
+    YAW_POINT_COUNT,
 };
 use crate::mlp::{Mlp, MlpConfig, MlpPolicy};
 use crate::normalizer::Normalizer;
@@ -328,11 +329,7 @@ fn prepare(examples: &[Example], normalizer: &Normalizer) -> Result<Prepared, Mo
             });
         }
         observations.push(normalizer.normalize_observation(&e.observation)?);
-        let goal_m = [
-            e.observation[OBS_GOAL],
-            e.observation[OBS_GOAL + 1],
-            e.observation[OBS_GOAL + 2],
-        ];
+        let goal_m = observation_goal_m(&e.observation);
         let mut demos = Vec::new();
         for (j, d) in e.demonstrations.iter().enumerate() {
             if d.len() != ACTION_DIM {

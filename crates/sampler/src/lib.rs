@@ -435,11 +435,7 @@ impl Planner {
         let observation_f32: Vec<f32> = observation.iter().map(|&v| v as f32).collect();
         let normalizer = self.student.normalizer().clone();
         let observation_normalized = normalizer.normalize_observation(&observation_f32)?;
-        let goal_m = [
-            scenario.goal.x as f32,
-            scenario.goal.y as f32,
-            scenario.goal.z as f32,
-        ];
+        let goal_m = cgd_models::layout::observation_goal_m(&observation_f32);
         self.ensure_modules(&scenario.limits);
 
         let config = self.config.clone();

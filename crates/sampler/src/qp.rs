@@ -1,11 +1,11 @@
 //! The minimum-deviation QP (the paper's eq. 3), on clarabel:
 //! `min ½‖x − x_nn‖²_Q  s.t.  A_dyn(t_f) q(x) <= b_dyn` (Q diagonal: one weight for the
-//! position points, a larger one for the final point q7, one for yaw) over the free position control points
-//! q3..q7 and the free yaw control points y2..y7, with the start state pinned (q0..q2, y0, y1
-//! follow from it) and the stop kept (q8 = q9 = q7, y8 = y7). Rows whose free coefficients are
-//! all zero are constants: checked, not sent to the solver. The sparsity pattern does not
-//! depend on t_f, so one solver is built per limit set and reused with `update_A/b/q` (its
-//! symbolic factorisation is kept).
+//! position points, a larger one for the final point q7, one for yaw) over the free position
+//! control points q3..q7 and the free yaw control points y2..y7, with the start state pinned
+//! (q0..q2, y0, y1 follow from it) and the stop kept (q8 = q9 = q7, y8 = y7). Rows whose free
+//! coefficients are all zero are constants: checked, not sent to the solver. The sparsity
+//! pattern does not depend on t_f, so one solver is built per limit set and reused with
+//! `update_A/b/q` (its symbolic factorisation is kept).
 
 use cgd_trajectory::{
     Action, InitialState, Limits, FIRST_FREE_POSITION, FIRST_FREE_YAW, FREE_POSITION_POINTS,
@@ -483,9 +483,32 @@ impl MinimumDeviationQp {
 mod tests {
     use super::*;
     use cgd_metrics::{evaluate, CostConfig};
-    use cgd_scenario::{Distribution, DistributionConfig};
+    use cgd_scenario::{Distribution, DistributionConfig, Scenario};
     use cgd_trajectory::Trajectory;
     use proptest::prelude::*;
+
+    /// The straight line from the start to the goal, yaw 0, at `t_final_s`.
+    fn line_target(s: &Scenario, t_final_s: f64) -> Action {
+        Action {
+            free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
+            free_yaw: [0.0; 6],
+            t_final_s,
+        }
+    }
+
+    /// `target` moved by `noise` (21 values in [-1, 1]): the positions by up to
+    /// `position_scale_m`, the yaw points by up to 1 rad.
+    fn perturbed(mut target: Action, noise: &[f64], position_scale_m: f64) -> Action {
+        for k in 0..5 {
+            for a in 0..3 {
+                target.free_position[k][a] += position_scale_m * noise[3 * k + a];
+            }
+        }
+        for k in 0..6 {
+            target.free_yaw[k] += noise[15 + k];
+        }
+        target
+    }
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
@@ -498,19 +521,7 @@ mod tests {
         ) {
             let dist = if tight { Distribution::OodTight } else { Distribution::Id };
             let s = DistributionConfig::default().sample(dist, seed).unwrap();
-            let mut target = Action {
-                free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
-                free_yaw: [0.0; 6],
-                t_final_s: t_final,
-            };
-            for k in 0..5 {
-                for a in 0..3 {
-                    target.free_position[k][a] += 0.5 * noise[3 * k + a];
-                }
-            }
-            for k in 0..6 {
-                target.free_yaw[k] += noise[15 + k];
-            }
+            let target = perturbed(line_target(&s, t_final), &noise, 0.5);
             let mut qp = MinimumDeviationQp::new(QpConfig::default(), &s.limits);
             let out = qp.project(&s.start, &target).unwrap();
             prop_assert!(out.feasible, "{}", out.solver_status);
@@ -551,19 +562,7 @@ mod tests {
             noise in proptest::collection::vec(-1.0..1.0f64, 21),
         ) {
             let s = DistributionConfig::default().sample(Distribution::OodTight, seed).unwrap();
-            let mut target = Action {
-                free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
-                free_yaw: [0.0; 6],
-                t_final_s: 3.5,
-            };
-            for k in 0..5 {
-                for a in 0..3 {
-                    target.free_position[k][a] += 0.6 * noise[3 * k + a];
-                }
-            }
-            for k in 0..6 {
-                target.free_yaw[k] += noise[15 + k];
-            }
+            let target = perturbed(line_target(&s, 3.5), &noise, 0.6);
             let unit = QpConfig { final_position_weight: 1.0, ..QpConfig::default() };
             let heavy = QpConfig { final_position_weight: 100.0, ..QpConfig::default() };
             let a = MinimumDeviationQp::new(unit.clone(), &s.limits).project(&s.start, &target).unwrap();
@@ -584,11 +583,7 @@ mod tests {
         let s = DistributionConfig::default()
             .sample(Distribution::Id, 3)
             .unwrap();
-        let mut target = Action {
-            free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
-            free_yaw: [0.0; 6],
-            t_final_s: 2.0,
-        };
+        let mut target = line_target(&s, 2.0);
         for (k, side) in [(1, 0.6), (2, -0.6), (3, 0.6)] {
             target.free_position[k].y += side;
         }
@@ -617,11 +612,7 @@ mod tests {
         let s = DistributionConfig::default()
             .sample(Distribution::Id, 3)
             .unwrap();
-        let target = Action {
-            free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
-            free_yaw: [0.0; 6],
-            t_final_s: 6.0,
-        };
+        let target = line_target(&s, 6.0);
         let mut qp = MinimumDeviationQp::new(QpConfig::default(), &s.limits);
         let out = qp.project(&s.start, &target).unwrap();
         assert!(out.feasible);
@@ -645,9 +636,8 @@ mod tests {
         for (i, t_final) in [1.0, 1.3, 0.9, 1.6].into_iter().enumerate() {
             // far too fast for the halved limits: every call needs the solver
             let target = Action {
-                free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| s.goal * f),
                 free_yaw: [0.0, 0.5, 1.0, 1.5, 2.0, 2.5],
-                t_final_s: t_final,
+                ..line_target(&s, t_final)
             };
             let out = qp.project(&s.start, &target).unwrap();
             assert!(out.feasible, "{}", out.solver_status);
