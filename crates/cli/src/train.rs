@@ -59,6 +59,7 @@ pub fn examples_from_datasets(
             examples.push(Example {
                 observation: record.observation.iter().map(|&v| v as f32).collect(),
                 demonstrations,
+                costs: record.demonstrations.iter().map(|d| d.cost).collect(),
             });
             observations.push(record.observation);
             if max_scenarios.is_some_and(|m| examples.len() >= m) {
@@ -132,12 +133,15 @@ pub fn train(config_path: &Path, resume: bool, device: Device) -> Result<(), Fai
     .map_err(anyhow::Error::from)?;
     let last = summary.reports.last();
     println!(
-        "trained {} epochs{} in {:.1} s: train loss {:.5}, valid loss {}; checkpoint {}",
+        "trained {} epochs{} on {} of {} demonstrations in {:.1} s: train loss {:.5}, valid loss \
+         {}; checkpoint {}",
         summary.epochs_completed,
         summary
             .resumed_from_epoch
             .map(|e| format!(" (resumed after epoch {e})"))
             .unwrap_or_default(),
+        summary.demonstrations_used,
+        summary.demonstrations_given,
         started.elapsed().as_secs_f64(),
         last.map_or(f64::NAN, |r| r.train_loss),
         last.and_then(|r| r.valid_loss)

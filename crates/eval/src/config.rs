@@ -6,7 +6,8 @@
 //! ```toml
 //! title = "Table I — in distribution"
 //! distribution = "id"          # id | ood-goal | ood-tight
-//! first_seed = 0               # scenario i uses seed first_seed + i (also the noise seed)
+//! first_seed = 0               # scenario i uses seed first_seed + i (also the noise seed,
+//!                              # offset when a row sets sampler.seed)
 //! scenarios = 100
 //! rollouts = 8                 # N per query (the MLP gives at most its head count)
 //! output = "results/table1_id"

@@ -279,8 +279,15 @@ pub(crate) type PlanInspector<'a> = &'a (dyn Fn(usize, &cgd_sampler::Plan) + Syn
 /// No inspection.
 pub(crate) const IGNORE_PLANS: PlanInspector<'static> = &|_, _| {};
 
-/// One student query: plan with the noise seeded by the scenario seed, time it, show the plan
-/// to `inspect`, score it.
+/// The noise seed of one query: the scenario's seed, offset by the row's `sampler.seed`
+/// (default 0: the scenario's seed itself), so that a row with another sampler seed draws other
+/// noise on the same scenarios.
+pub(crate) fn query_noise_seed(sampler_seed: u64, scenario_seed: u64) -> u64 {
+    scenario_seed.wrapping_add(sampler_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+/// One student query: plan with the noise seeded by [`query_noise_seed`], time it, show the
+/// plan to `inspect`, score it.
 pub(crate) fn student_query(
     planner: &mut Planner,
     scenario: &Scenario,
@@ -289,7 +296,8 @@ pub(crate) fn student_query(
     inspect: impl FnOnce(&cgd_sampler::Plan),
 ) -> QueryOutcome {
     let t0 = Instant::now();
-    let result = planner.plan_seeded(scenario, seed);
+    let noise_seed = query_noise_seed(planner.config().seed, seed);
+    let result = planner.plan_seeded(scenario, noise_seed);
     let computation_ms = elapsed_ms(t0);
     if let Ok(plan) = &result {
         inspect(plan);

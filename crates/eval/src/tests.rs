@@ -79,6 +79,22 @@ fn failures_without_a_trajectory_count_only_as_failures() {
 }
 
 #[test]
+fn a_rows_sampler_seed_offsets_every_querys_noise_seed() {
+    // Seed 0 (the default) keeps the scenario's seed, so default tables are unchanged.
+    for scenario_seed in [0, 1, 99, 1000, u64::MAX] {
+        assert_eq!(run::query_noise_seed(0, scenario_seed), scenario_seed);
+    }
+    // Other sampler seeds give other noise on the same scenarios, and no two of 100 scenarios
+    // share a noise seed across sampler seeds 0..5.
+    let mut seen = std::collections::HashSet::new();
+    for sampler_seed in 0..5 {
+        for scenario_seed in 0..100 {
+            assert!(seen.insert(run::query_noise_seed(sampler_seed, scenario_seed)));
+        }
+    }
+}
+
+#[test]
 fn quantiles_and_formatting() {
     use crate::stats::quantile_sorted;
     assert_eq!(quantile_sorted(&[], 0.5), None);
@@ -451,6 +467,7 @@ fn examples(count: u64) -> Vec<Example> {
             Example {
                 observation: observation(&scenario).iter().map(|&v| v as f32).collect(),
                 demonstrations: vec![demo(0.8), demo(-0.8)],
+                costs: vec![20.0, 20.0],
             }
         })
         .collect()

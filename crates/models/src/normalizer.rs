@@ -9,7 +9,10 @@
 //! residual of exactly zero and goal conditioning stays exact.
 //! The defaults cover the training distribution (SPEC §1): goals 2–4 m ahead along +x, the
 //! OOD goal at 6 m still inside [-1, 1] on x; |v0| ≤ 1.25 m/s; |a0| ≤ 1.65 m/s²;
-//! |yaw rate| ≤ 5 rad/s; box about 1 m; yaw within ±π; t_final in 0–6 s.
+//! |yaw rate| ≤ 5 rad/s; box about 1 m; t_final in 0–6 s; yaw within ±1.5π: the expert's
+//! yaw is continuous (never wrapped) and, following the obstacle past the agent, reaches
+//! 4.34 rad in the shipped data set (16 % of its yaw control points lie beyond ±π). A DDPM
+//! clips its x̂0 estimate to ±1, so training refuses a range that leaves the data outside.
 
 use serde::{Deserialize, Serialize};
 
@@ -75,7 +78,7 @@ impl Default for Normalizer {
             yaw_rate_half_range_rad_per_s: 5.0,
             box_size_offset_m: 1.0,
             box_size_half_range_m: 0.5,
-            yaw_half_range_rad: std::f32::consts::PI,
+            yaw_half_range_rad: 1.5 * std::f32::consts::PI,
             t_final_offset_s: 3.0,
             t_final_half_range_s: 3.0,
             action_position_frame: ActionPositionFrame::Absolute,

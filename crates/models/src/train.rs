@@ -36,8 +36,8 @@ use crate::ddpm::DdpmPolicy;
 use crate::ema::{read_parameters, Ema, EmaConfig};
 use crate::error::ModelError;
 use crate::layout::{
-    observation_goal_m, ACTION_DIM, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM, POSITION_VALUES,
-    YAW_POINT_COUNT,
+    observation_goal_m, ACTION_DIM, ACT_POSITION, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM,
+    POSITION_VALUES, YAW_POINT_COUNT,
 };
 use crate::mlp::{Mlp, MlpConfig, MlpPolicy};
 use crate::normalizer::Normalizer;
@@ -56,6 +56,8 @@ pub struct Example {
     pub observation: Vec<f32>,
     /// Expert demonstrations (each 22 values), sorted by expert cost, best first, 1..=6.
     pub demonstrations: Vec<Vec<f32>>,
+    /// The expert's cost J of each demonstration (SPEC §5), in the same order.
+    pub costs: Vec<f64>,
 }
 
 /// Which student.
@@ -161,6 +163,9 @@ pub struct TrainConfig {
     pub seed: u64,
     /// MLP loss weights.
     pub mlp_loss: MlpLossWeights,
+    /// Train only on the demonstrations whose expert cost is at most this multiple of the
+    /// scenario's best (which is always kept); every demonstration when absent.
+    pub max_demonstration_cost_ratio: Option<f64>,
     /// Show a progress bar on a terminal.
     pub progress_bar: bool,
 }
@@ -179,6 +184,7 @@ impl Default for TrainConfig {
             validation_fraction: 0.1,
             seed: 42,
             mlp_loss: MlpLossWeights::default(),
+            max_demonstration_cost_ratio: None,
             progress_bar: true,
         }
     }
@@ -197,6 +203,14 @@ impl TrainConfig {
         }
         if self.batch_size == 0 {
             return Err(ModelError::config("batch_size", "must be >= 1"));
+        }
+        if let Some(ratio) = self.max_demonstration_cost_ratio {
+            if !(ratio >= 1.0 && ratio.is_finite()) {
+                return Err(ModelError::config(
+                    "max_demonstration_cost_ratio",
+                    format!("must be a finite number >= 1 (1 keeps only the best), got {ratio}"),
+                ));
+            }
         }
         if !(0.0..1.0).contains(&self.validation_fraction) {
             return Err(ModelError::config(
@@ -260,6 +274,9 @@ pub struct TrainSummary {
     pub reports: Vec<EpochReport>,
     /// The `checkpoint.json` written last.
     pub checkpoint: PathBuf,
+    /// Demonstrations trained on (after `max_demonstration_cost_ratio`), of all given.
+    pub demonstrations_used: usize,
+    pub demonstrations_given: usize,
 }
 
 static INIT_LOCK: Mutex<()> = Mutex::new(());
@@ -293,7 +310,11 @@ struct Prepared {
     demonstrations: Vec<Vec<Vec<f32>>>,
 }
 
-fn prepare(examples: &[Example], normalizer: &Normalizer) -> Result<Prepared, ModelError> {
+fn prepare(
+    examples: &[Example],
+    normalizer: &Normalizer,
+    max_cost_ratio: Option<f64>,
+) -> Result<Prepared, ModelError> {
     if examples.is_empty() {
         return Err(ModelError::Data {
             reason: "no examples".into(),
@@ -318,11 +339,21 @@ fn prepare(examples: &[Example], normalizer: &Normalizer) -> Result<Prepared, Mo
                 ),
             });
         }
+        if e.costs.len() != e.demonstrations.len() {
+            return Err(ModelError::Data {
+                reason: format!(
+                    "example {i}: {} costs for {} demonstrations",
+                    e.costs.len(),
+                    e.demonstrations.len()
+                ),
+            });
+        }
         let finite = e
             .observation
             .iter()
             .chain(e.demonstrations.iter().flatten())
-            .all(|v| v.is_finite());
+            .all(|v| v.is_finite())
+            && e.costs.iter().all(|c| c.is_finite());
         if !finite {
             return Err(ModelError::Data {
                 reason: format!("example {i}: NaN or infinity"),
@@ -330,14 +361,18 @@ fn prepare(examples: &[Example], normalizer: &Normalizer) -> Result<Prepared, Mo
         }
         observations.push(normalizer.normalize_observation(&e.observation)?);
         let goal_m = observation_goal_m(&e.observation);
+        let best_cost = e.costs.iter().copied().fold(f64::INFINITY, f64::min);
         let mut demos = Vec::new();
-        for (j, d) in e.demonstrations.iter().enumerate() {
+        for (j, (d, &cost)) in e.demonstrations.iter().zip(&e.costs).enumerate() {
             if d.len() != ACTION_DIM {
                 return Err(ModelError::Data {
                     reason: format!("example {i} demonstration {j}: {} values", d.len()),
                 });
             }
-            demos.push(normalizer.normalize_action(d, goal_m)?);
+            let kept = max_cost_ratio.is_none_or(|ratio| cost <= ratio * best_cost);
+            if kept {
+                demos.push(normalizer.normalize_action(d, goal_m)?);
+            }
         }
         demonstrations.push(demos);
     }
@@ -345,6 +380,86 @@ fn prepare(examples: &[Example], normalizer: &Normalizer) -> Result<Prepared, Mo
         observations,
         demonstrations,
     })
+}
+
+/// Largest fraction of a block's normalised demonstration values that may lie outside the
+/// DDPM's x̂0 clipping range (a handful of outliers is tolerated, a mis-sized range is not).
+pub const CLIP_COVERAGE_TOLERANCE: f64 = 1e-3;
+
+/// For a DDPM whose scheduler clips x̂0 to ±r: the normalised demonstration values must lie
+/// inside ±r (all but [`CLIP_COVERAGE_TOLERANCE`] of each block), or the sampler can never
+/// produce them (a yaw clipped at ±π where the expert turned to 3.8 rad is 38° off, the whole
+/// camera half-angle). The error names the normaliser field of the offending block and the
+/// half range that would cover the data.
+fn check_clip_coverage(
+    kind: StudentKind,
+    config: &TrainConfig,
+    data: &Prepared,
+) -> Result<(), ModelError> {
+    let Some(clip) = config.scheduler.clip_sample_range else {
+        return Ok(());
+    };
+    if kind != StudentKind::Ddpm {
+        return Ok(());
+    }
+    let n = &config.normalizer;
+    let position = match n.action_position_frame {
+        crate::normalizer::ActionPositionFrame::Absolute => (
+            "normalizer.position_half_range_m",
+            n.position_half_range_m,
+            "m",
+        ),
+        crate::normalizer::ActionPositionFrame::GoalLine => (
+            "normalizer.position_residual_half_range_m",
+            n.position_residual_half_range_m,
+            "m",
+        ),
+    };
+    let blocks = [
+        (ACT_POSITION..ACT_YAW, position),
+        (
+            ACT_YAW..ACT_T_FINAL,
+            ("normalizer.yaw_half_range_rad", n.yaw_half_range_rad, "rad"),
+        ),
+        (
+            ACT_T_FINAL..ACTION_DIM,
+            (
+                "normalizer.t_final_half_range_s",
+                n.t_final_half_range_s,
+                "s",
+            ),
+        ),
+    ];
+    for (range, (field, half_range, unit)) in blocks {
+        let values = data
+            .demonstrations
+            .iter()
+            .flatten()
+            .flat_map(|d| d[range.clone()].iter().map(|v| v.abs()));
+        let (mut outside, mut total, mut largest) = (0usize, 0usize, 0.0f32);
+        for v in values {
+            total += 1;
+            largest = largest.max(v);
+            if v > clip {
+                outside += 1;
+            }
+        }
+        let fraction = outside as f64 / total.max(1) as f64;
+        if fraction > CLIP_COVERAGE_TOLERANCE {
+            return Err(ModelError::InvalidConfig {
+                field: field.into(),
+                reason: format!(
+                    "{half_range} {unit} puts {outside} of {total} demonstration values \
+                     ({:.2} %) outside ±{clip} after normalisation, where the DDPM's x̂0 \
+                     clipping (scheduler.clip_sample_range = {clip}) can never reach them; \
+                     raise it to at least {:.3} {unit}",
+                    100.0 * fraction,
+                    half_range * largest / clip,
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Deterministic train/validation split of scenario indices.
@@ -565,7 +680,12 @@ pub fn train(
     on_epoch: &mut dyn FnMut(&EpochReport),
 ) -> Result<TrainSummary, ModelError> {
     config.validate()?;
-    let data = prepare(examples, &config.normalizer)?;
+    let data = prepare(
+        examples,
+        &config.normalizer,
+        config.max_demonstration_cost_ratio,
+    )?;
+    check_clip_coverage(kind, config, &data)?;
     std::fs::create_dir_all(out_dir).map_err(|e| ModelError::io(out_dir, e))?;
     let scheduler = config.scheduler.build()?;
     let (train_idx, valid_idx) =
@@ -854,6 +974,8 @@ pub fn train(
         resumed_from_epoch,
         reports,
         checkpoint: last_checkpoint,
+        demonstrations_used: data.demonstrations.iter().map(Vec::len).sum(),
+        demonstrations_given: examples.iter().map(|e| e.demonstrations.len()).sum(),
     })
 }
 

@@ -40,6 +40,7 @@ fn examples(count: usize, seed: u64) -> Vec<Example> {
             Example {
                 observation,
                 demonstrations: vec![demo(0.0), demo(0.8), demo(0.8)],
+                costs: vec![10.0, 11.0, 30.0],
             }
         })
         .collect()
@@ -303,4 +304,121 @@ fn split_is_deterministic_and_disjoint() {
     assert!(c.learning_rate_at(0, 1000) < c.learning_rate_at(499, 1000));
     assert!((c.learning_rate_at(500, 1000) - 1e-4).abs() < 1e-12);
     assert!(c.learning_rate_at(999, 1000) < 1e-6);
+}
+
+#[test]
+fn a_ddpm_clip_range_that_leaves_demonstrations_outside_is_refused_by_field() {
+    let dir = tempfile::tempdir().unwrap();
+    // Half of the scenarios' expert yaw turns past π (a continuous yaw, as the expert's).
+    let mut data = examples(20, 4);
+    for e in data.iter_mut().step_by(2) {
+        for d in &mut e.demonstrations {
+            d[ACT_T_FINAL - 1] = 3.9;
+        }
+    }
+    let narrow = TrainConfig {
+        normalizer: Normalizer {
+            yaw_half_range_rad: std::f32::consts::PI,
+            ..Normalizer::default()
+        },
+        ..tiny_config(1)
+    };
+    let error = train(
+        StudentKind::Ddpm,
+        &narrow,
+        &data,
+        "hash-1",
+        dir.path(),
+        false,
+        &crate::default_device(),
+        &mut |_| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(error.contains("normalizer.yaw_half_range_rad"), "{error}");
+    assert!(error.contains("scheduler.clip_sample_range"), "{error}");
+    // 30 of the 360 yaw values, at most 3.9 rad: the message says what would cover them.
+    assert!(error.contains("30 of 360"), "{error}");
+    assert!(error.contains("3.900 rad"), "{error}");
+    assert!(!dir.path().join(crate::checkpoint::CHECKPOINT_FILE).exists());
+
+    // The default range (±1.5π) covers it; an MLP (no clipping) and a DDPM without clipping
+    // train on the narrow range.
+    run(
+        StudentKind::Ddpm,
+        &tiny_config(1),
+        &data,
+        &dir.path().join("wide"),
+        false,
+    );
+    run(
+        StudentKind::Mlp,
+        &narrow,
+        &data,
+        &dir.path().join("mlp"),
+        false,
+    );
+    let unclipped = TrainConfig {
+        scheduler: DdpmSchedulerConfig {
+            clip_sample_range: None,
+            ..narrow.scheduler.clone()
+        },
+        ..narrow.clone()
+    };
+    run(
+        StudentKind::Ddpm,
+        &unclipped,
+        &data,
+        &dir.path().join("unclipped"),
+        false,
+    );
+}
+
+#[test]
+fn the_cost_ratio_keeps_the_demonstrations_near_each_scenarios_best() {
+    // Costs 10, 11, 30 per scenario: a ratio of 1.5 keeps the first two, 1 only the best,
+    // none (the default) all three, and 3 all three again.
+    let data = examples(10, 8);
+    for (ratio, per_scenario) in [(None, 3), (Some(1.5), 2), (Some(1.0), 1), (Some(3.0), 3)] {
+        let prepared = prepare(&data, &Normalizer::default(), ratio).unwrap();
+        assert!(prepared
+            .demonstrations
+            .iter()
+            .all(|d| d.len() == per_scenario));
+        // Best first, as given: the kept ones are a prefix here.
+        let goal = observation_goal_m(&data[0].observation);
+        assert_eq!(
+            prepared.demonstrations[0][0],
+            Normalizer::default()
+                .normalize_action(&data[0].demonstrations[0], goal)
+                .unwrap()
+        );
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let config = TrainConfig {
+        max_demonstration_cost_ratio: Some(1.5),
+        ..tiny_config(1)
+    };
+    let summary = run(StudentKind::Mlp, &config, &data, dir.path(), false);
+    assert_eq!(
+        (summary.demonstrations_used, summary.demonstrations_given),
+        (20, 30)
+    );
+
+    // A ratio below 1, or a cost list that does not match the demonstrations, is refused.
+    for bad in [0.5, f64::NAN] {
+        let config = TrainConfig {
+            max_demonstration_cost_ratio: Some(bad),
+            ..tiny_config(1)
+        };
+        let e = config.validate().unwrap_err().to_string();
+        assert!(e.contains("max_demonstration_cost_ratio"), "{e}");
+    }
+    let mut short = data.clone();
+    short[3].costs.pop();
+    let e = prepare(&short, &Normalizer::default(), None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("example 3: 2 costs for 3 demonstrations"), "{e}");
 }
