@@ -6,6 +6,8 @@
 //! from a ChaCha8 stream derived from `(seed, e)`; validation uses fixed draws. So a run
 //! resumed from the checkpoint of epoch `e` continues exactly as the uninterrupted run.
 //!
+//! The demonstrations trained on are every one given, or with `max_demonstration_cost_ratio`
+//! those within that multiple of their scenario's best expert cost.
 //! DDPM: every (scenario, demonstration) pair is one training item (diffusion handles the
 //! multimodality); loss = MSE between the network output and its target (the noise, or the
 //! clean action, as `scheduler.prediction_type` says) on the 22 used cells.
@@ -40,7 +42,7 @@ use crate::layout::{
     POSITION_VALUES, YAW_POINT_COUNT,
 };
 use crate::mlp::{Mlp, MlpConfig, MlpPolicy};
-use crate::normalizer::Normalizer;
+use crate::normalizer::{ActionPositionFrame, Normalizer};
 use crate::scheduler::{DdpmSchedulerConfig, DiffusionScheduler};
 use crate::unet::{
     action_to_cell, sinusoidal_embedding, FilmUnet, UnetConfig, UNET_CHANNELS, UNET_HORIZON,
@@ -274,8 +276,9 @@ pub struct TrainSummary {
     pub reports: Vec<EpochReport>,
     /// The `checkpoint.json` written last.
     pub checkpoint: PathBuf,
-    /// Demonstrations trained on (after `max_demonstration_cost_ratio`), of all given.
+    /// Demonstrations trained on (after `max_demonstration_cost_ratio`).
     pub demonstrations_used: usize,
+    /// Demonstrations given (every example's).
     pub demonstrations_given: usize,
 }
 
@@ -362,6 +365,13 @@ fn prepare(
         observations.push(normalizer.normalize_observation(&e.observation)?);
         let goal_m = observation_goal_m(&e.observation);
         let best_cost = e.costs.iter().copied().fold(f64::INFINITY, f64::min);
+        if max_cost_ratio.is_some() && best_cost <= 0.0 {
+            return Err(ModelError::Data {
+                reason: format!(
+                    "example {i}: best cost {best_cost} (a cost ratio needs positive costs)"
+                ),
+            });
+        }
         let mut demos = Vec::new();
         for (j, (d, &cost)) in e.demonstrations.iter().zip(&e.costs).enumerate() {
             if d.len() != ACTION_DIM {
@@ -409,7 +419,7 @@ fn check_clip_coverage(
             n.position_half_range_m,
             "m",
         ),
-        crate::normalizer::ActionPositionFrame::GoalLine => (
+        ActionPositionFrame::GoalLine => (
             "normalizer.position_residual_half_range_m",
             n.position_residual_half_range_m,
             "m",

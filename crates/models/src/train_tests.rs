@@ -421,4 +421,11 @@ fn the_cost_ratio_keeps_the_demonstrations_near_each_scenarios_best() {
         .unwrap()
         .to_string();
     assert!(e.contains("example 3: 2 costs for 3 demonstrations"), "{e}");
+    let mut negative = data.clone();
+    negative[2].costs[0] = -1.0;
+    let e = prepare(&negative, &Normalizer::default(), Some(2.0))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("example 2") && e.contains("positive costs"), "{e}");
 }

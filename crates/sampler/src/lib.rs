@@ -139,7 +139,7 @@ impl std::str::FromStr for ModuleSet {
 pub struct SamplerConfig {
     /// N: trajectories per query (DDPM: independent noise; MLP: its heads, at most).
     pub rollouts: usize,
-    /// Seed of the DDPM's noise.
+    /// Seed of the DDPM's noise (`cgd eval` offsets each query's scenario seed by it).
     pub seed: u64,
     pub goal_conditioning: ModuleSwitch,
     pub tf_guide: ModuleSwitch,
