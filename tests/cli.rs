@@ -155,10 +155,13 @@ fn generate_train_sample_check_on_tiny_data() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("already complete"));
 
     // the DDPM as the shipped configs train it, the MLP with the defaults
-    for (student, frame, prediction) in [
-        ("ddpm", "goal_line", "sample"),
-        ("mlp", "absolute", "epsilon"),
+    for (student, frame, prediction, ratio) in [
+        ("ddpm", "goal_line", "sample", Some(2.0)),
+        ("mlp", "absolute", "epsilon", None),
     ] {
+        let ratio_line = ratio
+            .map(|r: f64| format!("max_demonstration_cost_ratio = {r:?}\n"))
+            .unwrap_or_default();
         let checkpoint = dir.path().join(student);
         let train_config = dir.path().join(format!("{student}.toml"));
         std::fs::write(
@@ -172,7 +175,7 @@ output = "{}"
 epochs = 2
 batch_size = 16
 progress_bar = false
-
+{ratio_line}
 [train.unet]
 action_channels = 4
 observation_dim = 43
@@ -206,6 +209,23 @@ prediction_type = "{prediction}"
         .unwrap();
         assert_eq!(meta["normalizer"]["action_position_frame"], frame);
         assert_eq!(meta["scheduler"]["prediction_type"], prediction);
+        assert_eq!(
+            meta["train_config"]["max_demonstration_cost_ratio"].as_f64(),
+            ratio
+        );
+        // "trained … on N of M demonstrations": the ratio keeps some, never more than all
+        let out = String::from_utf8_lossy(&o.stdout).to_string();
+        let counts: Vec<usize> = out
+            .split(" on ")
+            .nth(1)
+            .and_then(|rest| rest.split(" demonstrations").next())
+            .map(|n_of_m| n_of_m.split(" of ").map(|v| v.parse().unwrap()).collect())
+            .unwrap_or_default();
+        assert_eq!(counts.len(), 2, "{out}");
+        assert!(counts[0] >= 1 && counts[0] <= counts[1], "{out}");
+        if ratio.is_none() {
+            assert_eq!(counts[0], counts[1], "{out}");
+        }
         assert!(checkpoint.join("losses.csv").exists());
         assert!(checkpoint.join("losses.png").exists());
         assert!(checkpoint.join("envelope.json").exists());

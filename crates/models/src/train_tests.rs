@@ -427,5 +427,8 @@ fn the_cost_ratio_keeps_the_demonstrations_near_each_scenarios_best() {
         .err()
         .unwrap()
         .to_string();
-    assert!(e.contains("example 2") && e.contains("positive costs"), "{e}");
+    assert!(
+        e.contains("example 2") && e.contains("positive costs"),
+        "{e}"
+    );
 }
