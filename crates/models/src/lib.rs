@@ -28,7 +28,7 @@ pub use ema::{Ema, EmaConfig};
 pub use error::ModelError;
 pub use layout::{ACTION_DIM, OBSERVATION_DIM};
 pub use mlp::{Mlp, MlpConfig, MlpPolicy};
-pub use normalizer::{ActionPositionFrame, Normalizer};
+pub use normalizer::{ActionBlock, ActionPositionFrame, Normalizer};
 pub use scheduler::{
     BetaSchedule, DdpmSchedulerConfig, DiffusionScheduler, PredictionType, Scheduler, SchedulerKind,
 };

@@ -37,6 +37,18 @@ pub enum ActionPositionFrame {
 pub const GOAL_LINE_FRACTIONS: [f32; POSITION_POINT_COUNT] =
     [2.0 / 7.0, 3.0 / 7.0, 4.0 / 7.0, 5.0 / 7.0, 1.0];
 
+/// One block of the action and the normaliser field that scales it ([`Normalizer::action_blocks`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionBlock {
+    /// Indices of the block in a 22-value action.
+    pub indices: std::ops::Range<usize>,
+    /// The normaliser field (dotted) holding its half range.
+    pub half_range_field: &'static str,
+    /// Its half range, in `unit`.
+    pub half_range: f32,
+    pub unit: &'static str,
+}
+
 /// The normalisation constants, stored in every checkpoint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -187,6 +199,41 @@ impl Normalizer {
         }
     }
 
+    /// The action's three blocks (free positions, free yaw, t_final), each with the field
+    /// that scales it and its half range, in the frame this normaliser uses.
+    pub fn action_blocks(&self) -> [ActionBlock; 3] {
+        let (position_field, position_half_range) = match self.action_position_frame {
+            ActionPositionFrame::Absolute => (
+                "normalizer.position_half_range_m",
+                self.position_half_range_m,
+            ),
+            ActionPositionFrame::GoalLine => (
+                "normalizer.position_residual_half_range_m",
+                self.position_residual_half_range_m,
+            ),
+        };
+        [
+            ActionBlock {
+                indices: ACT_POSITION..ACT_YAW,
+                half_range_field: position_field,
+                half_range: position_half_range,
+                unit: "m",
+            },
+            ActionBlock {
+                indices: ACT_YAW..ACT_T_FINAL,
+                half_range_field: "normalizer.yaw_half_range_rad",
+                half_range: self.yaw_half_range_rad,
+                unit: "rad",
+            },
+            ActionBlock {
+                indices: ACT_T_FINAL..ACTION_DIM,
+                half_range_field: "normalizer.t_final_half_range_s",
+                half_range: self.t_final_half_range_s,
+                unit: "s",
+            },
+        ]
+    }
+
     /// (offset, half range) for each action index, given the goal (m) of the query.
     fn action_map(&self, index: usize, goal_m: [f32; 3]) -> (f32, f32) {
         match index {
@@ -224,6 +271,27 @@ impl Normalizer {
         Ok(out)
     }
 
+    /// Applies `f(value, offset, half_range)` to every value of one or more actions of one
+    /// query (goal in m), after checking the length is a multiple of 22.
+    fn map_actions_in_place(
+        &self,
+        actions: &mut [f32],
+        goal_m: [f32; 3],
+        f: impl Fn(f32, f32, f32) -> f32,
+    ) -> Result<(), ModelError> {
+        if actions.len() % ACTION_DIM != 0 {
+            return Err(ModelError::input(
+                "action",
+                format!("length {} is not a multiple of {ACTION_DIM}", actions.len()),
+            ));
+        }
+        for (i, v) in actions.iter_mut().enumerate() {
+            let (o, s) = self.action_map(i % ACTION_DIM, goal_m);
+            *v = f(*v, o, s);
+        }
+        Ok(())
+    }
+
     /// Normalises one or more actions of one query (goal in m, agent frame) in place (a
     /// multiple of 22 values, row-major).
     pub fn normalize_action_in_place(
@@ -231,12 +299,7 @@ impl Normalizer {
         actions: &mut [f32],
         goal_m: [f32; 3],
     ) -> Result<(), ModelError> {
-        check_action_len(actions.len())?;
-        for (i, v) in actions.iter_mut().enumerate() {
-            let (o, s) = self.action_map(i % ACTION_DIM, goal_m);
-            *v = (*v - o) / s;
-        }
-        Ok(())
+        self.map_actions_in_place(actions, goal_m, |v, o, s| (v - o) / s)
     }
 
     /// Maps one or more normalised actions of one query (goal in m) back to physical units in
@@ -246,12 +309,7 @@ impl Normalizer {
         actions: &mut [f32],
         goal_m: [f32; 3],
     ) -> Result<(), ModelError> {
-        check_action_len(actions.len())?;
-        for (i, v) in actions.iter_mut().enumerate() {
-            let (o, s) = self.action_map(i % ACTION_DIM, goal_m);
-            *v = *v * s + o;
-        }
-        Ok(())
+        self.map_actions_in_place(actions, goal_m, |v, o, s| v * s + o)
     }
 
     /// Normalises actions of one query (a multiple of 22 physical values; goal in m).
@@ -275,16 +333,6 @@ impl Normalizer {
         self.denormalize_action_in_place(&mut out, goal_m)?;
         Ok(out)
     }
-}
-
-fn check_action_len(len: usize) -> Result<(), ModelError> {
-    if len % ACTION_DIM != 0 {
-        return Err(ModelError::input(
-            "action",
-            format!("length {len} is not a multiple of {ACTION_DIM}"),
-        ));
-    }
-    Ok(())
 }
 
 #[cfg(test)]
@@ -347,6 +395,28 @@ mod tests {
         let frame: Normalizer =
             serde_json::from_str(r#"{"action_position_frame": "goal_line"}"#).unwrap();
         assert_eq!(frame.action_position_frame, ActionPositionFrame::GoalLine);
+    }
+
+    #[test]
+    fn action_blocks_tile_the_action_and_name_the_frames_position_range() {
+        for (n, field) in [
+            (Normalizer::default(), "normalizer.position_half_range_m"),
+            (goal_line(), "normalizer.position_residual_half_range_m"),
+        ] {
+            let blocks = n.action_blocks();
+            assert_eq!(blocks[0].indices.start, 0);
+            assert_eq!(blocks[2].indices.end, ACTION_DIM);
+            assert!(blocks
+                .windows(2)
+                .all(|w| w[0].indices.end == w[1].indices.start));
+            assert_eq!(blocks[0].half_range_field, field);
+            // each block's half range is the one action_map scales that block by
+            for block in &blocks {
+                for i in block.indices.clone() {
+                    assert_eq!(n.action_map(i, [0.0; 3]).1, block.half_range);
+                }
+            }
+        }
     }
 
     #[test]

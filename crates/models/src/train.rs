@@ -38,11 +38,11 @@ use crate::ddpm::DdpmPolicy;
 use crate::ema::{read_parameters, Ema, EmaConfig};
 use crate::error::ModelError;
 use crate::layout::{
-    observation_goal_m, ACTION_DIM, ACT_POSITION, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM,
-    POSITION_VALUES, YAW_POINT_COUNT,
+    observation_goal_m, ACTION_DIM, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM, POSITION_VALUES,
+    YAW_POINT_COUNT,
 };
 use crate::mlp::{Mlp, MlpConfig, MlpPolicy};
-use crate::normalizer::{ActionPositionFrame, Normalizer};
+use crate::normalizer::Normalizer;
 use crate::scheduler::{DdpmSchedulerConfig, DiffusionScheduler};
 use crate::unet::{
     action_to_cell, sinusoidal_embedding, FilmUnet, UnetConfig, UNET_CHANNELS, UNET_HORIZON,
@@ -412,40 +412,12 @@ fn check_clip_coverage(
     if kind != StudentKind::Ddpm {
         return Ok(());
     }
-    let n = &config.normalizer;
-    let position = match n.action_position_frame {
-        crate::normalizer::ActionPositionFrame::Absolute => (
-            "normalizer.position_half_range_m",
-            n.position_half_range_m,
-            "m",
-        ),
-        ActionPositionFrame::GoalLine => (
-            "normalizer.position_residual_half_range_m",
-            n.position_residual_half_range_m,
-            "m",
-        ),
-    };
-    let blocks = [
-        (ACT_POSITION..ACT_YAW, position),
-        (
-            ACT_YAW..ACT_T_FINAL,
-            ("normalizer.yaw_half_range_rad", n.yaw_half_range_rad, "rad"),
-        ),
-        (
-            ACT_T_FINAL..ACTION_DIM,
-            (
-                "normalizer.t_final_half_range_s",
-                n.t_final_half_range_s,
-                "s",
-            ),
-        ),
-    ];
-    for (range, (field, half_range, unit)) in blocks {
+    for block in config.normalizer.action_blocks() {
         let values = data
             .demonstrations
             .iter()
             .flatten()
-            .flat_map(|d| d[range.clone()].iter().map(|v| v.abs()));
+            .flat_map(|d| d[block.indices.clone()].iter().map(|v| v.abs()));
         let (mut outside, mut total, mut largest) = (0usize, 0usize, 0.0f32);
         for v in values {
             total += 1;
@@ -456,8 +428,9 @@ fn check_clip_coverage(
         }
         let fraction = outside as f64 / total.max(1) as f64;
         if fraction > CLIP_COVERAGE_TOLERANCE {
+            let (half_range, unit) = (block.half_range, block.unit);
             return Err(ModelError::InvalidConfig {
-                field: field.into(),
+                field: block.half_range_field.into(),
                 reason: format!(
                     "{half_range} {unit} puts {outside} of {total} demonstration values \
                      ({:.2} %) outside ±{clip} after normalisation, where the DDPM's x̂0 \
