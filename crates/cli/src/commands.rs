@@ -169,24 +169,57 @@ fn scenario(dist: &str, seed: u64, out: Option<&Path>) -> Result<(), Failure> {
 }
 
 fn check(path: &Path, as_json: bool) -> Result<(), Failure> {
-    let (_, scenario, trajectory) = cgd_metrics::load_plan(path).map_err(anyhow::Error::from)?;
+    let (plan, scenario, trajectory) = cgd_metrics::load_plan(path).map_err(anyhow::Error::from)?;
     let e = evaluate(&trajectory, &scenario, &CostConfig::default());
+    // A certificate is verified here, from the plan's own scenario and trajectory, whatever
+    // made it.
+    let certificate = plan.certificate.as_ref().map(|c| {
+        cgd_safety::verify(c, &trajectory.position, &scenario.obstacles).map_err(|e| e.to_string())
+    });
+    let certificate_word = match &certificate {
+        None => "absent".to_string(),
+        Some(Ok(())) => "valid".to_string(),
+        Some(Err(reason)) => format!("invalid: {reason}"),
+    };
     if as_json {
-        let metrics = MetricsJson::from_evaluation(&e, None);
+        let mut metrics = serde_json::to_value(MetricsJson::from_evaluation(&e, None))
+            .map_err(anyhow::Error::from)?;
+        metrics["min_clearance_m"] = json!(e.safety.min_clearance_m);
+        metrics["max_penetration_m"] = json!(e.safety.max_penetration_m);
+        metrics["first_collision_s"] = json!(e.first_collision_s);
+        metrics["certificate"] = json!(match &certificate {
+            None => "absent",
+            Some(Ok(())) => "valid",
+            Some(Err(_)) => "invalid",
+        });
+        if let Some(Err(reason)) = &certificate {
+            metrics["certificate_error"] = json!(reason);
+        }
         println!(
             "{}",
             serde_json::to_string(&metrics).map_err(anyhow::Error::from)?
         );
     } else {
         print_evaluation(&e);
+        println!(
+            "min clearance {:.4} m  deepest penetration {:.4} m  time inside {:.4} s  certificate {certificate_word}",
+            e.safety.min_clearance_m, e.safety.max_penetration_m, e.safety.time_inside_s
+        );
     }
-    if e.is_feasible() {
+    let mut failures = Vec::new();
+    if !e.is_feasible() {
+        failures.push(describe_failure(&e));
+    }
+    if let Some(Err(reason)) = &certificate {
+        failures.push(reason.clone());
+    }
+    if failures.is_empty() {
         Ok(())
     } else {
         Err(Failure::Outcome(format!(
             "{}: {}",
             path.display(),
-            describe_failure(&e)
+            failures.join("; ")
         )))
     }
 }
@@ -194,7 +227,10 @@ fn check(path: &Path, as_json: bool) -> Result<(), Failure> {
 fn describe_failure(e: &cgd_metrics::Evaluation) -> String {
     let mut what = Vec::new();
     if let Some(t) = e.first_collision_s {
-        what.push(format!("collides with the obstacle at t = {t:.2} s"));
+        what.push(format!(
+            "collides with an obstacle at t = {t:.4} s ({:.4} s inside, {:.4} m deep)",
+            e.safety.time_inside_s, e.safety.max_penetration_m
+        ));
     }
     if e.dynamic_violation {
         let u = e.control_point_usage.velocity.max(e.dense_usage.velocity);
@@ -240,17 +276,21 @@ fn plan_json(
     trajectory: &Trajectory,
     evaluation: &cgd_metrics::Evaluation,
     computation_ms: f64,
+    certificate: Option<cgd_safety::Certificate>,
     extra: serde_json::Value,
 ) -> PlanJson {
-    PlanJson {
-        scenario: ScenarioJson::from_scenario(scenario),
-        trajectory: TrajectoryJson::from_trajectory(trajectory),
-        metrics: MetricsJson::from_evaluation(evaluation, Some(computation_ms)),
-        extra: match extra {
-            serde_json::Value::Object(map) => map,
-            _ => Default::default(),
-        },
-    }
+    let extra = match extra {
+        serde_json::Value::Object(map) => map,
+        _ => Default::default(),
+    };
+    PlanJson::new(
+        scenario,
+        trajectory,
+        evaluation,
+        Some(computation_ms),
+        certificate,
+        extra,
+    )
 }
 
 fn expert(
@@ -315,11 +355,17 @@ fn expert(
     if all {
         extra["modes"] = json!(modes);
     }
+    let certificate = cgd_safety::certify(
+        &best.trajectory.position,
+        &scenario.obstacles,
+        config.sweep_samples_per_segment,
+    );
     let plan = plan_json(
         &scenario,
         &best.trajectory,
         &best.evaluation,
         outcome.stats.wall_time_ms,
+        certificate,
         extra,
     );
     cgd_metrics::save_plan(out, &plan).map_err(anyhow::Error::from)?;
@@ -434,7 +480,14 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
         "warnings": plan.warnings,
         "rollouts": rollouts,
     });
-    let plan_file = plan_json(args.scenario, trajectory, evaluation, t.total_ms, extra);
+    let plan_file = plan_json(
+        args.scenario,
+        trajectory,
+        evaluation,
+        t.total_ms,
+        best.certificate.clone(),
+        extra,
+    );
     cgd_metrics::save_plan(args.out, &plan_file).map_err(anyhow::Error::from)?;
     let trajectories: Vec<Trajectory> = plan
         .rollouts

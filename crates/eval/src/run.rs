@@ -13,10 +13,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use cgd_expert::{ExpertConfig, ExpertError};
-use cgd_metrics::{select_best, Evaluation, MetricsJson, PlanJson, TrajectoryJson};
+use cgd_metrics::{select_best, Evaluation, PlanJson};
 use cgd_models::StudentKind;
 use cgd_sampler::{ModuleSet, PlanStatus, Planner, SamplerConfig};
-use cgd_scenario::{Distribution, DistributionConfig, Scenario, ScenarioJson};
+use cgd_scenario::{Distribution, DistributionConfig, Scenario};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -258,14 +258,17 @@ fn plan_json(
     trajectory: &cgd_trajectory::Trajectory,
     evaluation: &Evaluation,
     computation_ms: f64,
+    certificate: Option<cgd_safety::Certificate>,
     extra: Map<String, Value>,
 ) -> PlanJson {
-    PlanJson {
-        scenario: ScenarioJson::from_scenario(scenario),
-        trajectory: TrajectoryJson::from_trajectory(trajectory),
-        metrics: MetricsJson::from_evaluation(evaluation, Some(computation_ms)),
+    PlanJson::new(
+        scenario,
+        trajectory,
+        evaluation,
+        Some(computation_ms),
+        certificate,
         extra,
-    }
+    )
 }
 
 fn status_name(status: QueryStatus) -> Value {
@@ -396,7 +399,16 @@ pub(crate) fn student_query(
     if !plan.warnings.is_empty() {
         extra.insert("warnings".into(), json!(plan.warnings));
     }
-    let plan_json = plan_json(scenario, trajectory, &evaluation, computation_ms, extra);
+    let certificate = plan.best_rollout().and_then(|r| r.certificate.clone());
+    extra.insert("certified".into(), json!(certificate.is_some()));
+    let plan_json = plan_json(
+        scenario,
+        trajectory,
+        &evaluation,
+        computation_ms,
+        certificate,
+        extra,
+    );
     (record, Some(plan_json))
 }
 
@@ -485,11 +497,18 @@ pub(crate) fn expert_query(
         "expert_stats".into(),
         serde_json::to_value(&outcome.stats).unwrap_or(Value::Null),
     );
+    let certificate = cgd_safety::certify(
+        &demo.trajectory.position,
+        &scenario.obstacles,
+        config.sweep_samples_per_segment,
+    );
+    extra.insert("certified".into(), json!(certificate.is_some()));
     let plan = plan_json(
         scenario,
         &demo.trajectory,
         &demo.evaluation,
         computation_ms,
+        certificate,
         extra,
     );
     Ok((record, Some(plan)))

@@ -207,7 +207,7 @@ pub fn passing_side(trajectory: &Trajectory, scenario: &Scenario) -> (bool, bool
     let mut best = (f64::INFINITY, Vector3::zeros());
     for k in 0..=steps {
         let t = t_final * k as f64 / steps as f64;
-        let offset = trajectory.position.value(t) - scenario.obstacle.center_at(t);
+        let offset = trajectory.position.value(t) - scenario.observed_obstacle().center_at(t);
         let distance = offset.norm();
         if distance < best.0 {
             best = (distance, offset);

@@ -136,7 +136,10 @@ fn blocked(goal: Vector3<f64>) -> Scenario {
     Scenario {
         start: InitialState::at_rest(),
         goal,
-        obstacle: Obstacle::fixed(Vector3::new(2.0, 0.0, 0.0), Vector3::repeat(1.0)),
+        obstacles: vec![Obstacle::fixed(
+            Vector3::new(2.0, 0.0, 0.0),
+            Vector3::repeat(1.0),
+        )],
         limits: Limits::TRAINING,
     }
 }

@@ -7,108 +7,24 @@
 //! acceleration and jerk control point within the (slightly tightened) per-axis limits, and
 //! the 4 Bézier control points of every segment (linear in q; their hull encloses the segment
 //! and is tighter than that of the 4 B-spline control points) beyond that segment's separating
-//! plane.
+//! plane, one plane per obstacle per segment.
 
 #![allow(clippy::needless_range_loop)] // index loops mirror the matrix algebra
 
 use cgd_scenario::Scenario;
-use cgd_trajectory::{
-    BSpline, ConstraintShape, DynamicConstraints, InitialState, FIRST_FREE_POSITION,
-    FREE_POSITION_POINTS, POSITION_CONTROL_POINTS,
-};
-use nalgebra::{Vector1, Vector3};
+use cgd_trajectory::{ConstraintShape, DynamicConstraints, InitialState, FREE_POSITION_POINTS};
+use nalgebra::Vector3;
 
-use crate::planes::{best_pattern, directions, AxisBox, ObstacleSweep, SEGMENTS};
 use crate::qp::{QpOutcome, SparseQp};
 use crate::{ExpertConfig, SolveStats};
+use cgd_safety::hull::{
+    bezier_matrix, free_coefficients, full_control_points, pinned_part, segment_hull_pinned,
+    segment_hulls,
+};
+use cgd_safety::planes::{best_pattern, directions, AxisBox, ObstacleSweep, SEGMENTS};
 
 /// Number of QP variables (q3..q7, point-major).
 pub const POSITION_VARIABLES: usize = 3 * FREE_POSITION_POINTS;
-
-/// Coefficients of an operator row on the free points (q7, q8, q9 merged into q7).
-pub fn free_coefficients(row: &[f64]) -> [f64; FREE_POSITION_POINTS] {
-    let mut out = [0.0; FREE_POSITION_POINTS];
-    for (j, &c) in row.iter().enumerate().skip(FIRST_FREE_POSITION) {
-        out[(j - FIRST_FREE_POSITION).min(FREE_POSITION_POINTS - 1)] += c;
-    }
-    out
-}
-
-/// The part of an operator row's value contributed by the pinned points q0..q2.
-pub fn pinned_part(row: &[f64], pinned: &[Vector3<f64>; 3]) -> Vector3<f64> {
-    row.iter()
-        .take(FIRST_FREE_POSITION)
-        .zip(pinned)
-        .fold(Vector3::zeros(), |acc, (c, p)| acc + p * *c)
-}
-
-/// `BEZIER[s][i][j]`: weight of B-spline control point `j` in Bézier point `i` of segment `s`
-/// (independent of `t_f`).
-type BezierMatrix = [[[f64; POSITION_CONTROL_POINTS]; 4]; SEGMENTS];
-
-fn bezier_matrix() -> &'static BezierMatrix {
-    static MATRIX: std::sync::OnceLock<BezierMatrix> = std::sync::OnceLock::new();
-    MATRIX.get_or_init(|| {
-        let mut m = [[[0.0; POSITION_CONTROL_POINTS]; 4]; SEGMENTS];
-        let h = 1.0 / SEGMENTS as f64;
-        for j in 0..POSITION_CONTROL_POINTS {
-            let mut unit = vec![Vector1::new(0.0); POSITION_CONTROL_POINTS];
-            unit[j] = Vector1::new(1.0);
-            let Ok(spline) = BSpline::new(3, 1.0, unit) else {
-                continue;
-            };
-            let derivative = spline.derivative();
-            for (s, segment) in m.iter_mut().enumerate() {
-                let t0 = s as f64 * h;
-                let t1 = t0 + h;
-                let p0 = spline.value_on_segment(s, t0)[0];
-                let p1 = spline.value_on_segment(s, t1)[0];
-                let d0 = derivative.value_on_segment(s, t0)[0];
-                let d1 = derivative.value_on_segment(s, t1)[0];
-                segment[0][j] = p0;
-                segment[1][j] = p0 + d0 * h / 3.0;
-                segment[2][j] = p1 - d1 * h / 3.0;
-                segment[3][j] = p1;
-            }
-        }
-        m
-    })
-}
-
-/// The 4 Bézier control points of every segment of the curve with control points `q`.
-pub fn segment_hulls(q: &[Vector3<f64>; POSITION_CONTROL_POINTS]) -> [[Vector3<f64>; 4]; SEGMENTS] {
-    let m = bezier_matrix();
-    std::array::from_fn(|s| {
-        std::array::from_fn(|i| {
-            m[s][i]
-                .iter()
-                .zip(q)
-                .fold(Vector3::zeros(), |acc, (c, p)| acc + p * *c)
-        })
-    })
-}
-
-/// Which Bézier points depend on the pinned control points only.
-pub fn segment_hull_pinned() -> [[bool; 4]; SEGMENTS] {
-    let m = bezier_matrix();
-    std::array::from_fn(|s| {
-        std::array::from_fn(|i| free_coefficients(&m[s][i]).iter().all(|c| c.abs() <= 1e-12))
-    })
-}
-
-/// All 10 control points from the pinned and the free ones.
-pub fn full_control_points(
-    pinned: &[Vector3<f64>; 3],
-    free: &[Vector3<f64>; FREE_POSITION_POINTS],
-) -> [Vector3<f64>; POSITION_CONTROL_POINTS] {
-    std::array::from_fn(|j| {
-        if j < FIRST_FREE_POSITION {
-            pinned[j]
-        } else {
-            free[(j - FIRST_FREE_POSITION).min(FREE_POSITION_POINTS - 1)]
-        }
-    })
-}
 
 /// The jerk integral `∫‖jerk‖² dt` as `½ xᵀ P x + qᵀ x + c` over the 15 free numbers, for
 /// one start state and `t_f` (P dense, row-major 15 × 15).
@@ -150,8 +66,8 @@ pub struct PositionSolution {
     pub t_final_s: f64,
     /// q3..q7
     pub free: [Vector3<f64>; FREE_POSITION_POINTS],
-    /// Plane normal index of each segment (into [`directions`]).
-    pub pattern: [usize; SEGMENTS],
+    /// Plane normal index of each segment (into [`directions`]), per obstacle.
+    pub pattern: Vec<[usize; SEGMENTS]>,
     /// α_j ∫‖jerk‖²
     pub jerk_cost: f64,
     /// α_gp ‖q7 − g‖²
@@ -194,7 +110,8 @@ pub struct PositionProblem {
     /// (segment, Bézier point) pairs fixed by the start state, to check.
     pinned_plane_checks: Vec<(usize, usize)>,
     hull_pinned: [[bool; 4]; SEGMENTS],
-    sweep: ObstacleSweep,
+    /// One sweep per obstacle; the first is the observed one (the homotopy classes' reference).
+    sweeps: Vec<ObstacleSweep>,
     qp: SparseQp,
     n_rows: usize,
     jerk_weight: f64,
@@ -241,7 +158,12 @@ impl PositionProblem {
             }
         }
         let n_dynamic = rows.iter().filter(|r| !r.constant).count() * 6;
-        let n_rows = n_dynamic + plane_rows.len();
+        let observed = scenario.observed_obstacle_index();
+        let sweeps: Vec<ObstacleSweep> = std::iter::once(observed)
+            .chain((0..scenario.obstacles.len()).filter(|&i| i != observed))
+            .map(|i| ObstacleSweep::new(&scenario.obstacles[i], config.sweep_samples_per_segment))
+            .collect();
+        let n_rows = n_dynamic + plane_rows.len() * sweeps.len();
         let n = POSITION_VARIABLES;
         let mut p_entries = Vec::new();
         for axis in 0..3 {
@@ -260,7 +182,7 @@ impl PositionProblem {
             plane_rows,
             pinned_plane_checks,
             hull_pinned: segment_hull_pinned(),
-            sweep: ObstacleSweep::new(&scenario.obstacle, config.sweep_samples_per_segment),
+            sweeps,
             qp: SparseQp::new(n, n_rows, &p_entries, &[], config.reuse_solver),
             n_rows,
             jerk_weight: config.cost.jerk_weight,
@@ -276,8 +198,9 @@ impl PositionProblem {
         problem
     }
 
-    pub fn sweep(&self) -> &ObstacleSweep {
-        &self.sweep
+    /// The obstacles' sweeps, the observed obstacle first.
+    pub fn sweeps(&self) -> &[ObstacleSweep] {
+        &self.sweeps
     }
     pub fn start(&self) -> &InitialState {
         &self.start
@@ -302,25 +225,28 @@ impl PositionProblem {
                 row += 2;
             }
         }
-        for (_, _, mask) in &self.plane_rows {
-            for k in 0..FREE_POSITION_POINTS {
-                if mask[k] {
-                    for axis in 0..3 {
-                        entries.push((row, 3 * k + axis));
+        for _ in &self.sweeps {
+            for (_, _, mask) in &self.plane_rows {
+                for k in 0..FREE_POSITION_POINTS {
+                    if mask[k] {
+                        for axis in 0..3 {
+                            entries.push((row, 3 * k + axis));
+                        }
                     }
                 }
+                row += 1;
             }
-            row += 1;
         }
         entries
     }
 
-    /// Solves the QP at `t_final_s` with the plane normals `pattern`.
+    /// Solves the QP at `t_final_s` with the plane normals `pattern` (one per obstacle, in
+    /// the order of [`PositionProblem::sweeps`], each with its swept `boxes`).
     pub fn solve(
         &mut self,
         t_final_s: f64,
-        pattern: &[usize; SEGMENTS],
-        boxes: &[AxisBox; SEGMENTS],
+        pattern: &[[usize; SEGMENTS]],
+        boxes: &[[AxisBox; SEGMENTS]],
         stats: &mut SolveStats,
     ) -> PositionOutcome {
         let pinned = self.start.pinned_position(t_final_s);
@@ -328,12 +254,14 @@ impl PositionProblem {
         let normals = directions();
         let bezier = bezier_matrix();
         // Hull points fixed by the start state must be on the free side of their plane.
-        for &(s, i) in &self.pinned_plane_checks {
-            let n = normals[pattern[s]];
-            let point = pinned_part(&bezier[s][i], &pinned);
-            if n.dot(&point) < boxes[s].support(&n) + self.plane_margin_m {
-                stats.infeasible_qps += 1;
-                return PositionOutcome::Infeasible;
+        for (pattern, boxes) in pattern.iter().zip(boxes) {
+            for &(s, i) in &self.pinned_plane_checks {
+                let n = normals[pattern[s]];
+                let point = pinned_part(&bezier[s][i], &pinned);
+                if n.dot(&point) < boxes[s].support(&n) + self.plane_margin_m {
+                    stats.infeasible_qps += 1;
+                    return PositionOutcome::Infeasible;
+                }
             }
         }
         let mut a_values = Vec::with_capacity(8 * self.n_rows);
@@ -362,17 +290,19 @@ impl PositionProblem {
                 }
             }
         }
-        for (s, i, mask) in &self.plane_rows {
-            let n = normals[pattern[*s]];
-            let weights = &bezier[*s][*i];
-            let f = free_coefficients(weights);
-            for k in 0..FREE_POSITION_POINTS {
-                if mask[k] {
-                    a_values.extend_from_slice(&[-n.x * f[k], -n.y * f[k], -n.z * f[k]]);
+        for (pattern, boxes) in pattern.iter().zip(boxes) {
+            for (s, i, mask) in &self.plane_rows {
+                let n = normals[pattern[*s]];
+                let weights = &bezier[*s][*i];
+                let f = free_coefficients(weights);
+                for k in 0..FREE_POSITION_POINTS {
+                    if mask[k] {
+                        a_values.extend_from_slice(&[-n.x * f[k], -n.y * f[k], -n.z * f[k]]);
+                    }
                 }
+                let constant = pinned_part(weights, &pinned);
+                b.push(-(boxes[*s].support(&n) + self.plane_margin_m) + n.dot(&constant));
             }
-            let constant = pinned_part(weights, &pinned);
-            b.push(-(boxes[*s].support(&n) + self.plane_margin_m) + n.dot(&constant));
         }
         // Objective.
         let h = t_final_s / SEGMENTS as f64;
@@ -424,7 +354,7 @@ impl PositionProblem {
                 PositionOutcome::Solved(PositionSolution {
                     t_final_s,
                     free,
-                    pattern: *pattern,
+                    pattern: pattern.to_vec(),
                     jerk_cost,
                     goal_cost,
                     cost: jerk_cost + goal_cost + self.time_weight * t_final_s,
@@ -437,7 +367,8 @@ impl PositionProblem {
 
     /// Sequential convex programming at one `t_f`: planes from `initial_free` (with the
     /// pinned points of this `t_f`), solve, refresh the planes from the solution, repeat until
-    /// they stop changing. `allowed` keeps the normals in one homotopy class. Each refresh keeps the previous solution feasible (the new normal
+    /// they stop changing. `allowed` keeps the observed obstacle's normals in one homotopy
+    /// class; the other obstacles' normals are free. Each refresh keeps the previous solution feasible (the new normal
     /// separates it at least as well), so the cost does not increase.
     pub fn scp(
         &mut self,
@@ -447,25 +378,34 @@ impl PositionProblem {
         stats: &mut SolveStats,
     ) -> PositionOutcome {
         let pinned = self.start.pinned_position(t_final_s);
-        let boxes = self.sweep.segment_boxes(t_final_s);
+        let boxes: Vec<[AxisBox; SEGMENTS]> = self
+            .sweeps
+            .iter()
+            .map(|sweep| sweep.segment_boxes(t_final_s))
+            .collect();
         let margin = self.plane_margin_m;
-        let mut pattern = best_pattern(
+        let hull_pinned = self.hull_pinned;
+        let patterns_of = |hulls: &[[Vector3<f64>; 4]; SEGMENTS],
+                           hull_pinned: &[[bool; 4]; SEGMENTS]| {
+            boxes
+                .iter()
+                .enumerate()
+                .map(|(o, b)| {
+                    best_pattern(hulls, hull_pinned, b, margin, allowed.filter(|_| o == 0))
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut pattern = patterns_of(
             &segment_hulls(&full_control_points(&pinned, initial_free)),
-            &self.hull_pinned,
-            &boxes,
-            margin,
-            allowed,
+            &hull_pinned,
         );
         let mut last: Option<PositionSolution> = None;
         for _ in 0..self.max_scp_iterations.max(1) {
             match self.solve(t_final_s, &pattern, &boxes, stats) {
                 PositionOutcome::Solved(solution) => {
-                    let refreshed = best_pattern(
+                    let refreshed = patterns_of(
                         &segment_hulls(&full_control_points(&pinned, &solution.free)),
-                        &self.hull_pinned,
-                        &boxes,
-                        margin,
-                        allowed,
+                        &hull_pinned,
                     );
                     let converged = last.as_ref().is_some_and(|l| {
                         solution.cost > l.cost - self.scp_tolerance * l.cost.abs().max(1.0)

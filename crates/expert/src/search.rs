@@ -12,12 +12,12 @@ use cgd_scenario::Scenario;
 use cgd_trajectory::{Action, BSpline, Trajectory, FREE_POSITION_POINTS};
 use nalgebra::Vector3;
 
-use crate::planes::{best_direction, directions, homotopy_mask, separation, ObstacleSweep};
-use crate::position::{
-    full_control_points, segment_hulls, PositionOutcome, PositionProblem, PositionSolution,
-};
+use crate::planes::homotopy_mask;
+use crate::position::{PositionOutcome, PositionProblem, PositionSolution};
 use crate::yaw::{fit_yaw, YawProblem};
 use crate::{Demonstration, ExpertConfig, ExpertError, ExpertOutcome, SolveStats};
+use cgd_safety::hull::{full_control_points, segment_hulls};
+use cgd_safety::planes::{best_direction, directions, separation, ObstacleSweep};
 
 /// Greville abscissae (fractions of `t_f`) of q3..q6 of the clamped uniform cubic, 7 segments.
 const GREVILLE_FREE: [f64; 4] = [2.0 / 7.0, 3.0 / 7.0, 4.0 / 7.0, 5.0 / 7.0];
@@ -71,7 +71,8 @@ fn guesses(scenario: &Scenario, config: &ExpertConfig, t_estimate_s: f64) -> Vec
     let left = -right;
     let up = right.cross(&along);
     let distance = (goal - start).norm().max(1e-9);
-    let obstacle = &scenario.obstacle;
+    // The homotopy classes go round the obstacle the students observe.
+    let obstacle = scenario.observed_obstacle();
     let fraction = ((obstacle.center_at(0.0) - start).dot(&along) / distance).clamp(0.0, 1.0);
     let center = obstacle.center_at(t_estimate_s * fraction);
     let half = obstacle.inflated_size * 0.5;
@@ -88,14 +89,16 @@ fn guesses(scenario: &Scenario, config: &ExpertConfig, t_estimate_s: f64) -> Vec
     let mut out = Vec::with_capacity(9);
     // Straight, only when the line is free at the estimated timing.
     let (straight, _) = polyline_guess(&[start, goal]);
-    let sweep = ObstacleSweep::new(obstacle, config.sweep_samples_per_segment);
-    let boxes = sweep.segment_boxes(t_estimate_s);
     let pinned = scenario.start.pinned_position(t_estimate_s);
     let hulls = segment_hulls(&full_control_points(&pinned, &straight));
-    let line_free = (0..boxes.len()).all(|s| {
-        let window = &hulls[s];
-        let n = directions()[best_direction(window, 0, &boxes[s], 0.0, None)];
-        separation(window, &boxes[s], &n) > config.plane_margin_m
+    let line_free = scenario.obstacles.iter().all(|o| {
+        let boxes =
+            ObstacleSweep::new(o, config.sweep_samples_per_segment).segment_boxes(t_estimate_s);
+        (0..boxes.len()).all(|s| {
+            let window = &hulls[s];
+            let n = directions()[best_direction(window, 0, &boxes[s], 0.0, None)];
+            separation(window, &boxes[s], &n) > config.plane_margin_m
+        })
     });
     if line_free {
         out.push(Guess {
@@ -316,7 +319,7 @@ pub fn plan(scenario: &Scenario, config: &ExpertConfig) -> Result<ExpertOutcome,
             &YawProblem {
                 start: &scenario.start,
                 position: &position,
-                obstacle: &scenario.obstacle,
+                obstacle: scenario.observed_obstacle(),
                 yaw_rate_limit,
                 yaw_acceleration_weight: config.cost.yaw_acceleration_weight,
                 samples: config.yaw_samples,

@@ -8,12 +8,12 @@ use cgd_trajectory::{Action, InitialState, Limits, Trajectory};
 use nalgebra::Vector3;
 use proptest::prelude::*;
 
-use crate::planes::{best_pattern, directions, ObstacleSweep};
 use crate::position::{
-    full_control_points, jerk_integral_quadratic, segment_hull_pinned, segment_hulls,
-    PositionOutcome, PositionProblem, POSITION_VARIABLES,
+    jerk_integral_quadratic, PositionOutcome, PositionProblem, POSITION_VARIABLES,
 };
 use crate::{plan, ExpertConfig, ExpertError, SolveStats};
+use cgd_safety::hull::{full_control_points, segment_hull_pinned, segment_hulls};
+use cgd_safety::planes::{best_pattern, directions, ObstacleSweep};
 
 fn vec3() -> impl Strategy<Value = Vector3<f64>> {
     (-3.0..3.0f64, -3.0..3.0f64, -3.0..3.0f64).prop_map(|(x, y, z)| Vector3::new(x, y, z))
@@ -47,7 +47,7 @@ proptest! {
         let scenario = Scenario {
             start,
             goal: free[4],
-            obstacle: Obstacle::fixed(Vector3::new(50.0, 0.0, 0.0), Vector3::repeat(1.0)),
+            obstacles: vec![Obstacle::fixed(Vector3::new(50.0, 0.0, 0.0), Vector3::repeat(1.0))],
             limits: Limits::TRAINING,
         };
         let config = CostConfig::default();
@@ -86,7 +86,10 @@ fn blocked_scenario() -> Scenario {
             ..InitialState::at_rest()
         },
         goal: Vector3::new(3.5, 0.2, 0.1),
-        obstacle: Obstacle::fixed(Vector3::new(1.7, 0.1, 0.0), Vector3::repeat(1.0)),
+        obstacles: vec![Obstacle::fixed(
+            Vector3::new(1.7, 0.1, 0.0),
+            Vector3::repeat(1.0),
+        )],
         limits: Limits::TRAINING,
     }
 }
@@ -98,7 +101,7 @@ fn qp_solution_satisfies_every_dynamic_constraint_and_plane() {
     let mut problem = PositionProblem::new(&scenario, &config);
     let mut stats = SolveStats::default();
     let t_final = 2.6;
-    let boxes = problem.sweep().segment_boxes(t_final);
+    let boxes = problem.sweeps()[0].segment_boxes(t_final);
     // Planes from a path that passes on the left (+y) of the obstacle.
     let guess = [
         Vector3::new(0.6, 0.6, 0.0),
@@ -115,7 +118,8 @@ fn qp_solution_satisfies_every_dynamic_constraint_and_plane() {
         config.plane_margin_m,
         None,
     );
-    let PositionOutcome::Solved(solution) = problem.solve(t_final, &pattern, &boxes, &mut stats)
+    let PositionOutcome::Solved(solution) =
+        problem.solve(t_final, &[pattern], &[boxes], &mut stats)
     else {
         panic!("the QP should solve: {stats:?}");
     };
@@ -201,7 +205,10 @@ fn impossible_stop_is_infeasible_with_a_reason() {
             ..InitialState::at_rest()
         },
         goal: Vector3::new(3.0, 0.0, 0.0),
-        obstacle: Obstacle::fixed(Vector3::new(0.65, 0.0, 0.0), Vector3::new(1.0, 3.0, 3.0)),
+        obstacles: vec![Obstacle::fixed(
+            Vector3::new(0.65, 0.0, 0.0),
+            Vector3::new(1.0, 3.0, 3.0),
+        )],
         limits,
     };
     scenario.validate("test").unwrap();
@@ -243,6 +250,27 @@ fn invalid_configs_are_refused() {
         ..Default::default()
     };
     assert!(factor.validate().is_err());
+}
+
+#[test]
+fn expert_plans_around_every_obstacle_of_multi_obstacle_scenes() {
+    let config = ExpertConfig::default();
+    let distribution = DistributionConfig::default();
+    for dist in Distribution::MULTI {
+        for seed in 0..6 {
+            let scenario = distribution.sample(dist, seed).unwrap();
+            let outcome = plan(&scenario, &config).unwrap_or_else(|e| panic!("{dist} {seed}: {e}"));
+            for d in &outcome.demonstrations {
+                let e = evaluate(&d.trajectory, &scenario, &config.cost);
+                assert!(e.is_feasible(), "{dist} {seed}: {e:?}");
+                for obstacle in &scenario.obstacles {
+                    assert!(
+                        !cgd_metrics::exact_collision(&d.trajectory.position, obstacle).collision
+                    );
+                }
+            }
+        }
+    }
 }
 
 #[test]

@@ -1,6 +1,8 @@
-//! Benchmark of a full metrics evaluation (cost terms, collision and violation checks with
-//! 10 ms dense sampling) of one trajectory, as the sampler and the evaluation run it.
+//! Benchmarks of a full metrics evaluation (cost terms, collision and violation checks with
+//! 10 ms dense sampling) of one trajectory, as the sampler and the evaluation run it, and of the
+//! exact continuous-time collision test of that trajectory against its obstacle.
 
+use cgd_metrics::collision::exact_collision;
 use cgd_metrics::{evaluate, CostConfig};
 use cgd_scenario::{Distribution, DistributionConfig};
 use cgd_trajectory::{Action, Trajectory};
@@ -11,7 +13,7 @@ fn bench(c: &mut Criterion) {
     // a moving obstacle, to include its path evaluation
     let scenario = (0..100)
         .map(|s| config.sample(Distribution::Id, s).expect("sampler"))
-        .find(|s| !s.obstacle.is_static())
+        .find(|s| !s.obstacles[0].is_static())
         .expect("a moving obstacle among 100 scenarios");
     let g = scenario.goal;
     let action = Action {
@@ -25,6 +27,14 @@ fn bench(c: &mut Criterion) {
         "full metrics evaluation (t_f = 2.5 s, 10 ms sampling)",
         |b| b.iter(|| black_box(evaluate(black_box(&trajectory), &scenario, &cost))),
     );
+    c.bench_function("exact collision test, one obstacle", |b| {
+        b.iter(|| {
+            black_box(exact_collision(
+                black_box(&trajectory.position),
+                black_box(&scenario.obstacles[0]),
+            ))
+        })
+    });
 }
 
 criterion_group!(benches, bench);

@@ -1,6 +1,8 @@
-//! What every table measures (SPEC §5): the cost J with its terms, collision against the moving
-//! obstacle's box, dynamic violation, best-of-N selection, and the plan file of SPEC §7.
+//! What every table measures: the cost J with its terms, collision against every moving
+//! obstacle's box at any instant (the exact test of [`collision`]), dynamic violation,
+//! best-of-N selection, and the plan file (FORMATS.md).
 
+pub mod collision;
 pub mod plan;
 
 use cgd_scenario::Scenario;
@@ -8,6 +10,7 @@ use cgd_trajectory::{sample_times, PiecewisePolynomial, Trajectory};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+pub use collision::{exact_collision, CollisionReport};
 pub use plan::{load_plan, parse_plan, save_plan, MetricsJson, PlanJson, TrajectoryJson};
 
 /// The paper's cost weights and the camera cone, defaults in one place.
@@ -20,7 +23,8 @@ pub struct CostConfig {
     pub goal_weight: f64,
     pub fov_weight: f64,
     pub fov_half_angle_deg: f64,
-    /// Dense sampling period for the FOV term, collision and dense violation checks (s).
+    /// Dense sampling period for the FOV term and the dense violation check (s). Collision is
+    /// never sampled: it is decided exactly at every instant.
     pub sample_period_s: f64,
     /// Relative tolerance on control points (SPEC: 1e-6).
     pub control_point_tolerance: f64,
@@ -74,10 +78,14 @@ pub struct LimitUsage {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
     pub cost: CostTerms,
+    /// Inside some obstacle's inflated box at some instant of [0, t_f] (the exact test).
     pub collision: bool,
     pub dynamic_violation: bool,
-    /// Earliest collision time, if any (s).
+    /// Earliest instant inside a box, if any (s).
     pub first_collision_s: Option<f64>,
+    /// The exact test's findings over every obstacle: time inside, deepest penetration,
+    /// smallest clearance.
+    pub safety: CollisionReport,
     pub control_point_usage: LimitUsage,
     pub dense_usage: LimitUsage,
 }
@@ -87,6 +95,18 @@ impl Evaluation {
     pub fn is_feasible(&self) -> bool {
         !self.collision && !self.dynamic_violation
     }
+}
+
+/// The exact test against every obstacle of the scene, merged.
+pub fn scene_collision(
+    position: &cgd_trajectory::BSpline<3>,
+    scenario: &Scenario,
+) -> CollisionReport {
+    scenario
+        .obstacles
+        .iter()
+        .map(|o| exact_collision(position, o))
+        .fold(CollisionReport::none(), CollisionReport::merge)
 }
 
 /// Evaluates one trajectory against its scenario.
@@ -135,22 +155,18 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
     // Dense pass.
     let position_poly = PiecewisePolynomial::from_spline(position);
     let yaw_poly = PiecewisePolynomial::from_spline(yaw);
-    let obstacle_poly = PiecewisePolynomial::from_spline(&scenario.obstacle.path);
-    let obstacle_horizon = scenario.obstacle.path.t_final_s();
-    let half_size = scenario.obstacle.inflated_size * 0.5;
+    // The FOV term watches the obstacle the students observe.
+    let watched = scenario.observed_obstacle();
+    let obstacle_poly = PiecewisePolynomial::from_spline(&watched.path);
+    let obstacle_horizon = watched.path.t_final_s();
     let cos_half_angle = config.fov_half_angle_deg.to_radians().cos();
     let mut dense_usage = LimitUsage::default();
     let mut outside_fov = 0usize;
     let mut samples = 0usize;
-    let mut first_collision_s = None;
     for t in sample_times(t_final, config.sample_period_s) {
         samples += 1;
         let p = position_poly.value(t);
         let center = obstacle_poly.value(t.min(obstacle_horizon));
-        let d = p - center;
-        if first_collision_s.is_none() && (0..3).all(|i| d[i].abs() < half_size[i]) {
-            first_collision_s = Some(t);
-        }
         let psi = yaw_poly.value(t)[0];
         let to_obstacle = center - p;
         let distance = to_obstacle.norm();
@@ -191,11 +207,13 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
     };
     let dynamic_violation = over(&control_point_usage, config.control_point_tolerance)
         || over(&dense_usage, config.dense_tolerance);
+    let safety = scene_collision(position, scenario);
     Evaluation {
         cost,
-        collision: first_collision_s.is_some(),
+        collision: safety.collision,
         dynamic_violation,
-        first_collision_s,
+        first_collision_s: safety.first_inside_s,
+        safety,
         control_point_usage,
         dense_usage,
     }
@@ -246,12 +264,12 @@ mod tests {
     }
 
     fn scenario(obstacle_center: Vector3<f64>, limits: Limits) -> Scenario {
-        Scenario {
-            start: InitialState::at_rest(),
-            goal: Vector3::new(3.0, 0.0, 0.0),
-            obstacle: Obstacle::fixed(obstacle_center, Vector3::new(1.0, 1.0, 1.0)),
+        Scenario::single(
+            InitialState::at_rest(),
+            Vector3::new(3.0, 0.0, 0.0),
+            Obstacle::fixed(obstacle_center, Vector3::new(1.0, 1.0, 1.0)),
             limits,
-        }
+        )
     }
 
     #[test]
@@ -280,13 +298,13 @@ mod tests {
         let config = CostConfig::default();
         let mut s = scenario(Vector3::new(1.5, 0.0, 0.0), Limits::TRAINING);
         // obstacle sweeps across the path long after the UAV has passed
-        s.obstacle.path = cgd_scenario::distribution::fit_path(|t| {
+        s.obstacles[0].path = cgd_scenario::distribution::fit_path(|t| {
             Vector3::new(1.5, 5.0 - t * 0.5 + if t > 9.0 { 0.0 } else { 0.0 }, 0.0)
         })
         .unwrap();
         assert!(!evaluate(&traj, &s, &config).collision);
         // the same obstacle, now sitting on the path at planning time
-        s.obstacle.path =
+        s.obstacles[0].path =
             cgd_scenario::distribution::fit_path(|t| Vector3::new(1.5, 0.2 * t, 0.0)).unwrap();
         assert!(evaluate(&traj, &s, &config).collision);
     }
@@ -405,6 +423,7 @@ mod tests {
             collision: false,
             dynamic_violation: false,
             first_collision_s: None,
+            safety: CollisionReport::none(),
             control_point_usage: LimitUsage::default(),
             dense_usage: LimitUsage::default(),
         };

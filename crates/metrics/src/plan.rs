@@ -1,6 +1,7 @@
 //! The plan file (SPEC §7): the scenario, the chosen trajectory as B-splines with their knots,
 //! and its metrics. Reading is strict on the scenario and trajectory (they are what `cgd check`
-//! recomputes from); the metrics a file claims are kept but never trusted.
+//! recomputes from); the metrics a file claims are kept but never trusted, and a certificate
+//! it carries is verified, never believed.
 
 use std::path::Path;
 
@@ -129,6 +130,9 @@ pub struct MetricsJson {
     pub control_point_usage: Option<crate::LimitUsage>,
     #[serde(default)]
     pub dense_usage: Option<crate::LimitUsage>,
+    /// The exact collision test's findings over every obstacle.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub safety: Option<crate::CollisionReport>,
 }
 
 impl MetricsJson {
@@ -141,6 +145,7 @@ impl MetricsJson {
             cost_terms: Some(e.cost),
             control_point_usage: Some(e.control_point_usage),
             dense_usage: Some(e.dense_usage),
+            safety: Some(e.safety),
         }
     }
 }
@@ -152,8 +157,33 @@ pub struct PlanJson {
     pub scenario: ScenarioJson,
     pub trajectory: TrajectoryJson,
     pub metrics: MetricsJson,
+    /// Separating planes proving the trajectory clear of every obstacle of the scenario
+    /// (`cgd check` verifies them); absent when the plan was not certified.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certificate: Option<cgd_safety::Certificate>,
     #[serde(flatten)]
     pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+impl PlanJson {
+    /// The plan object of a chosen trajectory (its metrics from `evaluation`), with a
+    /// producer's extra fields.
+    pub fn new(
+        scenario: &Scenario,
+        trajectory: &Trajectory,
+        evaluation: &Evaluation,
+        computation_ms: Option<f64>,
+        certificate: Option<cgd_safety::Certificate>,
+        extra: serde_json::Map<String, serde_json::Value>,
+    ) -> Self {
+        Self {
+            scenario: ScenarioJson::from_scenario(scenario),
+            trajectory: TrajectoryJson::from_trajectory(trajectory),
+            metrics: MetricsJson::from_evaluation(evaluation, computation_ms),
+            certificate,
+            extra,
+        }
+    }
 }
 
 /// Parses a plan, validating its scenario and trajectory; `source` names the file.
@@ -224,6 +254,7 @@ mod tests {
             scenario: ScenarioJson::from_scenario(&s),
             trajectory: TrajectoryJson::from_trajectory(&t),
             metrics: MetricsJson::from_evaluation(&e, Some(1.0)),
+            certificate: None,
             extra: Default::default(),
         }
     }

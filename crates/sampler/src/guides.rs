@@ -198,25 +198,28 @@ pub fn free_point_times(t_final_s: f64) -> [f64; 5] {
     times
 }
 
-/// Pushes each free position control point away from the obstacle's centre at that point's
-/// time: `q ← q + α_obst / ‖q − c‖ · (q − c) / ‖q − c‖`.
+/// Pushes each free position control point away from every obstacle's centre at that
+/// point's time: `q ← q + Σ_o α_obst / ‖q − c_o‖ · (q − c_o) / ‖q − c_o‖` (each obstacle's push
+/// capped at `max_push_m`, all computed from the point before it moves).
 pub fn push_from_obstacle(action: &mut Action, scenario: &Scenario, config: &CollisionGuideConfig) {
     let times = free_point_times(action.t_final_s);
     let pushed = if config.push_final_point { 5 } else { 4 };
     for (q, &t) in action.free_position.iter_mut().zip(&times).take(pushed) {
-        let center = scenario.obstacle.center_at(t);
-        let away = *q - center;
-        let distance = away.norm();
-        if distance > config.influence_radius_m {
-            continue;
+        let mut total = Vector3::zeros();
+        for obstacle in &scenario.obstacles {
+            let away = *q - obstacle.center_at(t);
+            let distance = away.norm();
+            if distance > config.influence_radius_m {
+                continue;
+            }
+            let direction = if distance > 1e-9 {
+                away / distance
+            } else {
+                Vector3::z()
+            };
+            total += direction * (config.alpha_obst / distance.max(1e-9)).min(config.max_push_m);
         }
-        let direction = if distance > 1e-9 {
-            away / distance
-        } else {
-            Vector3::z()
-        };
-        let push = (config.alpha_obst / distance.max(1e-9)).min(config.max_push_m);
-        *q += direction * push;
+        *q += total;
     }
 }
 
@@ -275,7 +278,7 @@ mod tests {
         let times = free_point_times(2.0);
         assert_eq!(a.free_position[4], before.free_position[4]);
         for k in 0..4 {
-            let c = s.obstacle.center_at(times[k]);
+            let c = s.obstacles[0].center_at(times[k]);
             let d0 = (before.free_position[k] - c).norm();
             let d1 = (a.free_position[k] - c).norm();
             let expected = (1.0 / d0).min(1.0);

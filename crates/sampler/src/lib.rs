@@ -1,8 +1,10 @@
 //! The constraint-guided sampler (the paper's Algorithm 1): N rollouts of a student, the DDPM's
 //! own denoising steps interleaved with goal conditioning, the t_f guide and the
 //! collision-avoidance guide (each switchable and started at a chosen denoising step), then the
-//! minimum-deviation QP, the metrics of every rollout and best-of-N selection. The MLP student
-//! goes through the same modules without a denoising loop.
+//! minimum-deviation QP — by default the safe QP, which also keeps every segment beyond a
+//! separating plane from every obstacle and certifies the result — the metrics of every
+//! rollout and best-of-N selection. The MLP student goes through the same modules without a
+//! denoising loop.
 //!
 //! Data flow: scenario → observation → student → guided sampler → trajectories → metrics.
 
@@ -14,6 +16,7 @@ use std::time::Instant;
 
 use cgd_metrics::{evaluate, select_best, CostConfig, Evaluation};
 use cgd_models::{DdpmSchedulerConfig, ModelError, SchedulerKind, Student, ACTION_DIM};
+use cgd_safety::{Certificate, PlaneFinder};
 use cgd_scenario::{observation, Scenario};
 use cgd_trajectory::{Action, Limits, Trajectory};
 use rand::SeedableRng;
@@ -76,6 +79,11 @@ pub struct ModuleSet {
     pub tf: bool,
     pub collision: bool,
     pub qp: bool,
+    /// The safe QP: the QP's rows also keep every segment beyond a separating plane from
+    /// every obstacle, and a solved rollout carries those planes as its certificate. Acts
+    /// only with `qp`.
+    #[serde(default)]
+    pub safe: bool,
 }
 
 impl ModuleSet {
@@ -84,12 +92,14 @@ impl ModuleSet {
         tf: true,
         collision: true,
         qp: true,
+        safe: true,
     };
     pub const NONE: ModuleSet = ModuleSet {
         goal: false,
         tf: false,
         collision: false,
         qp: false,
+        safe: false,
     };
     pub fn label(&self) -> String {
         let names: Vec<&str> = [
@@ -97,6 +107,7 @@ impl ModuleSet {
             (self.tf, "tf"),
             (self.collision, "collision"),
             (self.qp, "qp"),
+            (self.safe, "safe"),
         ]
         .iter()
         .filter(|(on, _)| *on)
@@ -120,16 +131,43 @@ impl std::str::FromStr for ModuleSet {
                 "tf" => set.tf = true,
                 "collision" => set.collision = true,
                 "qp" => set.qp = true,
+                "safe" => set.safe = true,
                 "all" => set = ModuleSet::ALL,
                 "none" => {}
                 other => {
                     return Err(format!(
-                        "unknown module `{other}` (expected goal, tf, collision, qp, all or none)"
+                        "unknown module `{other}` (expected goal, tf, collision, qp, safe, all or none)"
                     ))
                 }
             }
         }
+        if set.safe && !set.qp {
+            return Err("module `safe` adds rows to the QP: list `qp` with it".into());
+        }
         Ok(set)
+    }
+}
+
+/// The safe QP's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafeConfig {
+    pub enabled: bool,
+    /// How far beyond its plane every Bézier point must stay inside the QP (m); it only has
+    /// to exceed the solver's tolerance, the UAV's radius is already in the inflated box.
+    pub margin_m: f64,
+    /// Samples per segment of the swept box that chooses each plane's normal (the offset is
+    /// then exact).
+    pub sweep_samples_per_segment: usize,
+}
+
+impl Default for SafeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            margin_m: 0.005,
+            sweep_samples_per_segment: 4,
+        }
     }
 }
 
@@ -145,6 +183,8 @@ pub struct SamplerConfig {
     pub tf_guide: ModuleSwitch,
     pub collision_guide: ModuleSwitch,
     pub qp_enabled: bool,
+    /// The safe QP (acts only with `qp_enabled`).
+    pub safe: SafeConfig,
     pub tf: TfGuideConfig,
     pub collision: CollisionGuideConfig,
     pub qp: QpConfig,
@@ -165,6 +205,7 @@ impl Default for SamplerConfig {
             tf_guide: ModuleSwitch::default(),
             collision_guide: ModuleSwitch::default(),
             qp_enabled: true,
+            safe: SafeConfig::default(),
             tf: TfGuideConfig::default(),
             collision: CollisionGuideConfig::default(),
             qp: QpConfig::default(),
@@ -186,6 +227,7 @@ impl SamplerConfig {
         self.tf_guide = switch(modules.tf);
         self.collision_guide = switch(modules.collision);
         self.qp_enabled = modules.qp;
+        self.safe.enabled = modules.safe;
         self
     }
 
@@ -195,6 +237,7 @@ impl SamplerConfig {
             tf: self.tf_guide.enabled,
             collision: self.collision_guide.enabled,
             qp: self.qp_enabled,
+            safe: self.safe.enabled,
         }
     }
 
@@ -219,6 +262,19 @@ impl SamplerConfig {
         }
         if !(self.collision.alpha_obst.is_finite() && self.collision.alpha_obst >= 0.0) {
             return bad("collision.alpha_obst", "must be finite and non-negative");
+        }
+        if !(self.safe.margin_m.is_finite() && self.safe.margin_m > 0.0 && self.safe.margin_m < 1.0)
+        {
+            return bad("safe.margin_m", "must be in (0, 1) m");
+        }
+        if self.safe.sweep_samples_per_segment == 0 {
+            return bad("safe.sweep_samples_per_segment", "must be at least 1");
+        }
+        if self.safe.enabled && !self.qp_enabled {
+            return bad(
+                "safe.enabled",
+                "the safe QP adds rows to the QP: enable qp too",
+            );
         }
         if !(self.qp.t_final_raise_factor > 1.0) {
             return bad("qp.t_final_raise_factor", "must be greater than 1");
@@ -256,6 +312,9 @@ pub enum RolloutStatus {
     NonFinite(String),
     /// No t_f within the allowed raises made the QP feasible, or the solver failed.
     QpFailed(String),
+    /// The safe QP found no plan beyond separating planes (the dynamic-limits QP's answer is
+    /// kept, judged by the exact collision test, and carries no certificate).
+    Uncertified(String),
 }
 
 /// One of the N trajectories of a query.
@@ -267,6 +326,9 @@ pub struct Rollout {
     pub status: RolloutStatus,
     /// How often the QP raised t_f for this rollout.
     pub t_final_raises: usize,
+    /// The safe QP's planes, when it solved: the rollout is collision-free by construction
+    /// relative to the scenario's (predicted) obstacle paths.
+    pub certificate: Option<Certificate>,
 }
 
 /// Wall time of each module over one whole query (ms).
@@ -321,6 +383,8 @@ pub struct Planner {
     envelope: Option<ObservationEnvelope>,
     rng: ChaCha8Rng,
     qp: Option<MinimumDeviationQp>,
+    /// The safe QP, laid out for one limit set and obstacle count.
+    safe_qp: Option<MinimumDeviationQp>,
     tf_guide: Option<(Limits, TfGuide)>,
     physical: Vec<f32>,
     actions: Vec<Action>,
@@ -341,6 +405,7 @@ impl Planner {
             config,
             envelope: None,
             qp: None,
+            safe_qp: None,
             tf_guide: None,
             physical: Vec::new(),
             actions: Vec::new(),
@@ -408,6 +473,7 @@ impl Planner {
         config.validate()?;
         if config.qp != self.config.qp {
             self.qp = None;
+            self.safe_qp = None;
         }
         if config.tf != self.config.tf {
             self.tf_guide = None;
@@ -436,7 +502,7 @@ impl Planner {
         let normalizer = self.student.normalizer().clone();
         let observation_normalized = normalizer.normalize_observation(&observation_f32)?;
         let goal_m = cgd_models::layout::observation_goal_m(&observation_f32);
-        self.ensure_modules(&scenario.limits);
+        self.ensure_modules(&scenario.limits, scenario.obstacles.len());
 
         let config = self.config.clone();
         let mut non_finite = Vec::new();
@@ -525,7 +591,14 @@ impl Planner {
             }
         }
 
-        // QP, metrics.
+        // QP (safe, then the dynamic limits alone where it finds nothing), metrics.
+        let plane_finder = (config.qp_enabled && config.safe.enabled).then(|| {
+            PlaneFinder::new(
+                &scenario.obstacles,
+                config.safe.sweep_samples_per_segment,
+                config.safe.margin_m,
+            )
+        });
         let mut rollouts = Vec::with_capacity(self.actions.len());
         for (i, action) in self.actions.iter().enumerate() {
             if non_finite.contains(&i) {
@@ -537,6 +610,7 @@ impl Planner {
                         "the network produced a non-finite value".into(),
                     ),
                     t_final_raises: 0,
+                    certificate: None,
                 });
                 continue;
             }
@@ -546,13 +620,33 @@ impl Planner {
                 .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
             let mut status = RolloutStatus::Ok;
             let mut raises = 0;
+            let mut certificate = None;
             if config.qp_enabled {
                 let t0 = Instant::now();
-                if let Some(qp) = self.qp.as_mut() {
+                let mut uncertified = None;
+                if let (Some(qp), Some(finder)) = (self.safe_qp.as_mut(), plane_finder.as_ref()) {
+                    let outcome = qp.project_safe(&scenario.start, &action, finder)?;
+                    if outcome.feasible {
+                        raises = outcome.t_final_raises;
+                        action = outcome.action;
+                        certificate = outcome.certificate;
+                    } else {
+                        uncertified = Some(format!(
+                            "no plan beyond separating planes after {} t_f raises (last status {}); \
+                             the dynamic-limits QP's answer is kept, uncertified",
+                            outcome.t_final_raises, outcome.solver_status
+                        ));
+                    }
+                }
+                let needs_plain_qp = certificate.is_none();
+                if let (true, Some(qp)) = (needs_plain_qp, self.qp.as_mut()) {
                     let outcome = qp.project(&scenario.start, &action)?;
                     raises = outcome.t_final_raises;
                     if outcome.feasible {
                         action = outcome.action;
+                        if let Some(reason) = uncertified {
+                            status = RolloutStatus::Uncertified(reason);
+                        }
                     } else {
                         status = RolloutStatus::QpFailed(format!(
                             "no feasible QP after {} t_f raises (last status {})",
@@ -574,6 +668,7 @@ impl Planner {
                 evaluation,
                 status,
                 t_final_raises: raises,
+                certificate,
             });
         }
         let evaluated: Vec<(usize, Evaluation)> = rollouts
@@ -605,9 +700,17 @@ impl Planner {
         })
     }
 
-    fn ensure_modules(&mut self, limits: &Limits) {
+    fn ensure_modules(&mut self, limits: &Limits, obstacles: usize) {
         if self.qp.as_ref().map(|q| q.limits()) != Some(limits) {
             self.qp = Some(MinimumDeviationQp::new(self.config.qp.clone(), limits));
+        }
+        let safe_layout = self.safe_qp.as_ref().map(|q| (*q.limits(), q.obstacles()));
+        if safe_layout != Some((*limits, obstacles)) {
+            self.safe_qp = Some(MinimumDeviationQp::with_planes(
+                self.config.qp.clone(),
+                limits,
+                obstacles,
+            ));
         }
         if self.tf_guide.as_ref().map(|(l, _)| l) != Some(limits) {
             self.tf_guide = Some((*limits, TfGuide::new(self.config.tf.clone(), limits)));

@@ -6,7 +6,15 @@
 //! coefficients are all zero are constants: checked, not sent to the solver. The sparsity
 //! pattern does not depend on t_f, so one solver is built per limit set and reused with
 //! `update_A/b/q` (its symbolic factorisation is kept).
+//!
+//! The safe QP ([`MinimumDeviationQp::project_safe`]) adds, for every obstacle and every
+//! position segment, the rows `n·b ≥ d + margin` on the segment's 4 Bézier control points
+//! (linear in the free points; `n`, `d` from [`PlaneFinder`], refreshed at every t_f tried).
+//! Its solution is collision-free at every instant by construction, relative to the
+//! obstacles' predicted paths, and the planes are its [`Certificate`].
 
+use cgd_safety::hull::{bezier_matrix, free_coefficients as bezier_free, pinned_part};
+use cgd_safety::{Certificate, ChosenPlane, PlaneFinder, BEZIER_HULL, SEGMENTS};
 use cgd_trajectory::{
     Action, InitialState, Limits, FIRST_FREE_POSITION, FIRST_FREE_YAW, FREE_POSITION_POINTS,
     FREE_YAW_POINTS,
@@ -56,11 +64,27 @@ impl Default for QpConfig {
     }
 }
 
-/// One structural nonzero of A, in CSC order.
+/// One structural nonzero of A, in CSC order: a dynamic row's `unit_value · t_f^−order`, or
+/// a plane row's `−n_axis · weight` (the Bézier weight of a free point).
 #[derive(Clone, Copy, Debug)]
-struct Entry {
-    unit_value: f64,
-    order: i32,
+enum Entry {
+    Dynamic {
+        unit_value: f64,
+        order: i32,
+    },
+    Plane {
+        plane_row: usize,
+        axis: usize,
+        weight: f64,
+    },
+}
+
+/// One safe-QP row: Bézier point `point` of `segment` beyond obstacle `obstacle`'s plane.
+#[derive(Clone, Copy, Debug)]
+struct PlaneRow {
+    obstacle: usize,
+    segment: usize,
+    point: usize,
 }
 
 /// One constraint row: `sign · (coef · x_axis) <= limit − sign · constant(t_f)`.
@@ -85,9 +109,11 @@ pub struct QpOutcome {
     pub feasible: bool,
     pub solver_status: String,
     pub solves: usize,
+    /// The safe QP only: the planes its solution keeps (present only when it solved).
+    pub certificate: Option<Certificate>,
 }
 
-/// The reusable QP for one set of limits.
+/// The reusable QP for one set of limits (and, for the safe QP, one obstacle count).
 pub struct MinimumDeviationQp {
     config: QpConfig,
     limits: Limits,
@@ -97,6 +123,14 @@ pub struct MinimumDeviationQp {
     /// Position rows kept (with a free coefficient) / constant rows.
     rows: Vec<Row>,
     constant_rows: Vec<Row>,
+    /// The safe QP's plane rows, after `rows` in the solver's row order.
+    plane_rows: Vec<PlaneRow>,
+    /// Bézier points fixed by the start state: (segment, point), checked, not sent.
+    pinned_points: Vec<(usize, usize)>,
+    obstacles: usize,
+    /// The planes of the t_f being solved (obstacle-major, segment-minor).
+    planes: Vec<ChosenPlane>,
+    plane_margin_m: f64,
     entries: Vec<Entry>,
     colptr: Vec<usize>,
     rowval: Vec<usize>,
@@ -170,7 +204,13 @@ fn unpack(x: &[f64], action: &mut Action) {
 }
 
 impl MinimumDeviationQp {
+    /// The QP of the dynamic limits only.
     pub fn new(config: QpConfig, limits: &Limits) -> Self {
+        Self::with_planes(config, limits, 0)
+    }
+
+    /// The safe QP for scenes of `obstacles` obstacles (0: the dynamic limits only).
+    pub fn with_planes(config: QpConfig, limits: &Limits, obstacles: usize) -> Self {
         let position_shape = limits.position_shape();
         let yaw_shape = limits.yaw_shape();
         let unit_p = position_shape.at::<3>(1.0);
@@ -221,6 +261,24 @@ impl MinimumDeviationQp {
                 }
             }
         }
+        let bezier = bezier_matrix();
+        let mut plane_rows = Vec::new();
+        let mut pinned_points = Vec::new();
+        for obstacle in 0..obstacles {
+            for (segment, weights) in bezier.iter().enumerate() {
+                for (point, w) in weights.iter().enumerate() {
+                    if bezier_free(w).iter().any(|c| c.abs() > tol) {
+                        plane_rows.push(PlaneRow {
+                            obstacle,
+                            segment,
+                            point,
+                        });
+                    } else if obstacle == 0 {
+                        pinned_points.push((segment, point));
+                    }
+                }
+            }
+        }
         // CSC pattern: variables are axis-major: x = [q3x..q7x, q3y.., q3z.., y2..y7].
         let mut colptr = vec![0usize];
         let mut rowval = Vec::new();
@@ -247,15 +305,28 @@ impl MinimumDeviationQp {
                 };
                 if coefficient.abs() > tol {
                     rowval.push(i);
-                    entries.push(Entry {
+                    entries.push(Entry::Dynamic {
                         unit_value: row.sign * coefficient,
                         order: row.order,
                     });
                 }
             }
+            if axis < 3 {
+                for (j, plane) in plane_rows.iter().enumerate() {
+                    let weight = bezier_free(&bezier[plane.segment][plane.point])[k];
+                    if weight.abs() > tol {
+                        rowval.push(rows.len() + j);
+                        entries.push(Entry::Plane {
+                            plane_row: j,
+                            axis,
+                            weight,
+                        });
+                    }
+                }
+            }
             colptr.push(rowval.len());
         }
-        let n_rows = rows.len();
+        let n_rows = rows.len() + plane_rows.len();
         Self {
             config,
             limits: *limits,
@@ -263,6 +334,11 @@ impl MinimumDeviationQp {
             yaw_unit,
             rows,
             constant_rows,
+            plane_rows,
+            pinned_points,
+            obstacles,
+            planes: Vec::new(),
+            plane_margin_m: 0.0,
             nzval: vec![0.0; entries.len()],
             entries,
             colptr,
@@ -282,7 +358,12 @@ impl MinimumDeviationQp {
 
     /// Number of inequality rows sent to the solver.
     pub fn n_rows(&self) -> usize {
-        self.rows.len()
+        self.rows.len() + self.plane_rows.len()
+    }
+
+    /// How many obstacles the safe QP's plane rows are laid out for.
+    pub fn obstacles(&self) -> usize {
+        self.obstacles
     }
 
     fn limit_of(&self, row: &Row) -> f64 {
@@ -326,19 +407,50 @@ impl MinimumDeviationQp {
         let pinned_q = start.pinned_position(t);
         let pinned_y = start.pinned_yaw(t);
         for (value, entry) in self.nzval.iter_mut().zip(&self.entries) {
-            *value = entry.unit_value * t.powi(-entry.order);
+            *value = match *entry {
+                Entry::Dynamic { unit_value, order } => unit_value * t.powi(-order),
+                Entry::Plane {
+                    plane_row,
+                    axis,
+                    weight,
+                } => {
+                    let row = self.plane_rows[plane_row];
+                    let plane = &self.planes[row.obstacle * SEGMENTS + row.segment].plane;
+                    -plane.normal[axis] * weight
+                }
+            };
         }
         for i in 0..self.rows.len() {
             let row = self.rows[i];
             let constant = self.constant_of(&row, t, &pinned_q, &pinned_y);
             self.b[i] = self.limit_of(&row) - row.sign * constant;
         }
-        let feasible_constants = self.constant_rows.iter().all(|row| {
+        let bezier = bezier_matrix();
+        // −n·(free part) ≤ −(d + margin) + n·(pinned part)
+        for (j, row) in self.plane_rows.iter().enumerate() {
+            let plane = &self.planes[row.obstacle * SEGMENTS + row.segment].plane;
+            let normal = Vector3::from(plane.normal);
+            let pinned = pinned_part(&bezier[row.segment][row.point], &pinned_q);
+            self.b[self.rows.len() + j] =
+                -(plane.offset + self.plane_margin_m) + normal.dot(&pinned);
+        }
+        let mut feasible_constants = self.constant_rows.iter().all(|row| {
             let constant = self.constant_of(row, t, &pinned_q, &pinned_y);
             // compare against the untightened limit: constants are not the solver's to fix
             row.sign * constant
                 <= self.limit_of(row) / (1.0 - self.config.limit_margin) * (1.0 + 1e-9)
         });
+        // Bézier points fixed by the start state must be beyond every plane (the certificate
+        // needs them there; no margin is theirs to keep).
+        for plane in &self.planes {
+            let normal = Vector3::from(plane.plane.normal);
+            for &(segment, point) in &self.pinned_points {
+                if segment == plane.plane.segment {
+                    let fixed = pinned_part(&bezier[segment][point], &pinned_q);
+                    feasible_constants &= normal.dot(&fixed) >= plane.plane.offset;
+                }
+            }
+        }
         pack(target, &mut self.x_target);
         // q = −Q x_target for the diagonal Q
         for (i, (q, x)) in self.q.iter_mut().zip(&self.x_target).enumerate() {
@@ -351,7 +463,7 @@ impl MinimumDeviationQp {
     /// minimiser itself (the objective is zero there and positive elsewhere), exactly.
     fn target_is_feasible(&mut self) -> bool {
         self.ax.clear();
-        self.ax.resize(self.rows.len(), 0.0);
+        self.ax.resize(self.n_rows(), 0.0);
         for col in 0..N_VARIABLES {
             let x = self.x_target[col];
             for k in self.colptr[col]..self.colptr[col + 1] {
@@ -390,13 +502,13 @@ impl MinimumDeviationQp {
                 p_diag,
             );
             let a = CscMatrix::new(
-                self.rows.len(),
+                self.n_rows(),
                 N_VARIABLES,
                 self.colptr.clone(),
                 self.rowval.clone(),
                 self.nzval.clone(),
             );
-            let cones = [NonnegativeConeT(self.rows.len())];
+            let cones = [NonnegativeConeT(self.n_rows())];
             let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings())
                 .map_err(|e| solver_error(format!("setup: {e:?}")))?;
             self.solver = Some(solver);
@@ -416,12 +528,60 @@ impl MinimumDeviationQp {
         start: &InitialState,
         target: &Action,
     ) -> Result<QpOutcome, SamplerError> {
+        if self.obstacles != 0 {
+            return Err(SamplerError::Qp(
+                "this QP was laid out with plane rows: use project_safe".into(),
+            ));
+        }
+        self.project_with(start, target, None)
+    }
+
+    /// The safe QP: projects `target` onto the set that is dynamically feasible and beyond
+    /// `finder`'s planes for every obstacle and segment (chosen afresh for each t_f tried);
+    /// a solved outcome carries those planes as its certificate.
+    pub fn project_safe(
+        &mut self,
+        start: &InitialState,
+        target: &Action,
+        finder: &PlaneFinder,
+    ) -> Result<QpOutcome, SamplerError> {
+        if finder.obstacle_count() != self.obstacles {
+            return Err(SamplerError::Qp(format!(
+                "safe QP laid out for {} obstacles, asked about {}",
+                self.obstacles,
+                finder.obstacle_count()
+            )));
+        }
+        self.plane_margin_m = finder.margin_m();
+        let mut outcome = self.project_with(start, target, Some(finder))?;
+        if outcome.feasible {
+            outcome.certificate = Some(Certificate {
+                hull: BEZIER_HULL.into(),
+                planes: self.planes.iter().map(|p| p.plane).collect(),
+            });
+        }
+        Ok(outcome)
+    }
+
+    fn project_with(
+        &mut self,
+        start: &InitialState,
+        target: &Action,
+        finder: Option<&PlaneFinder>,
+    ) -> Result<QpOutcome, SamplerError> {
         let mut current = *target;
         let mut solves = 0;
         let mut last_status = String::from("not solved");
         for raise in 0..=self.config.max_t_final_raises {
             if raise > 0 {
                 current.t_final_s *= self.config.t_final_raise_factor;
+            }
+            if let Some(finder) = finder {
+                let q = cgd_trajectory::Trajectory::from_action(start, &current)
+                    .map_err(|e| SamplerError::Qp(e.to_string()))?;
+                let points = cgd_safety::certificate::position_points(&q.position)
+                    .ok_or_else(|| SamplerError::Qp("trajectory shape".into()))?;
+                self.planes = finder.planes(&points, current.t_final_s);
             }
             if !self.assemble(start, &current) {
                 last_status = "start state infeasible at this t_f".into();
@@ -434,6 +594,7 @@ impl MinimumDeviationQp {
                     feasible: true,
                     solver_status: "target already feasible".into(),
                     solves,
+                    certificate: None,
                 });
             }
             let (status, x) = self.solve_once()?;
@@ -454,6 +615,7 @@ impl MinimumDeviationQp {
                             feasible: true,
                             solver_status: last_status,
                             solves,
+                            certificate: None,
                         });
                     }
                 }
@@ -465,6 +627,7 @@ impl MinimumDeviationQp {
                         feasible: false,
                         solver_status: last_status,
                         solves,
+                        certificate: None,
                     })
                 }
             }
@@ -475,6 +638,7 @@ impl MinimumDeviationQp {
             feasible: false,
             solver_status: last_status,
             solves,
+            certificate: None,
         })
     }
 }

@@ -22,15 +22,34 @@ pub enum Distribution {
     OodGoal,
     /// Every limit halved.
     OodTight,
+    /// An `id` scene with 2 more obstacles (3 in all) scattered around the start–goal line.
+    #[serde(rename = "id-multi-3")]
+    IdMulti3,
+    /// An `id` scene with 4 more obstacles (5 in all).
+    #[serde(rename = "id-multi-5")]
+    IdMulti5,
 }
 
 impl Distribution {
+    /// The paper's three distributions.
     pub const ALL: [Distribution; 3] = [Self::Id, Self::OodGoal, Self::OodTight];
+    /// The scenes with several obstacles.
+    pub const MULTI: [Distribution; 2] = [Self::IdMulti3, Self::IdMulti5];
     pub fn name(&self) -> &'static str {
         match self {
             Self::Id => "id",
             Self::OodGoal => "ood-goal",
             Self::OodTight => "ood-tight",
+            Self::IdMulti3 => "id-multi-3",
+            Self::IdMulti5 => "id-multi-5",
+        }
+    }
+    /// How many obstacles a scene of this distribution has.
+    pub fn obstacle_count(&self) -> usize {
+        match self {
+            Self::IdMulti3 => 3,
+            Self::IdMulti5 => 5,
+            _ => 1,
         }
     }
 }
@@ -42,8 +61,10 @@ impl std::str::FromStr for Distribution {
             "id" => Ok(Self::Id),
             "ood-goal" => Ok(Self::OodGoal),
             "ood-tight" => Ok(Self::OodTight),
+            "id-multi-3" => Ok(Self::IdMulti3),
+            "id-multi-5" => Ok(Self::IdMulti5),
             other => Err(format!(
-                "unknown distribution `{other}` (expected id, ood-goal or ood-tight)"
+                "unknown distribution `{other}` (expected id, ood-goal, ood-tight, id-multi-3 or id-multi-5)"
             )),
         }
     }
@@ -91,6 +112,13 @@ pub struct DistributionConfig {
     /// Trefoil amplitude (m) and period (s).
     pub trefoil_amplitude_m: f64,
     pub trefoil_period_s: f64,
+    /// `id-multi-N`: where along start→goal each extra obstacle is placed (fractions) ...
+    pub extra_obstacle_fraction: [f64; 2],
+    /// ... its lateral offset from the line, in any direction (m) ...
+    pub extra_obstacle_lateral_offset_m: [f64; 2],
+    /// ... and the least gap between two boxes at planning time, per axis (m): no two boxes
+    /// of a scene overlap, so a passage between them stays possible.
+    pub extra_obstacle_gap_m: f64,
     /// |v0| <= this × v_max; |a0| <= this × a_max; |yaw_dot0| <= this × yaw-rate max.
     pub initial_velocity_fraction: f64,
     pub initial_acceleration_fraction: f64,
@@ -115,6 +143,9 @@ impl Default for DistributionConfig {
             obstacle_speed_m_s: 0.3,
             trefoil_amplitude_m: 0.15,
             trefoil_period_s: 10.0,
+            extra_obstacle_fraction: [0.15, 0.95],
+            extra_obstacle_lateral_offset_m: [0.7, 1.6],
+            extra_obstacle_gap_m: 0.3,
             initial_velocity_fraction: 0.5,
             initial_acceleration_fraction: 0.3,
             initial_yaw_rate_fraction: 0.2,
@@ -126,23 +157,55 @@ impl Default for DistributionConfig {
 
 impl DistributionConfig {
     /// The scenario of `dist` for `seed`: the same seed always gives the same scenario.
-    /// Draws that would put the start or the goal inside the obstacle (at any time up to the
-    /// path's horizon for the goal) are redrawn from the same seeded stream.
+    /// Draws that would put the start or the goal inside an obstacle (at any time up to the
+    /// path's horizon for the goal, the first second for the start) are redrawn from the same
+    /// seeded stream.
+    ///
+    /// `id-multi-N`: the `id` scene, then N − 1 more obstacles of the same size and motion
+    /// families, each at a fraction in `extra_obstacle_fraction` of the way to the goal, offset
+    /// from the line by `extra_obstacle_lateral_offset_m` in a uniformly drawn direction, and
+    /// kept `extra_obstacle_gap_m` clear of every other box at planning time (redrawn up to
+    /// 100 times each). The first obstacle stays the `id` one.
     pub fn sample(&self, dist: Distribution, seed: u64) -> Result<Scenario, ScenarioError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ dist_salt(dist));
-        for _ in 0..100 {
-            let scenario = self.draw(dist, &mut rng)?;
+        let clear_of = |scenario: &Scenario, obstacle: &Obstacle| {
             let goal_clear = (0..=100).all(|k| {
-                !scenario
-                    .obstacle
-                    .contains(&scenario.goal, k as f64 * OBSTACLE_PATH_HORIZON_S / 100.0)
+                !obstacle.contains(&scenario.goal, k as f64 * OBSTACLE_PATH_HORIZON_S / 100.0)
             });
-            let start_clear = (0..=20).all(|k| {
-                !scenario
-                    .obstacle
-                    .contains(&scenario.start.position, k as f64 * 0.05)
-            });
-            if goal_clear && start_clear && scenario.validate("sampler").is_ok() {
+            let start_clear =
+                (0..=20).all(|k| !obstacle.contains(&scenario.start.position, k as f64 * 0.05));
+            goal_clear && start_clear
+        };
+        for _ in 0..100 {
+            let mut scenario = self.draw(dist, &mut rng)?;
+            if !(clear_of(&scenario, &scenario.obstacles[0])
+                && scenario.validate("sampler").is_ok())
+            {
+                continue;
+            }
+            let mut complete = true;
+            for _ in 1..dist.obstacle_count() {
+                let mut placed = false;
+                for _ in 0..100 {
+                    let extra = self.draw_extra_obstacle(&scenario, &mut rng)?;
+                    let gap = self.extra_obstacle_gap_m;
+                    let apart = scenario.obstacles.iter().all(|o| {
+                        let d = (o.center_at(0.0) - extra.center_at(0.0)).abs();
+                        let reach = (o.inflated_size + extra.inflated_size) * 0.5;
+                        (0..3).any(|i| d[i] >= reach[i] + gap)
+                    });
+                    if apart && clear_of(&scenario, &extra) {
+                        scenario.obstacles.push(extra);
+                        placed = true;
+                        break;
+                    }
+                }
+                if !placed {
+                    complete = false;
+                    break;
+                }
+            }
+            if complete && scenario.validate("sampler").is_ok() {
                 return Ok(scenario);
             }
         }
@@ -196,6 +259,51 @@ impl DistributionConfig {
             goal * fraction + (side * offset_angle.cos() + up * offset_angle.sin()) * offset;
         let side_m = self.obstacle_side_m + 2.0 * self.uav_radius_m;
         let inflated_size = Vector3::new(side_m, side_m, side_m);
+        let obstacle = self.draw_motion(rng, center, inflated_size, side, up)?;
+        Ok(Scenario {
+            start,
+            goal,
+            obstacles: vec![obstacle],
+            limits,
+        })
+    }
+
+    /// One more obstacle for an `id-multi-N` scene (see [`DistributionConfig::sample`]).
+    fn draw_extra_obstacle(
+        &self,
+        scenario: &Scenario,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Obstacle, ScenarioError> {
+        let goal = scenario.goal;
+        let along = goal.normalize();
+        let side = along.cross(&Vector3::z()).normalize();
+        let up = side.cross(&along);
+        let fraction = uniform(
+            rng,
+            self.extra_obstacle_fraction[0],
+            self.extra_obstacle_fraction[1],
+        );
+        let offset_angle = uniform(rng, 0.0, std::f64::consts::TAU);
+        let offset = uniform(
+            rng,
+            self.extra_obstacle_lateral_offset_m[0],
+            self.extra_obstacle_lateral_offset_m[1],
+        );
+        let center =
+            goal * fraction + (side * offset_angle.cos() + up * offset_angle.sin()) * offset;
+        let side_m = self.obstacle_side_m + 2.0 * self.uav_radius_m;
+        self.draw_motion(rng, center, Vector3::repeat(side_m), side, up)
+    }
+
+    /// An obstacle at `center` (at planning time) moving as one of the motion families.
+    fn draw_motion(
+        &self,
+        rng: &mut ChaCha8Rng,
+        center: Vector3<f64>,
+        inflated_size: Vector3<f64>,
+        side: Vector3<f64>,
+        up: Vector3<f64>,
+    ) -> Result<Obstacle, ScenarioError> {
         let total: f64 = self.motion_weights.iter().sum();
         let pick = uniform(rng, 0.0, total);
         let motion = if pick < self.motion_weights[0] {
@@ -205,7 +313,7 @@ impl DistributionConfig {
         } else {
             ObstacleMotion::Trefoil
         };
-        let obstacle = match motion {
+        Ok(match motion {
             ObstacleMotion::Static => Obstacle::fixed(center, inflated_size),
             ObstacleMotion::ConstantVelocity => {
                 let angle = uniform(rng, 0.0, std::f64::consts::TAU);
@@ -237,12 +345,6 @@ impl DistributionConfig {
                     path: fit_path(trefoil)?,
                 }
             }
-        };
-        Ok(Scenario {
-            start,
-            goal,
-            obstacle,
-            limits,
         })
     }
 }
@@ -252,6 +354,8 @@ fn dist_salt(dist: Distribution) -> u64 {
         Distribution::Id => 0x1d1d_1d1d,
         Distribution::OodGoal => 0x600d_600d,
         Distribution::OodTight => 0x7167_7167,
+        Distribution::IdMulti3 => 0x3333_1d1d,
+        Distribution::IdMulti5 => 0x5555_1d1d,
     }
 }
 
@@ -335,7 +439,7 @@ mod tests {
                 let tight = dist == Distribution::OodTight;
                 let vmax = if tight { 1.25 } else { 2.5 };
                 assert!(a.start.velocity.norm() <= 0.5 * vmax + 1e-9);
-                assert!((a.obstacle.inflated_size.x - 1.0).abs() < 1e-12);
+                assert!((a.obstacles[0].inflated_size.x - 1.0).abs() < 1e-12);
                 assert_eq!(a.limits.velocity, vmax);
             }
         }
@@ -345,13 +449,7 @@ mod tests {
     fn every_motion_kind_appears_and_lines_are_exact() {
         let config = DistributionConfig::default();
         let moving = (0..100)
-            .filter(|&s| {
-                !config
-                    .sample(Distribution::Id, s)
-                    .unwrap()
-                    .obstacle
-                    .is_static()
-            })
+            .filter(|&s| !config.sample(Distribution::Id, s).unwrap().obstacles[0].is_static())
             .count();
         assert!((30..=70).contains(&moving), "{moving} moving of 100");
         let v = Vector3::new(0.1, -0.2, 0.05);
@@ -363,9 +461,30 @@ mod tests {
     }
 
     #[test]
+    fn multi_obstacle_scenes_are_separated_and_keep_the_id_obstacle() {
+        let config = DistributionConfig::default();
+        for dist in Distribution::MULTI {
+            for seed in 0..100 {
+                let s = config.sample(dist, seed).unwrap();
+                assert_eq!(s.obstacles.len(), dist.obstacle_count());
+                assert_eq!(s, config.sample(dist, seed).unwrap());
+                for (i, a) in s.obstacles.iter().enumerate() {
+                    for b in &s.obstacles[i + 1..] {
+                        let d = (a.center_at(0.0) - b.center_at(0.0)).abs();
+                        assert!((0..3).any(|k| d[k] >= 1.0 + config.extra_obstacle_gap_m - 1e-9));
+                    }
+                }
+                s.validate("x").unwrap();
+            }
+        }
+    }
+
+    #[test]
     fn distribution_names_parse() {
-        for d in Distribution::ALL {
+        for d in Distribution::ALL.into_iter().chain(Distribution::MULTI) {
             assert_eq!(d.name().parse::<Distribution>().unwrap(), d);
+            let toml_name = serde_json::to_string(&d).unwrap();
+            assert_eq!(toml_name, format!("\"{}\"", d.name()));
         }
         assert!("far".parse::<Distribution>().is_err());
     }

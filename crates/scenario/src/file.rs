@@ -92,14 +92,73 @@ pub struct ObstacleJson {
     pub path: SplineJson<[f64; 3]>,
 }
 
-/// The scenario object of SPEC §7, as it appears in a file.
+/// The scenario object as it appears in a file (FORMATS.md). A scene with one obstacle writes
+/// `obstacle`; a scene with several writes every one in `obstacles` and, for readers that know
+/// only `obstacle`, the observed one there too. Reading accepts either or both (then
+/// `obstacle` must be one of `obstacles`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioJson {
     pub start: StartJson,
     pub goal: [f64; 3],
-    pub obstacle: ObstacleJson,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<ObstacleJson>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacles: Option<Vec<ObstacleJson>>,
     pub limits: Limits,
+}
+
+impl ObstacleJson {
+    pub fn from_obstacle(o: &Obstacle) -> Self {
+        let v = |v: &Vector3<f64>| [v.x, v.y, v.z];
+        Self {
+            inflated_size: v(&o.inflated_size),
+            path: SplineJson::<[f64; 3]>::from_spline(&o.path),
+        }
+    }
+
+    /// Converts with shape checks; `field` (`obstacle` or `obstacles[i]`) prefixes the field.
+    pub fn to_obstacle(&self, source: &str, field: &str) -> Result<Obstacle, ScenarioError> {
+        let invalid = |sub: &str, reason: String| ScenarioError::Invalid {
+            path: source.to_string(),
+            field: format!("{field}.{sub}"),
+            reason,
+        };
+        let path = &self.path;
+        if path.degree != OBSTACLE_PATH_DEGREE {
+            return Err(invalid(
+                "path.degree",
+                format!("must be {OBSTACLE_PATH_DEGREE}, got {}", path.degree),
+            ));
+        }
+        if path.control_points.len() != OBSTACLE_PATH_CONTROL_POINTS {
+            return Err(invalid(
+                "path.control_points",
+                format!(
+                    "must hold {OBSTACLE_PATH_CONTROL_POINTS} points, got {}",
+                    path.control_points.len()
+                ),
+            ));
+        }
+        check_knots(
+            &path.knots,
+            OBSTACLE_PATH_DEGREE,
+            OBSTACLE_PATH_CONTROL_POINTS,
+            OBSTACLE_PATH_HORIZON_S,
+        )
+        .map_err(|reason| invalid("path.knots", reason))?;
+        let v = |a: &[f64; 3]| Vector3::new(a[0], a[1], a[2]);
+        let spline = BSpline::new(
+            OBSTACLE_PATH_DEGREE,
+            OBSTACLE_PATH_HORIZON_S,
+            path.control_points.iter().map(v).collect(),
+        )
+        .map_err(|e| invalid("path", e.to_string()))?;
+        Ok(Obstacle {
+            inflated_size: v(&self.inflated_size),
+            path: spline,
+        })
+    }
 }
 
 impl ScenarioJson {
@@ -114,10 +173,13 @@ impl ScenarioJson {
                 yaw_rate: s.start.yaw_rate,
             },
             goal: v(&s.goal),
-            obstacle: ObstacleJson {
-                inflated_size: v(&s.obstacle.inflated_size),
-                path: SplineJson::<[f64; 3]>::from_spline(&s.obstacle.path),
-            },
+            obstacle: Some(ObstacleJson::from_obstacle(s.observed_obstacle())),
+            obstacles: (s.obstacles.len() > 1).then(|| {
+                s.obstacles
+                    .iter()
+                    .map(ObstacleJson::from_obstacle)
+                    .collect()
+            }),
             limits: s.limits,
         }
     }
@@ -129,36 +191,38 @@ impl ScenarioJson {
             field: field.to_string(),
             reason,
         };
-        let path = &self.obstacle.path;
-        if path.degree != OBSTACLE_PATH_DEGREE {
-            return Err(invalid(
-                "obstacle.path.degree",
-                format!("must be {OBSTACLE_PATH_DEGREE}, got {}", path.degree),
-            ));
-        }
-        if path.control_points.len() != OBSTACLE_PATH_CONTROL_POINTS {
-            return Err(invalid(
-                "obstacle.path.control_points",
-                format!(
-                    "must hold {OBSTACLE_PATH_CONTROL_POINTS} points, got {}",
-                    path.control_points.len()
-                ),
-            ));
-        }
-        check_knots(
-            &path.knots,
-            OBSTACLE_PATH_DEGREE,
-            OBSTACLE_PATH_CONTROL_POINTS,
-            OBSTACLE_PATH_HORIZON_S,
-        )
-        .map_err(|reason| invalid("obstacle.path.knots", reason))?;
+        let obstacles = match (&self.obstacle, &self.obstacles) {
+            (None, None) => {
+                return Err(invalid(
+                    "obstacles",
+                    "missing: give `obstacle` or a non-empty `obstacles` list".into(),
+                ))
+            }
+            (Some(single), None) => vec![single.to_obstacle(source, "obstacle")?],
+            (single, Some(list)) => {
+                if list.is_empty() {
+                    return Err(invalid(
+                        "obstacles",
+                        "the list is empty: give at least one obstacle".into(),
+                    ));
+                }
+                let obstacles = list
+                    .iter()
+                    .enumerate()
+                    .map(|(i, o)| o.to_obstacle(source, &format!("obstacles[{i}]")))
+                    .collect::<Result<Vec<_>, _>>()?;
+                if let Some(single) = single {
+                    if !list.contains(single) {
+                        return Err(invalid(
+                            "obstacle",
+                            "given beside `obstacles`, it must be one of them".into(),
+                        ));
+                    }
+                }
+                obstacles
+            }
+        };
         let v = |a: &[f64; 3]| Vector3::new(a[0], a[1], a[2]);
-        let spline = BSpline::new(
-            OBSTACLE_PATH_DEGREE,
-            OBSTACLE_PATH_HORIZON_S,
-            path.control_points.iter().map(v).collect(),
-        )
-        .map_err(|e| invalid("obstacle.path", e.to_string()))?;
         let scenario = Scenario {
             start: InitialState {
                 position: v(&self.start.position),
@@ -168,10 +232,7 @@ impl ScenarioJson {
                 yaw_rate: self.start.yaw_rate,
             },
             goal: v(&self.goal),
-            obstacle: Obstacle {
-                inflated_size: v(&self.obstacle.inflated_size),
-                path: spline,
-            },
+            obstacles,
             limits: self.limits,
         };
         scenario.validate(source)?;
@@ -263,12 +324,11 @@ mod tests {
                 let back = parse_scenario(&text, "x.json").unwrap();
                 assert!((back.goal - s.goal).norm() < 1e-12);
                 assert_eq!(back.limits, s.limits);
-                for (a, b) in back
-                    .obstacle
+                for (a, b) in back.obstacles[0]
                     .path
                     .control_points()
                     .iter()
-                    .zip(s.obstacle.path.control_points())
+                    .zip(s.obstacles[0].path.control_points())
                 {
                     assert!((a - b).norm() < 1e-12);
                 }
@@ -335,6 +395,53 @@ mod tests {
         let mut v = sample_json();
         v["start"]["position"] = serde_json::json!([1.0, 0.0, 0.0]);
         expect_invalid(v, "start.position");
+    }
+
+    #[test]
+    fn several_obstacles_round_trip_and_a_single_one_still_reads() {
+        let s = DistributionConfig::default()
+            .sample(Distribution::IdMulti5, 4)
+            .unwrap();
+        assert_eq!(s.obstacles.len(), 5);
+        let value = serde_json::to_value(ScenarioJson::from_scenario(&s)).unwrap();
+        assert_eq!(value["obstacles"].as_array().unwrap().len(), 5);
+        let observed = s.observed_obstacle_index();
+        assert_eq!(value["obstacle"], value["obstacles"][observed]);
+        let back = parse_scenario(&value.to_string(), "m.json").unwrap();
+        assert_eq!(back, s);
+        // `obstacles` alone
+        let mut alone = value.clone();
+        alone.as_object_mut().unwrap().remove("obstacle");
+        assert_eq!(parse_scenario(&alone.to_string(), "m.json").unwrap(), s);
+        // one obstacle writes `obstacle` only
+        let single = sample_json();
+        assert!(single.get("obstacles").is_none());
+        // an `obstacle` that is not in `obstacles`
+        let mut stray = value.clone();
+        stray["obstacle"]["inflated_size"] = serde_json::json!([2.0, 2.0, 2.0]);
+        expect_invalid(stray, "obstacle");
+        let mut empty = value.clone();
+        empty["obstacles"] = serde_json::json!([]);
+        expect_invalid(empty, "obstacles");
+        let mut zero = alone.clone();
+        zero["obstacles"][3]["inflated_size"] = serde_json::json!([1.0, 0.0, 1.0]);
+        expect_invalid(zero, "obstacles[3].inflated_size");
+        let mut short = alone.clone();
+        short["obstacles"][2]["path"]["control_points"]
+            .as_array_mut()
+            .unwrap()
+            .pop();
+        expect_invalid(short, "obstacles[2].path.control_points");
+        let mut none = alone;
+        none.as_object_mut().unwrap().remove("obstacles");
+        expect_invalid(none, "obstacles");
+        let nan = value
+            .to_string()
+            .replacen("\"inflated_size\":[", "\"inflated_size\":[NaN,", 1);
+        assert!(matches!(
+            parse_scenario(&nan, "m.json"),
+            Err(ScenarioError::Parse { .. })
+        ));
     }
 
     #[test]

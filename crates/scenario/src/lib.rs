@@ -1,7 +1,7 @@
-//! A planning query ("scenario", SPEC §1): start state, goal, a box obstacle moving on a known
-//! B-spline path, and the dynamic limits; its JSON file (SPEC §7) with validation; seeded
-//! samplers for the `id`, `ood-goal` and `ood-tight` distributions; and the students'
-//! 43-number observation (SPEC §3).
+//! A planning query ("scenario"): start state, goal, one or more box obstacles each moving on a
+//! known B-spline path, and the dynamic limits; its JSON file (FORMATS.md) with validation;
+//! seeded samplers for the `id`, `ood-goal`, `ood-tight` and `id-multi-N` distributions; the
+//! rule that picks the one obstacle the students observe; and their 43-number observation.
 
 pub mod distribution;
 pub mod file;
@@ -69,8 +69,88 @@ impl Obstacle {
 pub struct Scenario {
     pub start: InitialState,
     pub goal: Vector3<f64>,
-    pub obstacle: Obstacle,
+    /// Every obstacle of the scene (at least one). Metrics, the expert, the collision guide
+    /// and the safe QP act on all of them; the students observe [`Scenario::observed_obstacle`].
+    pub obstacles: Vec<Obstacle>,
     pub limits: Limits,
+}
+
+/// The window over which the observed-obstacle rule looks: twice the time a straight flight
+/// to the goal takes at the velocity limit (≈ the expert's t_f), within these bounds (s).
+pub const OBSERVED_WINDOW_BOUNDS_S: [f64; 2] = [1.0, OBSTACLE_PATH_HORIZON_S];
+/// Sampling period of the observed-obstacle rule (s).
+pub const OBSERVED_RULE_PERIOD_S: f64 = 0.05;
+
+/// Distance from `point` to the segment from `a` to `b` (m).
+pub fn distance_to_segment(point: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let ab = b - a;
+    let length_sq = ab.norm_squared();
+    let s = if length_sq > 0.0 {
+        ((point - a).dot(&ab) / length_sq).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (point - (a + ab * s)).norm()
+}
+
+impl Scenario {
+    /// A scenario with a single obstacle.
+    pub fn single(
+        start: InitialState,
+        goal: Vector3<f64>,
+        obstacle: Obstacle,
+        limits: Limits,
+    ) -> Self {
+        Self {
+            start,
+            goal,
+            obstacles: vec![obstacle],
+            limits,
+        }
+    }
+
+    /// The time window `[0, T]` of the observed-obstacle rule: `T = 2 |g − p0| / v_max`,
+    /// clamped to [`OBSERVED_WINDOW_BOUNDS_S`].
+    pub fn observed_window_s(&self) -> f64 {
+        let distance = (self.goal - self.start.position).norm();
+        let t = 2.0 * distance / self.limits.velocity;
+        if t.is_finite() {
+            t.clamp(OBSERVED_WINDOW_BOUNDS_S[0], OBSERVED_WINDOW_BOUNDS_S[1])
+        } else {
+            OBSERVED_WINDOW_BOUNDS_S[1]
+        }
+    }
+
+    /// Index of the obstacle the students observe: the one whose predicted centre comes
+    /// closest to the straight start–goal segment over [`Scenario::observed_window_s`]
+    /// (sampled every [`OBSERVED_RULE_PERIOD_S`]); the lowest index wins a tie.
+    pub fn observed_obstacle_index(&self) -> usize {
+        let window = self.observed_window_s();
+        let steps = (window / OBSERVED_RULE_PERIOD_S).ceil().max(1.0) as usize;
+        let closest = |o: &Obstacle| {
+            (0..=steps)
+                .map(|k| {
+                    let t = window * k as f64 / steps as f64;
+                    distance_to_segment(&o.center_at(t), &self.start.position, &self.goal)
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mut best = (0, f64::INFINITY);
+        for (i, o) in self.obstacles.iter().enumerate() {
+            let d = closest(o);
+            if d < best.1 {
+                best = (i, d);
+            }
+        }
+        best.0
+    }
+
+    /// The obstacle the students observe (see [`Scenario::observed_obstacle_index`]).
+    pub fn observed_obstacle(&self) -> &Obstacle {
+        &self.obstacles[self
+            .observed_obstacle_index()
+            .min(self.obstacles.len().saturating_sub(1))]
+    }
 }
 
 /// Errors of the scenario crate; each names the file (or source) and, where it applies, the field.
@@ -108,7 +188,6 @@ impl Scenario {
             ("start.velocity", &self.start.velocity),
             ("start.acceleration", &self.start.acceleration),
             ("goal", &self.goal),
-            ("obstacle.inflated_size", &self.obstacle.inflated_size),
         ] {
             if !finite3(v) {
                 return Err(invalid(
@@ -145,23 +224,38 @@ impl Scenario {
                 ));
             }
         }
-        if self.obstacle.inflated_size.iter().any(|&s| s <= 0.0) {
+        if self.obstacles.is_empty() {
             return Err(invalid(
-                "obstacle.inflated_size",
-                "every side must be positive".into(),
+                "obstacles",
+                "the list is empty: give at least one obstacle".into(),
             ));
         }
-        if self
-            .obstacle
-            .path
-            .control_points()
-            .iter()
-            .any(|p| !finite3(p))
-        {
-            return Err(invalid(
-                "obstacle.path.control_points",
-                "non-finite value".into(),
-            ));
+        let name = |i: usize| {
+            if self.obstacles.len() == 1 {
+                "obstacle".to_string()
+            } else {
+                format!("obstacles[{i}]")
+            }
+        };
+        for (i, obstacle) in self.obstacles.iter().enumerate() {
+            if !finite3(&obstacle.inflated_size) {
+                return Err(invalid(
+                    &format!("{}.inflated_size", name(i)),
+                    format!("non-finite value {:?}", obstacle.inflated_size.as_slice()),
+                ));
+            }
+            if obstacle.inflated_size.iter().any(|&s| s <= 0.0) {
+                return Err(invalid(
+                    &format!("{}.inflated_size", name(i)),
+                    "every side must be positive".into(),
+                ));
+            }
+            if obstacle.path.control_points().iter().any(|p| !finite3(p)) {
+                return Err(invalid(
+                    &format!("{}.path.control_points", name(i)),
+                    "non-finite value".into(),
+                ));
+            }
         }
         let over = |v: &Vector3<f64>, limit: f64| v.iter().any(|x| x.abs() > limit * (1.0 + 1e-9));
         if over(&self.start.velocity, self.limits.velocity) {
@@ -188,19 +282,21 @@ impl Scenario {
                 format!("exceeds limits.yaw_rate {}", self.limits.yaw_rate),
             ));
         }
-        if self.obstacle.contains(&self.start.position, 0.0) {
-            return Err(invalid(
-                "start.position",
-                "the start lies inside the obstacle's inflated box".into(),
-            ));
-        }
-        if self.obstacle.contains(&self.goal, 0.0)
-            || self.obstacle.contains(&self.goal, OBSTACLE_PATH_HORIZON_S)
-        {
-            return Err(invalid(
-                "goal",
-                "the goal lies inside the obstacle's inflated box".into(),
-            ));
+        for (i, obstacle) in self.obstacles.iter().enumerate() {
+            if obstacle.contains(&self.start.position, 0.0) {
+                return Err(invalid(
+                    "start.position",
+                    format!("the start lies inside the inflated box of {}", name(i)),
+                ));
+            }
+            if obstacle.contains(&self.goal, 0.0)
+                || obstacle.contains(&self.goal, OBSTACLE_PATH_HORIZON_S)
+            {
+                return Err(invalid(
+                    "goal",
+                    format!("the goal lies inside the inflated box of {}", name(i)),
+                ));
+            }
         }
         Ok(())
     }
@@ -218,5 +314,74 @@ mod tests {
         assert!(obstacle.contains(&Vector3::new(2.0, -0.49, 0.49), 3.0));
         assert!(!obstacle.contains(&Vector3::new(2.0, -0.51, 0.0), 3.0));
         assert!(obstacle.is_static());
+    }
+
+    fn three_obstacles() -> Scenario {
+        let size = Vector3::repeat(1.0);
+        Scenario {
+            start: InitialState::at_rest(),
+            goal: Vector3::new(4.0, 0.0, 0.0),
+            obstacles: vec![
+                Obstacle::fixed(Vector3::new(2.0, 2.5, 0.0), size),
+                Obstacle::fixed(Vector3::new(2.0, -0.8, 0.0), size),
+                Obstacle::fixed(Vector3::new(1.0, 1.5, 1.0), size),
+            ],
+            limits: Limits::TRAINING,
+        }
+    }
+
+    #[test]
+    fn observed_obstacle_is_the_one_closest_to_the_segment() {
+        let mut s = three_obstacles();
+        assert_eq!(s.observed_obstacle_index(), 1);
+        // the distance is to the segment, not the line: 1 m beyond the goal is still the
+        // closest (obstacle 2 is 1.80 m away), 2 m beyond it is not
+        s.obstacles[1] = Obstacle::fixed(Vector3::new(5.0, 0.0, 0.0), Vector3::repeat(1.0));
+        assert_eq!(s.observed_obstacle_index(), 1);
+        s.obstacles[1] = Obstacle::fixed(Vector3::new(6.0, 0.0, 0.0), Vector3::repeat(1.0));
+        assert_eq!(s.observed_obstacle_index(), 2);
+        // a moving one that crosses the line inside the window wins; after it, it does not
+        let crossing = |t_cross: f64| Obstacle {
+            inflated_size: Vector3::repeat(1.0),
+            path: crate::distribution::fit_path(move |t| {
+                Vector3::new(2.0, 3.0 - 3.0 * t / t_cross, 0.0)
+            })
+            .unwrap(),
+        };
+        s.obstacles[0] = crossing(1.5);
+        assert!(s.observed_window_s() > 1.5);
+        assert_eq!(s.observed_obstacle_index(), 0);
+        s.obstacles[0] = crossing(9.0);
+        assert_eq!(s.observed_obstacle_index(), 2);
+        // ties go to the lowest index
+        let mut tie = three_obstacles();
+        tie.obstacles[2] = tie.obstacles[1].clone();
+        assert_eq!(tie.observed_obstacle_index(), 1);
+    }
+
+    #[test]
+    fn every_obstacle_is_validated_by_name() {
+        let mut s = three_obstacles();
+        assert!(s.validate("x").is_ok());
+        s.obstacles[2].inflated_size.y = 0.0;
+        let e = s.validate("x").unwrap_err().to_string();
+        assert!(e.contains("obstacles[2].inflated_size"), "{e}");
+        let mut s = three_obstacles();
+        s.obstacles[1] = Obstacle::fixed(Vector3::new(0.2, 0.0, 0.0), Vector3::repeat(1.0));
+        let e = s.validate("x").unwrap_err().to_string();
+        assert!(
+            e.contains("start.position") && e.contains("obstacles[1]"),
+            "{e}"
+        );
+        let mut s = three_obstacles();
+        s.obstacles[0] = Obstacle::fixed(Vector3::new(4.2, 0.0, 0.0), Vector3::repeat(1.0));
+        assert!(s.validate("x").unwrap_err().to_string().contains("goal"));
+        let mut s = three_obstacles();
+        s.obstacles.clear();
+        assert!(s
+            .validate("x")
+            .unwrap_err()
+            .to_string()
+            .contains("`obstacles`"));
     }
 }

@@ -1,5 +1,6 @@
-//! The students' observation (SPEC §3, as Deep-PANTHER): 43 numbers in the agent frame, SI
-//! units, before normalisation.
+//! The students' observation (as Deep-PANTHER): 43 numbers in the agent frame, SI units,
+//! before normalisation. In a scene with several obstacles it holds the one
+//! [`Scenario::observed_obstacle`] picks.
 
 use crate::Scenario;
 
@@ -21,12 +22,12 @@ pub fn observation(scenario: &Scenario) -> [f64; OBSERVATION_DIM] {
         .copy_from_slice(scenario.start.acceleration.as_slice());
     out[YAW_RATE_AT] = scenario.start.yaw_rate;
     out[GOAL_AT..GOAL_AT + 3].copy_from_slice(scenario.goal.as_slice());
-    for (i, p) in scenario.obstacle.path.control_points().iter().enumerate() {
+    let obstacle = scenario.observed_obstacle();
+    for (i, p) in obstacle.path.control_points().iter().enumerate() {
         let at = OBSTACLE_PATH_AT + 3 * i;
         out[at..at + 3].copy_from_slice(p.as_slice());
     }
-    out[OBSTACLE_SIZE_AT..OBSTACLE_SIZE_AT + 3]
-        .copy_from_slice(scenario.obstacle.inflated_size.as_slice());
+    out[OBSTACLE_SIZE_AT..OBSTACLE_SIZE_AT + 3].copy_from_slice(obstacle.inflated_size.as_slice());
     out
 }
 
@@ -45,8 +46,8 @@ mod tests {
         assert_eq!(o[YAW_RATE_AT], s.start.yaw_rate);
         assert_eq!(
             o[OBSTACLE_PATH_AT + 27..OBSTACLE_PATH_AT + 30],
-            *s.obstacle.path.control_points()[9].as_slice()
+            *s.obstacles[0].path.control_points()[9].as_slice()
         );
-        assert_eq!(o[42], s.obstacle.inflated_size.z);
+        assert_eq!(o[42], s.obstacles[0].inflated_size.z);
     }
 }

@@ -264,16 +264,22 @@ pub fn scene_update_at(
     stamp_s: f64,
 ) -> Value {
     let stamp = time_json(stamp_s);
-    let obstacle = &scenario.obstacle;
-    let center = obstacle.center_at(plan_time_s);
     let path_steps = 100usize;
-    let obstacle_path: Vec<Vector3<f64>> = (0..=path_steps)
-        .map(|k| obstacle.center_at(k as f64 * OBSTACLE_PATH_HORIZON_S / path_steps as f64))
-        .collect();
-    let mut entities = vec![
-        entity(
+    let mut entities = Vec::with_capacity(scenario.obstacles.len() + 2 + trajectories.len());
+    for (index, obstacle) in scenario.obstacles.iter().enumerate() {
+        let center = obstacle.center_at(plan_time_s);
+        let obstacle_path: Vec<Vector3<f64>> = (0..=path_steps)
+            .map(|k| obstacle.center_at(k as f64 * OBSTACLE_PATH_HORIZON_S / path_steps as f64))
+            .collect();
+        // the first keeps the id "obstacle" that older layouts refer to
+        let id = if index == 0 {
+            "obstacle".to_string()
+        } else {
+            format!("obstacle-{index}")
+        };
+        entities.push(entity(
             &stamp,
-            "obstacle",
+            &id,
             &[("plan_time_s", format!("{plan_time_s:.3}"))],
             vec![json!({
                 "pose": pose_json(&center),
@@ -286,20 +292,20 @@ pub fn scene_update_at(
                 0.02,
                 color_json(0.85, 0.2, 0.2, 0.8),
             )],
-        ),
-        entity(
-            &stamp,
-            "goal",
-            &[],
-            vec![],
-            vec![json!({
-                "pose": pose_json(&scenario.goal),
-                "size": vector_json(&Vector3::repeat(GOAL_SPHERE_DIAMETER_M)),
-                "color": color_json(0.1, 0.7, 0.2, 0.9)
-            })],
-            vec![],
-        ),
-    ];
+        ));
+    }
+    entities.extend([entity(
+        &stamp,
+        "goal",
+        &[],
+        vec![],
+        vec![json!({
+            "pose": pose_json(&scenario.goal),
+            "size": vector_json(&Vector3::repeat(GOAL_SPHERE_DIAMETER_M)),
+            "color": color_json(0.1, 0.7, 0.2, 0.9)
+        })],
+        vec![],
+    )]);
     for (i, trajectory) in trajectories.iter().enumerate() {
         let chosen = highlight == Some(i);
         let (thickness_m, color) = if chosen {
@@ -516,11 +522,11 @@ mod tests {
         assert_eq!(entities[0]["timestamp"]["sec"], 1);
         assert_eq!(entities[0]["timestamp"]["nsec"], 250_000_000);
         let cube = &entities[0]["cubes"][0];
-        let center = scenario.obstacle.center_at(1.25);
+        let center = scenario.obstacles[0].center_at(1.25);
         assert!((cube["pose"]["position"]["x"].as_f64().unwrap() - center.x).abs() < 1e-12);
         assert_eq!(
             cube["size"]["x"].as_f64().unwrap(),
-            scenario.obstacle.inflated_size.x
+            scenario.obstacles[0].inflated_size.x
         );
         let line = &entities[3]["lines"][0];
         assert_eq!(line["type"], 0);
@@ -562,7 +568,9 @@ mod tests {
                 cost_terms: None,
                 control_point_usage: None,
                 dense_usage: None,
+                safety: None,
             },
+            certificate: None,
             extra: Default::default(),
         };
         let dir = tempfile::tempdir().unwrap();

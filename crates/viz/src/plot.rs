@@ -175,7 +175,8 @@ fn closest_approach_s(scenario: &Scenario, trajectory: &Trajectory) -> f64 {
     let mut best = (f64::INFINITY, 0.0);
     for k in 0..=steps {
         let t_s = (k as f64 * CURVE_SAMPLE_PERIOD_S).min(t_final_s);
-        let d = (trajectory.position.value(t_s) - scenario.obstacle.center_at(t_s)).norm();
+        let d =
+            (trajectory.position.value(t_s) - scenario.observed_obstacle().center_at(t_s)).norm();
         if d < best.0 {
             best = (d, t_s);
         }
@@ -201,22 +202,29 @@ impl Figure for TrajectoryFigure<'_> {
             .map(Trajectory::t_final_s)
             .fold(0.0, f64::max)
             .max(1e-3);
-        let obstacle = &self.scenario.obstacle;
+        let obstacles = &self.scenario.obstacles;
         let path_steps = 100usize;
-        let obstacle_path: Vec<Vector3<f64>> = (0..=path_steps)
-            .map(|k| obstacle.center_at(k as f64 * longest_s / path_steps as f64))
+        let obstacle_paths: Vec<Vec<Vector3<f64>>> = obstacles
+            .iter()
+            .map(|obstacle| {
+                (0..=path_steps)
+                    .map(|k| obstacle.center_at(k as f64 * longest_s / path_steps as f64))
+                    .collect()
+            })
             .collect();
         let highlighted = self.highlight.and_then(|i| self.trajectories.get(i));
         let closest_s = highlighted.map(|t| closest_approach_s(self.scenario, t));
         let start = self.scenario.start.position;
         let goal = self.scenario.goal;
         let endpoints = [start, goal];
-        let half = obstacle.inflated_size * 0.5;
         let mut box_corners = Vec::new();
-        for t_s in std::iter::once(0.0).chain(closest_s) {
-            let c = obstacle.center_at(t_s);
-            box_corners.push(c - half);
-            box_corners.push(c + half);
+        for obstacle in obstacles {
+            let half = obstacle.inflated_size * 0.5;
+            for t_s in std::iter::once(0.0).chain(closest_s) {
+                let c = obstacle.center_at(t_s);
+                box_corners.push(c - half);
+                box_corners.push(c + half);
+            }
         }
 
         // axis 1 is y (top view) or z (side view)
@@ -225,7 +233,7 @@ impl Figure for TrajectoryFigure<'_> {
                 curves
                     .iter()
                     .flatten()
-                    .chain(obstacle_path.iter())
+                    .chain(obstacle_paths.iter().flatten())
                     .chain(box_corners.iter())
                     .chain(endpoints.iter())
             };
@@ -255,57 +263,72 @@ impl Figure for TrajectoryFigure<'_> {
                 .map_err(draw_err)?;
             let project = |p: &Vector3<f64>| (p.x, p[axis]);
 
-            // obstacle: box at t = 0 (solid), at the closest approach (dashed look: lighter)
-            let box_at = |t_s: f64| {
-                let c = obstacle.center_at(t_s);
-                let lo = c - half;
-                let hi = c + half;
-                vec![
-                    (lo.x, lo[axis]),
-                    (hi.x, lo[axis]),
-                    (hi.x, hi[axis]),
-                    (lo.x, hi[axis]),
-                    (lo.x, lo[axis]),
-                ]
-            };
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    box_at(0.0),
-                    RGBColor(220, 60, 60).mix(0.15).filled(),
-                )))
-                .map_err(draw_err)?;
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    box_at(0.0),
-                    RGBColor(200, 40, 40).stroke_width(2),
-                )))
-                .map_err(draw_err)?
-                .label("obstacle (inflated) at t = 0")
-                .legend(|(x, y)| {
-                    Rectangle::new([(x, y - 5), (x + 16, y + 5)], RGBColor(200, 40, 40))
-                });
-            if let Some(t_s) = closest_s {
+            // obstacles: box at t = 0 (solid), at the closest approach (dashed look: lighter);
+            // the legend names the first one's
+            for (index, obstacle) in obstacles.iter().enumerate() {
+                let half = obstacle.inflated_size * 0.5;
+                let obstacle_path = &obstacle_paths[index];
+                let labelled = index == 0;
+                let box_at = |t_s: f64| {
+                    let c = obstacle.center_at(t_s);
+                    let lo = c - half;
+                    let hi = c + half;
+                    vec![
+                        (lo.x, lo[axis]),
+                        (hi.x, lo[axis]),
+                        (hi.x, hi[axis]),
+                        (lo.x, hi[axis]),
+                        (lo.x, lo[axis]),
+                    ]
+                };
                 chart
-                    .draw_series(std::iter::once(PathElement::new(
-                        box_at(t_s),
-                        RGBColor(240, 130, 130).stroke_width(1),
+                    .draw_series(std::iter::once(Polygon::new(
+                        box_at(0.0),
+                        RGBColor(220, 60, 60).mix(0.15).filled(),
                     )))
-                    .map_err(draw_err)?
-                    .label(format!("obstacle at closest approach, t = {t_s:.2} s"))
-                    .legend(|(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 16, y)], RGBColor(240, 130, 130))
-                    });
+                    .map_err(draw_err)?;
+                let outline = chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        box_at(0.0),
+                        RGBColor(200, 40, 40).stroke_width(2),
+                    )))
+                    .map_err(draw_err)?;
+                if labelled {
+                    outline
+                        .label("obstacle (inflated) at t = 0")
+                        .legend(|(x, y)| {
+                            Rectangle::new([(x, y - 5), (x + 16, y + 5)], RGBColor(200, 40, 40))
+                        });
+                }
+                if let Some(t_s) = closest_s {
+                    let closest = chart
+                        .draw_series(std::iter::once(PathElement::new(
+                            box_at(t_s),
+                            RGBColor(240, 130, 130).stroke_width(1),
+                        )))
+                        .map_err(draw_err)?;
+                    if labelled {
+                        closest
+                            .label(format!("obstacle at closest approach, t = {t_s:.2} s"))
+                            .legend(|(x, y)| {
+                                PathElement::new(vec![(x, y), (x + 16, y)], RGBColor(240, 130, 130))
+                            });
+                    }
+                }
+                let centre_path = chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        obstacle_path.iter().map(project).collect::<Vec<_>>(),
+                        RGBColor(200, 40, 40).stroke_width(1),
+                    )))
+                    .map_err(draw_err)?;
+                if labelled {
+                    centre_path
+                        .label(format!("obstacle centre path, 0-{longest_s:.1} s"))
+                        .legend(|(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 16, y)], RGBColor(200, 40, 40))
+                        });
+                }
             }
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    obstacle_path.iter().map(project).collect::<Vec<_>>(),
-                    RGBColor(200, 40, 40).stroke_width(1),
-                )))
-                .map_err(draw_err)?
-                .label(format!("obstacle centre path, 0-{longest_s:.1} s"))
-                .legend(|(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 16, y)], RGBColor(200, 40, 40))
-                });
 
             // trajectories: others first (thin), the highlighted one last (thick)
             let others = RGBColor(120, 130, 160).mix(0.8);

@@ -1,0 +1,135 @@
+//! Safety by construction: the Bézier hulls of a trajectory's segments, obstacles swept over
+//! time intervals, separating planes between them, and the certificate that records the
+//! planes of a plan so that anyone can check it (`cgd check`). The expert's SCP and the
+//! sampler's safe QP both keep a plan on the far side of these planes, which makes it
+//! collision-free at every instant relative to the obstacles' predicted paths.
+
+pub mod certificate;
+pub mod hull;
+pub mod planes;
+
+use cgd_scenario::Obstacle;
+use nalgebra::Vector3;
+
+pub use certificate::{
+    verify, Certificate, CertificateError, ObstacleTrack, SegmentPlane, BEZIER_HULL,
+};
+pub use hull::{bezier_matrix, segment_hull_pinned, segment_hulls};
+pub use planes::{best_direction, directions, AxisBox, ObstacleSweep, SEGMENTS};
+
+/// Picks a separating plane for every (obstacle, segment) pair of a candidate trajectory.
+#[derive(Clone, Debug)]
+pub struct PlaneFinder {
+    sweeps: Vec<ObstacleSweep>,
+    tracks: Vec<ObstacleTrack>,
+    margin_m: f64,
+}
+
+/// One chosen plane and how far the candidate's Bézier points already clear it (m; negative
+/// when some point is on the obstacle's side).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChosenPlane {
+    pub plane: SegmentPlane,
+    pub clearance_m: f64,
+}
+
+impl PlaneFinder {
+    /// `sweep_samples_per_segment` bounds each obstacle's sweep while choosing the normal;
+    /// the offset of the chosen plane is then the exact support. `margin_m` is what the
+    /// trajectory must keep beyond a plane.
+    pub fn new(obstacles: &[Obstacle], sweep_samples_per_segment: usize, margin_m: f64) -> Self {
+        Self {
+            sweeps: obstacles
+                .iter()
+                .map(|o| ObstacleSweep::new(o, sweep_samples_per_segment))
+                .collect(),
+            tracks: obstacles.iter().map(ObstacleTrack::new).collect(),
+            margin_m,
+        }
+    }
+
+    pub fn margin_m(&self) -> f64 {
+        self.margin_m
+    }
+
+    pub fn obstacle_count(&self) -> usize {
+        self.tracks.len()
+    }
+
+    /// For each obstacle (outer) and segment (inner): the normal among [`directions`] that
+    /// best separates the segment's Bézier points from the obstacle's swept box (keeping the
+    /// points fixed by the start state `margin_m` clear where any normal can), with the exact
+    /// support over the segment's interval as its offset.
+    pub fn planes(
+        &self,
+        q: &[Vector3<f64>; cgd_trajectory::POSITION_CONTROL_POINTS],
+        t_final_s: f64,
+    ) -> Vec<ChosenPlane> {
+        let hulls = segment_hulls(q);
+        let pinned = segment_hull_pinned();
+        let h = t_final_s / SEGMENTS as f64;
+        let normals = directions();
+        let mut out = Vec::with_capacity(self.tracks.len() * SEGMENTS);
+        for (o, (sweep, track)) in self.sweeps.iter().zip(&self.tracks).enumerate() {
+            let boxes = sweep.segment_boxes(t_final_s);
+            for s in 0..SEGMENTS {
+                let mut points = [Vector3::zeros(); 4];
+                let mut count = 0;
+                for (i, point) in hulls[s].iter().enumerate() {
+                    if pinned[s][i] {
+                        points[count] = *point;
+                        count += 1;
+                    }
+                }
+                let mut next = count;
+                for (i, point) in hulls[s].iter().enumerate() {
+                    if !pinned[s][i] {
+                        points[next] = *point;
+                        next += 1;
+                    }
+                }
+                let normal =
+                    normals[best_direction(&points, count, &boxes[s], self.margin_m, None)];
+                // the exact support, nudged outward so that a verifier rounding differently
+                // still finds the box on its side
+                let offset = track.support(&normal, s as f64 * h, (s + 1) as f64 * h) + 1e-9;
+                let clearance_m = hulls[s]
+                    .iter()
+                    .map(|b| normal.dot(b) - offset)
+                    .fold(f64::INFINITY, f64::min);
+                out.push(ChosenPlane {
+                    plane: SegmentPlane {
+                        obstacle: o,
+                        segment: s,
+                        normal: [normal.x, normal.y, normal.z],
+                        offset,
+                    },
+                    clearance_m,
+                });
+            }
+        }
+        out
+    }
+}
+
+/// A certificate for an existing trajectory, when one of [`PlaneFinder`]'s planes separates
+/// every segment from every obstacle (verified by [`verify`] before it is returned); `None`
+/// when some segment has no such plane among the candidate normals.
+pub fn certify(
+    position: &cgd_trajectory::BSpline<3>,
+    obstacles: &[Obstacle],
+    sweep_samples_per_segment: usize,
+) -> Option<Certificate> {
+    let q = certificate::position_points(position)?;
+    let finder = PlaneFinder::new(obstacles, sweep_samples_per_segment, 0.0);
+    let certificate = Certificate {
+        hull: BEZIER_HULL.into(),
+        planes: finder
+            .planes(&q, position.t_final_s())
+            .into_iter()
+            .map(|p| p.plane)
+            .collect(),
+    };
+    verify(&certificate, position, obstacles).ok()?;
+    Some(certificate)
+}
