@@ -20,6 +20,7 @@ pub use planes::{best_direction, directions, AxisBox, ObstacleSweep, SEGMENTS};
 /// Picks a separating plane for every (obstacle, segment) pair of a candidate trajectory.
 #[derive(Clone, Debug)]
 pub struct PlaneFinder {
+    obstacles: Vec<Obstacle>,
     sweeps: Vec<ObstacleSweep>,
     tracks: Vec<ObstacleTrack>,
     margin_m: f64,
@@ -39,6 +40,7 @@ impl PlaneFinder {
     /// trajectory must keep beyond a plane.
     pub fn new(obstacles: &[Obstacle], sweep_samples_per_segment: usize, margin_m: f64) -> Self {
         Self {
+            obstacles: obstacles.to_vec(),
             sweeps: obstacles
                 .iter()
                 .map(|o| ObstacleSweep::new(o, sweep_samples_per_segment))
@@ -54,6 +56,11 @@ impl PlaneFinder {
 
     pub fn obstacle_count(&self) -> usize {
         self.tracks.len()
+    }
+
+    /// The obstacles the planes separate from.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
     }
 
     /// For each obstacle (outer) and segment (inner): the normal among [`directions`] that

@@ -555,10 +555,21 @@ impl MinimumDeviationQp {
         self.plane_margin_m = finder.margin_m();
         let mut outcome = self.project_with(start, target, Some(finder))?;
         if outcome.feasible {
-            outcome.certificate = Some(Certificate {
+            let certificate = Certificate {
                 hull: BEZIER_HULL.into(),
                 planes: self.planes.iter().map(|p| p.plane).collect(),
-            });
+            };
+            // The solver's tolerance is far inside the margin, but nothing is certified
+            // unchecked: the planes must verify on the trajectory actually returned.
+            let trajectory = cgd_trajectory::Trajectory::from_action(start, &outcome.action)
+                .map_err(|e| SamplerError::Qp(e.to_string()))?;
+            match cgd_safety::verify(&certificate, &trajectory.position, finder.obstacles()) {
+                Ok(()) => outcome.certificate = Some(certificate),
+                Err(e) => {
+                    outcome.feasible = false;
+                    outcome.solver_status = format!("{} but {e}", outcome.solver_status);
+                }
+            }
         }
         Ok(outcome)
     }
@@ -676,6 +687,35 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn safe_qp_output_is_certified_and_collision_free(
+            seed in 0u64..400,
+            noise in proptest::collection::vec(-1.0..1.0f64, 21),
+            t_final in 1.0..4.0f64,
+            multi in 0usize..3,
+        ) {
+            let dist = [Distribution::Id, Distribution::IdMulti3, Distribution::IdMulti5][multi];
+            let s = DistributionConfig::default().sample(dist, seed).unwrap();
+            // a straight line through the scene, bent at random: it often hits a box
+            let target = perturbed(line_target(&s, t_final), &noise, 0.4);
+            let finder = PlaneFinder::new(&s.obstacles, 4, 0.005);
+            let mut qp = MinimumDeviationQp::with_planes(QpConfig::default(), &s.limits, s.obstacles.len());
+            let out = qp.project_safe(&s.start, &target, &finder).unwrap();
+            if out.feasible {
+                let certificate = out.certificate.clone().expect("a solved safe QP is certified");
+                let t = Trajectory::from_action(&s.start, &out.action).unwrap();
+                prop_assert!(cgd_safety::verify(&certificate, &t.position, &s.obstacles).is_ok());
+                for o in &s.obstacles {
+                    let report = cgd_metrics::exact_collision(&t.position, o);
+                    prop_assert!(!report.collision, "{report:?}");
+                }
+                let e = evaluate(&t, &s, &CostConfig::default());
+                prop_assert!(!e.dynamic_violation && !e.collision);
+            } else {
+                prop_assert!(out.certificate.is_none());
+            }
+        }
+
         #[test]
         fn qp_output_is_within_limits(
             seed in 0u64..1000,

@@ -285,3 +285,45 @@ fn inference_schedule_can_be_overridden_and_restored() {
     // an MLP ignores it
     assert!(Planner::new(mlp(), config).is_ok());
 }
+
+#[test]
+fn safe_qp_certifies_rollouts_in_multi_obstacle_scenes_and_never_certifies_a_collision() {
+    let mut certified = 0;
+    for student in [ddpm(), mlp()] {
+        let mut planner = Planner::new(student, SamplerConfig::default()).unwrap();
+        for dist in [Distribution::Id, Distribution::IdMulti3, Distribution::IdMulti5] {
+            for seed in 0..3 {
+                let s = DistributionConfig::default().sample(dist, seed).unwrap();
+                let plan = planner.plan(&s).unwrap();
+                for r in &plan.rollouts {
+                    let (Some(t), Some(e)) = (&r.trajectory, &r.evaluation) else {
+                        continue;
+                    };
+                    match &r.certificate {
+                        Some(c) => {
+                            certified += 1;
+                            assert_eq!(r.status, RolloutStatus::Ok);
+                            assert!(cgd_safety::verify(c, &t.position, &s.obstacles).is_ok());
+                            assert!(!e.collision, "{dist} {seed}: certified but {:?}", e.safety);
+                        }
+                        None => assert!(
+                            !matches!(r.status, RolloutStatus::Ok),
+                            "an uncertified rollout says why"
+                        ),
+                    }
+                }
+            }
+        }
+    }
+    assert!(certified > 0);
+}
+
+#[test]
+fn safe_module_needs_the_qp() {
+    assert!("safe".parse::<ModuleSet>().is_err());
+    assert!("qp,safe".parse::<ModuleSet>().unwrap().safe);
+    assert!(!"qp".parse::<ModuleSet>().unwrap().safe);
+    assert!("all".parse::<ModuleSet>().unwrap().safe);
+    let config = SamplerConfig::default().with_modules("goal".parse().unwrap(), None);
+    assert!(config.validate().is_ok());
+}
