@@ -92,11 +92,14 @@ impl EvalReport {
             "Coll. guide",
             "Guided t_f",
             "QP",
+            "Safe",
             "Cost mean",
             "Cost median",
             "Cost IQR",
             "Colls. [%]",
             "Dyn. viol. [%]",
+            "Certified [%]",
+            "Deepest pen. [mm]",
             "Failures",
             "Comp. median [ms]",
         ];
@@ -119,11 +122,14 @@ impl EvalReport {
                     module(|m| m.collision, true),
                     module(|m| m.tf, true),
                     module(|m| m.qp, false),
+                    module(|m| m.safe && m.qp, false),
                     fmt_opt(r.stats.cost_mean, 1),
                     fmt_opt(r.stats.cost_median, 1),
                     fmt_opt(r.stats.cost_iqr, 1),
                     fmt_opt(r.stats.collision_percent, 1),
                     fmt_opt(r.stats.violation_percent, 1),
+                    fmt_opt(r.stats.certified_percent, 0),
+                    fmt_opt(r.stats.max_penetration_m.map(|m| 1e3 * m), 2),
                     format!("{}/{}", r.stats.failures, r.stats.scenarios),
                     fmt_ms(r.stats.computation_median_ms),
                 ]
@@ -158,6 +164,9 @@ impl EvalReport {
             "computation_median_ms",
             "computation_mean_ms",
             "modes_mean",
+            "certified_percent",
+            "min_clearance_m",
+            "max_penetration_m",
         ];
         let mut out = csv_line(&header);
         out.push('\n');
@@ -189,6 +198,9 @@ impl EvalReport {
                 csv_number(s.computation_median_ms),
                 csv_number(s.computation_mean_ms),
                 csv_number(s.modes_mean),
+                csv_number(s.certified_percent),
+                csv_number(s.min_clearance_m),
+                csv_number(s.max_penetration_m),
             ];
             out.push_str(&csv_line(&fields));
             out.push('\n');
@@ -319,6 +331,9 @@ pub(crate) fn student_query(
                 feasible_rollouts: 0,
                 modes: 0,
                 note: Some(e.to_string()),
+                certified: false,
+                min_clearance_m: None,
+                max_penetration_m: None,
             };
             return (record, None);
         }
@@ -355,6 +370,9 @@ pub(crate) fn student_query(
             feasible_rollouts: feasible.len(),
             modes,
             note,
+            certified: false,
+            min_clearance_m: None,
+            max_penetration_m: None,
         };
         return (record, None);
     };
@@ -369,6 +387,12 @@ pub(crate) fn student_query(
         feasible_rollouts: feasible.len(),
         modes,
         note: note.clone(),
+        certified: plan
+            .best_rollout()
+            .and_then(|r| r.certificate.as_ref())
+            .is_some_and(|c| cgd_safety::verify(c, &trajectory.position, &scenario.obstacles).is_ok()),
+        min_clearance_m: Some(evaluation.safety.min_clearance_m),
+        max_penetration_m: Some(evaluation.safety.max_penetration_m),
     };
     let mut extra = Map::new();
     extra.insert("row".into(), json!(row_label));
@@ -433,6 +457,9 @@ pub(crate) fn expert_query(
         feasible_rollouts: 0,
         modes: 0,
         note: Some(reason),
+        certified: false,
+        min_clearance_m: None,
+        max_penetration_m: None,
     };
     let outcome = match result {
         Ok(outcome) => outcome,
@@ -463,6 +490,11 @@ pub(crate) fn expert_query(
     } else {
         QueryStatus::NoFeasibleRollout
     };
+    let certificate = cgd_safety::certify(
+        &demo.trajectory.position,
+        &scenario.obstacles,
+        config.sweep_samples_per_segment,
+    );
     let record = QueryRecord {
         seed,
         status,
@@ -474,6 +506,9 @@ pub(crate) fn expert_query(
         feasible_rollouts: feasible.len(),
         modes,
         note: None,
+        certified: certificate.is_some(),
+        min_clearance_m: Some(demo.evaluation.safety.min_clearance_m),
+        max_penetration_m: Some(demo.evaluation.safety.max_penetration_m),
     };
     let mut extra = Map::new();
     extra.insert("row".into(), json!(row_label));
@@ -497,11 +532,7 @@ pub(crate) fn expert_query(
         "expert_stats".into(),
         serde_json::to_value(&outcome.stats).unwrap_or(Value::Null),
     );
-    let certificate = cgd_safety::certify(
-        &demo.trajectory.position,
-        &scenario.obstacles,
-        config.sweep_samples_per_segment,
-    );
+
     extra.insert("certified".into(), json!(certificate.is_some()));
     let plan = plan_json(
         scenario,

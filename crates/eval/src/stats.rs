@@ -55,6 +55,16 @@ pub struct QueryRecord {
     /// Error or infeasibility reason, warnings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
+    /// The chosen trajectory carries a certificate that verifies (separating planes from
+    /// every obstacle on every segment).
+    #[serde(default)]
+    pub certified: bool,
+    /// The exact test's smallest clearance and deepest penetration of the chosen trajectory
+    /// over every obstacle (m).
+    #[serde(default)]
+    pub min_clearance_m: Option<f64>,
+    #[serde(default)]
+    pub max_penetration_m: Option<f64>,
 }
 
 impl QueryRecord {
@@ -92,6 +102,15 @@ pub struct RowStats {
     pub feasible_rollouts_mean: Option<f64>,
     /// Largest number of rollouts (or demonstrations) one query produced.
     pub rollouts_max: usize,
+    /// % of planned queries whose chosen trajectory is certified.
+    #[serde(default)]
+    pub certified_percent: Option<f64>,
+    /// Smallest clearance over the planned queries (m; exact test).
+    #[serde(default)]
+    pub min_clearance_m: Option<f64>,
+    /// Deepest penetration over the planned queries (m; exact test, 0 when none collides).
+    #[serde(default)]
+    pub max_penetration_m: Option<f64>,
 }
 
 /// Aggregates the records of one row (see the module doc for the definitions).
@@ -145,6 +164,18 @@ pub fn summarize(records: &[QueryRecord]) -> RowStats {
                 .collect::<Vec<_>>(),
         ),
         rollouts_max: records.iter().map(|r| r.rollouts).max().unwrap_or(0),
+        certified_percent: percent(
+            planned.iter().filter(|r| r.certified).count(),
+            planned.len(),
+        ),
+        min_clearance_m: planned
+            .iter()
+            .filter_map(|r| r.min_clearance_m)
+            .reduce(f64::min),
+        max_penetration_m: planned
+            .iter()
+            .filter_map(|r| r.max_penetration_m)
+            .reduce(f64::max),
     }
 }
 

@@ -29,6 +29,9 @@ fn record(
         feasible_rollouts: 0,
         modes: 0,
         note: None,
+        certified: false,
+        min_clearance_m: None,
+        max_penetration_m: None,
     }
 }
 
@@ -570,13 +573,15 @@ fn tiny_eval_and_compare_end_to_end() {
         "Cost median",
         "Colls. [%]",
         "Dyn. viol. [%]",
+        "Certified [%]",
+        "Deepest pen. [mm]",
         "Failures",
         "Comp. median [ms]",
     ] {
         assert!(md.contains(column), "{column}");
     }
     assert_eq!(md.lines().filter(|l| l.starts_with("| ")).count(), 5);
-    assert!(md.contains("| DDPM + QP | 4 | ✗ | ✗ | ✗ | ✓ |"), "{md}");
+    assert!(md.contains("| DDPM + QP | 4 | ✗ | ✗ | ✗ | ✓ | ✗ |"), "{md}");
     assert!(md.contains("✓ (t≤2)"));
     let csv = std::fs::read_to_string(out.join("table.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
