@@ -54,6 +54,46 @@ fn scenario_expert_check_round_trip() {
     assert_eq!(metrics["dynamic_violation"], false);
     assert!(metrics["cost"].as_f64().unwrap() > 0.0);
     assert!(metrics["cost_terms"]["time"].as_f64().unwrap() > 0.0);
+    // The expert's plan carries a certificate, and check verifies it independently.
+    assert_eq!(metrics["certificate"], "valid", "{metrics}");
+    assert!(metrics["min_clearance_m"].as_f64().unwrap() > 0.0);
+    assert_eq!(metrics["max_penetration_m"], 0.0);
+    let original: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    // A plane pushed into the box, or one plane missing: check fails and names what is wrong.
+    let mut cut = original.clone();
+    let normal = cut["certificate"]["planes"][3]["normal"].clone();
+    let offset = cut["certificate"]["planes"][3]["offset"].as_f64().unwrap();
+    let norm = normal
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap().powi(2))
+        .sum::<f64>()
+        .sqrt();
+    cut["certificate"]["planes"][3]["offset"] = serde_json::json!(offset - 0.3 * norm);
+    let cut_path = dir.path().join("cut.json");
+    std::fs::write(&cut_path, cut.to_string()).unwrap();
+    let o = cgd(&["check", path(&cut_path)]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("segment 3"), "{}", stderr(&o));
+    let mut short = original.clone();
+    short["certificate"]["planes"].as_array_mut().unwrap().pop();
+    let short_path = dir.path().join("short.json");
+    std::fs::write(&short_path, short.to_string()).unwrap();
+    let o = cgd(&["check", path(&short_path), "--json"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(metrics["certificate"], "invalid");
+    assert!(stderr(&o).contains("6 planes"), "{}", stderr(&o));
+    // Without a certificate a safe plan still passes, and says so.
+    let mut bare = original.clone();
+    bare.as_object_mut().unwrap().remove("certificate");
+    let bare_path = dir.path().join("bare.json");
+    std::fs::write(&bare_path, bare.to_string()).unwrap();
+    let o = cgd(&["check", path(&bare_path)]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("certificate absent"));
 
     // Move the obstacle onto the middle of the plan: check must now report a collision (exit 1).
     let mut value: serde_json::Value =
@@ -74,6 +114,74 @@ fn scenario_expert_check_round_trip() {
     let o = cgd(&["check", path(&colliding)]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(stderr(&o).contains("collides"), "{}", stderr(&o));
+    // the certificate no longer holds either
+    assert!(stderr(&o).contains("certificate"), "{}", stderr(&o));
+}
+
+#[test]
+fn several_obstacles_from_scenario_to_certified_plans() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("multi.json");
+    let o = cgd(&[
+        "scenario",
+        "--dist",
+        "id-multi-5",
+        "--seed",
+        "2",
+        "--out",
+        path(&scenario),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&scenario).unwrap()).unwrap();
+    assert_eq!(value["obstacles"].as_array().unwrap().len(), 5);
+    for (planner, args) in [
+        ("expert", vec!["expert", "--scenario", path(&scenario)]),
+        (
+            "mlp",
+            vec![
+                "sample",
+                "--checkpoint",
+                "checkpoints/mlp",
+                "--scenario",
+                path(&scenario),
+            ],
+        ),
+    ] {
+        let plan = dir.path().join(format!("{planner}.json"));
+        let mut args = args.clone();
+        args.extend(["--out", path(&plan)]);
+        if planner == "mlp" {
+            let mcap = dir.path().join("m.mcap");
+            let png = dir.path().join("m.png");
+            args.extend(["--mcap", path(&mcap), "--plot", path(&png)]);
+            let o = cgd(&args);
+            assert!(o.status.success(), "{planner}: {}", stderr(&o));
+        } else {
+            let o = cgd(&args);
+            assert!(o.status.success(), "{planner}: {}", stderr(&o));
+        }
+        let o = cgd(&["check", path(&plan), "--json"]);
+        assert_eq!(o.status.code(), Some(0), "{planner}: {}", stderr(&o));
+        let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(metrics["collision"], false, "{planner}");
+        assert_eq!(metrics["certificate"], "valid", "{planner}: {metrics}");
+        let plan_value: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+        assert_eq!(
+            plan_value["certificate"]["planes"].as_array().unwrap().len(),
+            5 * 7
+        );
+    }
+    // an empty list is refused by name
+    let mut empty = value.clone();
+    empty["obstacles"] = serde_json::json!([]);
+    empty.as_object_mut().unwrap().remove("obstacle");
+    let empty_path = dir.path().join("empty.json");
+    std::fs::write(&empty_path, empty.to_string()).unwrap();
+    let o = cgd(&["expert", "--scenario", path(&empty_path), "--out", path(&dir.path().join("x.json"))]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("obstacles"), "{}", stderr(&o));
 }
 
 #[test]

@@ -53,7 +53,7 @@ impl From<InferenceScheduler> for cgd_models::SchedulerKind {
 pub enum Command {
     /// Write one scenario (a planning query) drawn from a distribution, as JSON.
     Scenario {
-        /// Scenario distribution: id, ood-goal or ood-tight.
+        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
         #[arg(long, default_value = "id")]
         dist: String,
         /// Seed of the draw (the same seed always gives the same scenario).
@@ -119,7 +119,7 @@ pub enum Command {
         /// Scenario file; otherwise one is drawn with --dist and --seed.
         #[arg(long)]
         scenario: Option<PathBuf>,
-        /// Distribution of the drawn scenario: id, ood-goal or ood-tight.
+        /// Distribution of the drawn scenario: id, ood-goal, ood-tight, id-multi-3 or id-multi-5.
         #[arg(long, default_value = "id")]
         dist: String,
         /// Seed of the drawn scenario (and of the sampler's noise).
@@ -128,7 +128,8 @@ pub enum Command {
         /// Trajectories per query (N).
         #[arg(long, default_value_t = 8)]
         rollouts: usize,
-        /// Modules to run, comma-separated: goal,tf,collision,qp (or all, none).
+        /// Modules to run, comma-separated: goal,tf,collision,qp,safe (or all, none). `safe` (the
+        /// safe QP: separating planes from every obstacle, a certificate) needs `qp`.
         #[arg(long, default_value = "all")]
         modules: String,
         /// Denoising step (paper numbering t = N..1) at which the guides start; all steps when absent.
@@ -176,10 +177,10 @@ pub enum Command {
         /// Checkpoint directories (two or more).
         #[arg(required = true, num_args = 1..)]
         checkpoints: Vec<PathBuf>,
-        /// Scenario distribution: id, ood-goal or ood-tight.
+        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
         #[arg(long, default_value = "id")]
         dist: String,
-        /// Modules, comma-separated: goal,tf,collision,qp (or all, none).
+        /// Modules, comma-separated: goal,tf,collision,qp,safe (or all, none); `safe` needs `qp`.
         #[arg(long, default_value = "all")]
         modules: String,
         /// Number of scenarios (seeds 0..N).
