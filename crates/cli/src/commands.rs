@@ -169,7 +169,47 @@ fn scenario(dist: &str, seed: u64, out: Option<&Path>) -> Result<(), Failure> {
 }
 
 fn check(path: &Path, as_json: bool) -> Result<(), Failure> {
-    let (plan, scenario, trajectory) = cgd_metrics::load_plan(path).map_err(anyhow::Error::from)?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    if text.trim_start().starts_with('[') {
+        return check_many(path, &text, as_json);
+    }
+    let parsed = cgd_metrics::parse_plan(&text, &path.display().to_string())
+        .map_err(anyhow::Error::from)?;
+    check_one(path, parsed, as_json)
+}
+
+/// Every plan of a JSON array (a table's plans file): each checked as one plan, then a tally.
+fn check_many(path: &Path, text: &str, as_json: bool) -> Result<(), Failure> {
+    let values: Vec<serde_json::Value> =
+        serde_json::from_str(text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let mut failed = Vec::new();
+    for (i, value) in values.iter().enumerate() {
+        let source = format!("{}[{i}]", path.display());
+        let parsed = cgd_metrics::parse_plan(&value.to_string(), &source)
+            .map_err(anyhow::Error::from)?;
+        if let Err(Failure::Outcome(reason)) = check_one(Path::new(&source), parsed, as_json) {
+            failed.push(reason);
+        }
+    }
+    eprintln!(
+        "{}: {} plans checked, {} failed",
+        path.display(),
+        values.len(),
+        failed.len()
+    );
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        Err(Failure::Outcome(failed.join("\n")))
+    }
+}
+
+fn check_one(
+    path: &Path,
+    (plan, scenario, trajectory): (PlanJson, Scenario, Trajectory),
+    as_json: bool,
+) -> Result<(), Failure> {
     let e = evaluate(&trajectory, &scenario, &CostConfig::default());
     // A certificate is verified here, from the plan's own scenario and trajectory, whatever
     // made it.

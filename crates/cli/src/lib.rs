@@ -65,10 +65,16 @@ pub enum Command {
     },
     /// Recompute a plan's metrics from its scenario and trajectory (ignoring the metrics the
     /// file claims). Exit 0 when clean, 1 when it collides or violates a limit, 2 on bad input.
+    ///
+    /// Collision is decided exactly at every instant; a certificate the plan carries is
+    /// verified from its own scenario and trajectory. Exit 1 when the plan collides, violates
+    /// a limit or carries a certificate that does not hold. Also takes a file holding a JSON
+    /// array of plans (a table's `plans/ROW.json` from `cgd eval`) and checks every one.
     Check {
-        /// The plan file (SPEC §7 JSON).
+        /// The plan file (JSON, see FORMATS.md), or a JSON array of plans.
         plan: PathBuf,
-        /// Print one JSON object (metric names of SPEC §7 plus the cost terms).
+        /// Print one JSON object per plan (the metrics plus min_clearance_m, max_penetration_m,
+        /// first_collision_s and certificate: valid, invalid or absent).
         #[arg(long)]
         json: bool,
     },
