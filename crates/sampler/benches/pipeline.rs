@@ -119,6 +119,32 @@ fn bench(c: &mut Criterion) {
             })
         },
     );
+
+    // The safe QP (dynamic limits + a separating plane per segment, certified) on the same
+    // rollouts; each scenario's plane finder is built once, as a query does.
+    let finders: Vec<cgd_safety::PlaneFinder> = scenarios
+        .iter()
+        .map(|s| {
+            let safe = cgd_sampler::SafeConfig::default();
+            cgd_safety::PlaneFinder::new(&s.obstacles, safe.sweep_samples_per_segment, safe.margin_m)
+        })
+        .collect();
+    let mut safe_qp = MinimumDeviationQp::with_planes(QpConfig::default(), &limits, 1);
+    let mut k = 0usize;
+    c.bench_function(
+        "safe QP per trajectory (same rollouts; planes, solve, certificate check)",
+        |b| {
+            b.iter(|| {
+                k = (k + 1) % targets.len();
+                let (i, a) = &targets[k];
+                black_box(
+                    safe_qp
+                        .project_safe(&scenarios[*i].start, a, &finders[*i])
+                        .expect("safe qp"),
+                )
+            })
+        },
+    );
 }
 
 criterion_group! {
