@@ -169,7 +169,10 @@ fn several_obstacles_from_scenario_to_certified_plans() {
         let plan_value: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
         assert_eq!(
-            plan_value["certificate"]["planes"].as_array().unwrap().len(),
+            plan_value["certificate"]["planes"]
+                .as_array()
+                .unwrap()
+                .len(),
             5 * 7
         );
     }
@@ -179,7 +182,13 @@ fn several_obstacles_from_scenario_to_certified_plans() {
     empty.as_object_mut().unwrap().remove("obstacle");
     let empty_path = dir.path().join("empty.json");
     std::fs::write(&empty_path, empty.to_string()).unwrap();
-    let o = cgd(&["expert", "--scenario", path(&empty_path), "--out", path(&dir.path().join("x.json"))]);
+    let o = cgd(&[
+        "expert",
+        "--scenario",
+        path(&empty_path),
+        "--out",
+        path(&dir.path().join("x.json")),
+    ]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("obstacles"), "{}", stderr(&o));
 }

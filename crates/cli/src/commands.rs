@@ -174,8 +174,8 @@ fn check(path: &Path, as_json: bool) -> Result<(), Failure> {
     if text.trim_start().starts_with('[') {
         return check_many(path, &text, as_json);
     }
-    let parsed = cgd_metrics::parse_plan(&text, &path.display().to_string())
-        .map_err(anyhow::Error::from)?;
+    let parsed =
+        cgd_metrics::parse_plan(&text, &path.display().to_string()).map_err(anyhow::Error::from)?;
     check_one(path, parsed, as_json)
 }
 
@@ -186,8 +186,8 @@ fn check_many(path: &Path, text: &str, as_json: bool) -> Result<(), Failure> {
     let mut failed = Vec::new();
     for (i, value) in values.iter().enumerate() {
         let source = format!("{}[{i}]", path.display());
-        let parsed = cgd_metrics::parse_plan(&value.to_string(), &source)
-            .map_err(anyhow::Error::from)?;
+        let parsed =
+            cgd_metrics::parse_plan(&value.to_string(), &source).map_err(anyhow::Error::from)?;
         if let Err(Failure::Outcome(reason)) = check_one(Path::new(&source), parsed, as_json) {
             failed.push(reason);
         }

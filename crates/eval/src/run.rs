@@ -390,7 +390,9 @@ pub(crate) fn student_query(
         certified: plan
             .best_rollout()
             .and_then(|r| r.certificate.as_ref())
-            .is_some_and(|c| cgd_safety::verify(c, &trajectory.position, &scenario.obstacles).is_ok()),
+            .is_some_and(|c| {
+                cgd_safety::verify(c, &trajectory.position, &scenario.obstacles).is_ok()
+            }),
         min_clearance_m: Some(evaluation.safety.min_clearance_m),
         max_penetration_m: Some(evaluation.safety.max_penetration_m),
     };

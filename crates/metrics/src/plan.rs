@@ -191,10 +191,7 @@ pub fn parse_plan(
     text: &str,
     source: &str,
 ) -> Result<(PlanJson, Scenario, Trajectory), ScenarioError> {
-    let plan: PlanJson = serde_json::from_str(text).map_err(|e| ScenarioError::Parse {
-        path: source.to_string(),
-        message: e.to_string(),
-    })?;
+    let plan: PlanJson = cgd_scenario::file::parse_json(text, source)?;
     let scenario = plan.scenario.to_scenario(source).map_err(|e| match e {
         ScenarioError::Invalid {
             path,

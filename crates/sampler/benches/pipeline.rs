@@ -126,7 +126,11 @@ fn bench(c: &mut Criterion) {
         .iter()
         .map(|s| {
             let safe = cgd_sampler::SafeConfig::default();
-            cgd_safety::PlaneFinder::new(&s.obstacles, safe.sweep_samples_per_segment, safe.margin_m)
+            cgd_safety::PlaneFinder::new(
+                &s.obstacles,
+                safe.sweep_samples_per_segment,
+                safe.margin_m,
+            )
         })
         .collect();
     let mut safe_qp = MinimumDeviationQp::with_planes(QpConfig::default(), &limits, 1);

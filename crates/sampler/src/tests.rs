@@ -291,7 +291,11 @@ fn safe_qp_certifies_rollouts_in_multi_obstacle_scenes_and_never_certifies_a_col
     let mut certified = 0;
     for student in [ddpm(), mlp()] {
         let mut planner = Planner::new(student, SamplerConfig::default()).unwrap();
-        for dist in [Distribution::Id, Distribution::IdMulti3, Distribution::IdMulti5] {
+        for dist in [
+            Distribution::Id,
+            Distribution::IdMulti3,
+            Distribution::IdMulti5,
+        ] {
             for seed in 0..3 {
                 let s = DistributionConfig::default().sample(dist, seed).unwrap();
                 let plan = planner.plan(&s).unwrap();

@@ -240,12 +240,30 @@ impl ScenarioJson {
     }
 }
 
+/// Deserialises JSON text; an error names the field where it happened (`obstacles[2].path`)
+/// as well as the line and column.
+pub fn parse_json<T: serde::de::DeserializeOwned>(
+    text: &str,
+    source: &str,
+) -> Result<T, ScenarioError> {
+    let mut deserializer = serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+        let field = e.path().to_string();
+        let message = if field.is_empty() || field == "." {
+            e.inner().to_string()
+        } else {
+            format!("field `{field}`: {}", e.inner())
+        };
+        ScenarioError::Parse {
+            path: source.to_string(),
+            message,
+        }
+    })
+}
+
 /// Parses and validates a scenario from JSON text; `source` names it in errors.
 pub fn parse_scenario(text: &str, source: &str) -> Result<Scenario, ScenarioError> {
-    let json: ScenarioJson = serde_json::from_str(text).map_err(|e| ScenarioError::Parse {
-        path: source.to_string(),
-        message: e.to_string(),
-    })?;
+    let json: ScenarioJson = parse_json(text, source)?;
     json.to_scenario(source)
 }
 
