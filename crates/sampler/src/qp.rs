@@ -49,6 +49,9 @@ pub struct QpConfig {
     pub t_final_raise_factor: f64,
     /// ... at most this many times.
     pub max_t_final_raises: usize,
+    /// The safe QP only: when no raise worked, t_f is divided by the raise factor and tried
+    /// again, at most this many times.
+    pub safe_t_final_lowerings: usize,
 }
 
 impl Default for QpConfig {
@@ -60,6 +63,7 @@ impl Default for QpConfig {
             limit_margin: 1e-4,
             t_final_raise_factor: 1.15,
             max_t_final_raises: 12,
+            safe_t_final_lowerings: 6,
         }
     }
 }
@@ -583,10 +587,20 @@ impl MinimumDeviationQp {
         let mut current = *target;
         let mut solves = 0;
         let mut last_status = String::from("not solved");
-        for raise in 0..=self.config.max_t_final_raises {
-            if raise > 0 {
-                current.t_final_s *= self.config.t_final_raise_factor;
-            }
+        // t_f as given, then raised; the safe QP then also tries it lowered: when the start
+        // heads for an obstacle, the points fixed by the start state clear it only on a
+        // short first segment.
+        let factor = self.config.t_final_raise_factor;
+        let lowerings = if finder.is_some() {
+            self.config.safe_t_final_lowerings
+        } else {
+            0
+        };
+        let attempts = (0..=self.config.max_t_final_raises)
+            .map(|k| (k, factor.powi(k as i32)))
+            .chain((1..=lowerings).map(|k| (0, factor.powi(-(k as i32)))));
+        for (raise, scale) in attempts {
+            current.t_final_s = target.t_final_s * scale;
             if let Some(finder) = finder {
                 let q = cgd_trajectory::Trajectory::from_action(start, &current)
                     .map_err(|e| SamplerError::Qp(e.to_string()))?;
@@ -808,6 +822,46 @@ mod tests {
         assert!(
             heavy < 0.05 * unit,
             "q7 moved {heavy} m with the end weight, {unit} m without"
+        );
+    }
+
+    #[test]
+    fn safe_qp_lowers_t_final_when_the_start_heads_for_a_box() {
+        // id seed 35: the start is 0.16 m from the box's face, flying at it at 0.7 m/s; at the
+        // straight line's t_f no plane clears the points the start state fixes.
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 35)
+            .unwrap();
+        // the expert's path under the box (its q3..q7, rounded), flown 30 % slower than it
+        // flies it (t_f 2.0 s)
+        let target = Action {
+            free_position: [
+                Vector3::new(0.0258, -0.2244, -0.2857),
+                Vector3::new(0.1761, -0.5496, -0.556),
+                Vector3::new(0.7713, -0.8364, -0.5549),
+                Vector3::new(1.4814, -0.9854, -0.2974),
+                s.goal,
+            ],
+            free_yaw: [0.0; 6],
+            t_final_s: 2.6,
+        };
+        let finder = PlaneFinder::new(&s.obstacles, 4, 0.005);
+        let mut qp = MinimumDeviationQp::with_planes(QpConfig::default(), &s.limits, 1);
+        let out = qp.project_safe(&s.start, &target, &finder).unwrap();
+        assert!(out.feasible, "{}", out.solver_status);
+        assert!(out.action.t_final_s < 2.6, "{}", out.action.t_final_s);
+        let t = Trajectory::from_action(&s.start, &out.action).unwrap();
+        let certificate = out.certificate.unwrap();
+        assert!(cgd_safety::verify(&certificate, &t.position, &s.obstacles).is_ok());
+        let no_lowering = QpConfig {
+            safe_t_final_lowerings: 0,
+            ..QpConfig::default()
+        };
+        let mut qp = MinimumDeviationQp::with_planes(no_lowering, &s.limits, 1);
+        assert!(
+            !qp.project_safe(&s.start, &target, &finder)
+                .unwrap()
+                .feasible
         );
     }
 
