@@ -15,6 +15,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::Evaluation;
 
+/// The longest plan a file may hold (s): a planning query's trajectory lasts seconds, and the
+/// metrics' dense pass (10 ms samples) stays bounded.
+pub const MAX_T_FINAL_S: f64 = 600.0;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrajectoryJson {
@@ -40,10 +44,10 @@ impl TrajectoryJson {
             reason,
         };
         let t = self.t_final;
-        if !(t.is_finite() && t > 0.0) {
+        if !(t.is_finite() && t > 0.0 && t <= MAX_T_FINAL_S) {
             return Err(invalid(
                 "trajectory.t_final",
-                format!("must be positive and finite, got {t}"),
+                format!("must be in (0, {MAX_T_FINAL_S}] s, got {t}"),
             ));
         }
         let check = |field: &str,
@@ -270,6 +274,10 @@ mod tests {
         let cases: Vec<(Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
             (
                 Box::new(|v| v["trajectory"]["t_final"] = serde_json::json!(-1.0)),
+                "trajectory.t_final",
+            ),
+            (
+                Box::new(|v| v["trajectory"]["t_final"] = serde_json::json!(1e308)),
                 "trajectory.t_final",
             ),
             (
