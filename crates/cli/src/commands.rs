@@ -566,6 +566,17 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
             modules.label()
         );
         print_evaluation(evaluation);
+        let certified = plan.rollouts.iter().filter(|r| r.certificate.is_some()).count();
+        println!(
+            "min clearance {:.4} m; certificate {} ({certified} of {} rollouts certified by the safe QP)",
+            evaluation.safety.min_clearance_m,
+            if best.certificate.is_some() {
+                "written (cgd check verifies it)"
+            } else {
+                "absent"
+            },
+            plan.rollouts.len()
+        );
         println!(
             "time {:.2} ms: network {:.2}, goal {:.3}, t_f guide {:.3}, collision guide {:.3}, QP {:.2}, metrics {:.2}",
             t.total_ms, t.network_ms, t.goal_ms, t.tf_guide_ms, t.collision_guide_ms, t.qp_ms, t.metrics_ms
