@@ -152,9 +152,78 @@ pub fn try_exact_collision(
     position: &BSpline<3>,
     obstacle: &Obstacle,
 ) -> Result<CollisionReport, ExactCollisionError> {
+    try_exact_collision_window(
+        position,
+        obstacle,
+        &CollisionWindow::whole(position.t_final_s()),
+    )
+}
+
+/// Which stretch of a trajectory [`try_exact_collision_window`] tests, and where on the
+/// obstacle's clock the trajectory's time 0 falls.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CollisionWindow {
+    /// The obstacle's time at the trajectory's time 0 (s, >= 0): the trajectory at `τ` meets
+    /// the obstacle at `obstacle_time_offset_s + τ`.
+    pub obstacle_time_offset_s: f64,
+    /// Start of the tested stretch, in trajectory time (s, >= 0).
+    pub from_s: f64,
+    /// End of the tested stretch, in trajectory time (s, > from_s). Beyond `t_final` the
+    /// position is held at the trajectory's end (a hover), exactly as
+    /// [`BSpline::value`] clamps.
+    pub until_s: f64,
+}
+
+impl CollisionWindow {
+    /// The whole trajectory against the obstacle's own clock: what [`exact_collision`] tests.
+    pub fn whole(t_final_s: f64) -> Self {
+        Self {
+            obstacle_time_offset_s: 0.0,
+            from_s: 0.0,
+            until_s: t_final_s,
+        }
+    }
+}
+
+/// [`exact_collision`] on a window: the trajectory over `[from_s, until_s]` of its own time
+/// (held at its end point beyond `t_final`) against the obstacle whose clock reads
+/// `obstacle_time_offset_s` at the trajectory's time 0. The same exact method (the window's
+/// ends and the shifted obstacle knots become interval ends); `first_inside_s` is in
+/// trajectory time. A window with a negative offset or start, or an empty span, is refused.
+pub fn exact_collision_window(
+    position: &BSpline<3>,
+    obstacle: &Obstacle,
+    window: &CollisionWindow,
+) -> CollisionReport {
+    try_exact_collision_window(position, obstacle, window).unwrap_or_else(|_| {
+        CollisionReport::undecided((window.until_s - window.from_s).max(0.0))
+    })
+}
+
+/// [`exact_collision_window`], but an input it cannot test is an error naming why.
+pub fn try_exact_collision_window(
+    position: &BSpline<3>,
+    obstacle: &Obstacle,
+    window: &CollisionWindow,
+) -> Result<CollisionReport, ExactCollisionError> {
     validate(position, obstacle)?;
+    let CollisionWindow {
+        obstacle_time_offset_s,
+        from_s,
+        until_s,
+    } = *window;
+    if !(obstacle_time_offset_s.is_finite() && obstacle_time_offset_s >= 0.0) {
+        return Err(ExactCollisionError::NonFinite(
+            "window obstacle_time_offset_s (must be finite and >= 0)",
+        ));
+    }
+    if !(from_s.is_finite() && until_s.is_finite() && from_s >= 0.0 && until_s > from_s) {
+        return Err(ExactCollisionError::NonFinite(
+            "window span (need 0 <= from_s < until_s, finite)",
+        ));
+    }
     let half_size_m: [f64; 3] = std::array::from_fn(|axis| 0.5 * obstacle.inflated_size[axis]);
-    let intervals = relative_intervals(position, obstacle)?;
+    let intervals = relative_intervals(position, obstacle, window)?;
     let mut found = Accumulator {
         first_inside_s: None,
         time_inside_s: 0.0,
@@ -344,47 +413,74 @@ fn segment_polynomials(spline: &BSpline<3>) -> Result<Vec<[Poly; 3]>, ExactColli
     Ok(polys)
 }
 
-/// Splits `[0, t_final]` at both splines' knots (and the obstacle's horizon) and forms `r(τ)`
-/// on each piece.
+/// Splits the window `[from_s, until_s]` at both splines' knots (the obstacle's shifted by the
+/// window's offset), the trajectory's end (after which it is held) and the obstacle's horizon,
+/// and forms `r(τ)` on each piece.
 fn relative_intervals(
     position: &BSpline<3>,
     obstacle: &Obstacle,
+    window: &CollisionWindow,
 ) -> Result<Vec<Interval>, ExactCollisionError> {
     let t_final_s = position.t_final_s();
     let horizon_s = obstacle.path.t_final_s();
+    let offset_s = window.obstacle_time_offset_s;
     let trajectory_pieces = segment_polynomials(position)?;
     let obstacle_pieces = segment_polynomials(&obstacle.path)?;
     let trajectory_segments = trajectory_pieces.len();
     let obstacle_segments = obstacle_pieces.len();
     let held_center_m = obstacle.center_at(horizon_s);
     let held: [Poly; 3] = std::array::from_fn(|axis| Poly::constant(held_center_m[axis]));
+    let end_point_m = position.value(t_final_s);
+    let hover: [Poly; 3] = std::array::from_fn(|axis| Poly::constant(end_point_m[axis]));
 
-    let mut intervals = Vec::with_capacity(trajectory_segments + obstacle_segments + 1);
+    let mut intervals = Vec::with_capacity(trajectory_segments + obstacle_segments + 2);
+    // segment == count: beyond the end (trajectory held at its end point, centre at the horizon)
     let mut trajectory_segment = 0;
-    let mut obstacle_segment = 0; // == obstacle_segments: beyond the horizon
-    let mut start_s = 0.0;
-    while trajectory_segment < trajectory_segments {
-        let next_trajectory_knot_s =
-            knot_time_s(t_final_s, trajectory_segment + 1, trajectory_segments);
-        let next_obstacle_knot_s = if obstacle_segment < obstacle_segments {
-            knot_time_s(horizon_s, obstacle_segment + 1, obstacle_segments)
+    let mut obstacle_segment = 0;
+    let mut start_s = window.from_s;
+    // skip the pieces that end before the window starts
+    while trajectory_segment < trajectory_segments
+        && knot_time_s(t_final_s, trajectory_segment + 1, trajectory_segments) <= start_s
+    {
+        trajectory_segment += 1;
+    }
+    while obstacle_segment < obstacle_segments
+        && knot_time_s(horizon_s, obstacle_segment + 1, obstacle_segments) - offset_s <= start_s
+    {
+        obstacle_segment += 1;
+    }
+    while start_s < window.until_s {
+        let next_trajectory_knot_s = if trajectory_segment < trajectory_segments {
+            knot_time_s(t_final_s, trajectory_segment + 1, trajectory_segments)
         } else {
             f64::INFINITY
         };
-        let end_s = next_trajectory_knot_s.min(next_obstacle_knot_s);
+        let next_obstacle_knot_s = if obstacle_segment < obstacle_segments {
+            knot_time_s(horizon_s, obstacle_segment + 1, obstacle_segments) - offset_s
+        } else {
+            f64::INFINITY
+        };
+        let end_s = next_trajectory_knot_s
+            .min(next_obstacle_knot_s)
+            .min(window.until_s);
         if end_s > start_s {
-            let trajectory_start_s =
-                knot_time_s(t_final_s, trajectory_segment, trajectory_segments);
             let center: [Poly; 3] = if obstacle_segment < obstacle_segments {
                 let obstacle_start_s = knot_time_s(horizon_s, obstacle_segment, obstacle_segments);
-                obstacle_pieces[obstacle_segment].map(|p| p.shifted(start_s - obstacle_start_s))
+                obstacle_pieces[obstacle_segment]
+                    .map(|p| p.shifted(start_s + offset_s - obstacle_start_s))
             } else {
                 held
             };
-            let trajectory = &trajectory_pieces[trajectory_segment];
-            let relative_m: [Poly; 3] = std::array::from_fn(|axis| {
-                trajectory[axis].shifted(start_s - trajectory_start_s) - center[axis]
-            });
+            let trajectory: [Poly; 3] = if trajectory_segment < trajectory_segments {
+                let trajectory_start_s =
+                    knot_time_s(t_final_s, trajectory_segment, trajectory_segments);
+                trajectory_pieces[trajectory_segment]
+                    .map(|p| p.shifted(start_s - trajectory_start_s))
+            } else {
+                hover
+            };
+            let relative_m: [Poly; 3] =
+                std::array::from_fn(|axis| trajectory[axis] - center[axis]);
             if !relative_m.iter().all(Poly::is_finite) {
                 return Err(ExactCollisionError::NonFinite(
                     "relative polynomial (arithmetic overflow)",
@@ -401,6 +497,9 @@ fn relative_intervals(
         }
         if next_obstacle_knot_s <= end_s {
             obstacle_segment += 1;
+        }
+        if end_s <= start_s && next_trajectory_knot_s > end_s && next_obstacle_knot_s > end_s {
+            break;
         }
         start_s = end_s;
     }
@@ -526,6 +625,74 @@ mod tests {
     use cgd_trajectory::{Action, InitialState, PiecewisePolynomial, Trajectory};
     use proptest::prelude::*;
     use proptest::test_runner::TestCaseError;
+
+    #[test]
+    fn window_matches_a_shifted_obstacle_and_holds_the_end_point() {
+        // A line crossing x = 2 at 3 m/s²-free speed; the obstacle sweeps along y.
+        let position = BSpline::new(
+            3,
+            4.0,
+            (0..10).map(|k| Vector3::new(k as f64 * 0.4, 0.0, 0.0)).collect(),
+        )
+        .unwrap();
+        let moving = |shift_s: f64| Obstacle {
+            inflated_size: Vector3::repeat(1.0),
+            path: fit_path(move |t| Vector3::new(2.0, 3.0 - (t + shift_s), 0.0)).unwrap(),
+        };
+        // the whole window with offset 0 is the plain test
+        let plain = exact_collision(&position, &moving(0.0));
+        let whole = exact_collision_window(
+            &position,
+            &moving(0.0),
+            &CollisionWindow::whole(position.t_final_s()),
+        );
+        assert_eq!(plain, whole);
+        // an offset of 1.5 s on the obstacle's clock equals an obstacle fitted 1.5 s later
+        // (lines are fitted exactly)
+        let window = CollisionWindow {
+            obstacle_time_offset_s: 1.5,
+            from_s: 0.0,
+            until_s: 4.0,
+        };
+        let shifted = exact_collision_window(&position, &moving(0.0), &window);
+        let refit = exact_collision(&position, &moving(1.5));
+        assert_eq!(shifted.collision, refit.collision);
+        let (a, b) = (shifted.first_inside_s.unwrap(), refit.first_inside_s.unwrap());
+        assert!((a - b).abs() < 1e-9, "{a} {b}");
+        assert!((shifted.time_inside_s - refit.time_inside_s).abs() < 1e-9);
+        // a window that stops before the crossing sees none; one that starts inside sees it
+        // from its start
+        let early = CollisionWindow {
+            until_s: a - 0.01,
+            ..window
+        };
+        assert!(!exact_collision_window(&position, &moving(0.0), &early).collision);
+        let late = CollisionWindow {
+            from_s: a + 0.01,
+            until_s: a + 0.02,
+            ..window
+        };
+        let r = exact_collision_window(&position, &moving(0.0), &late);
+        assert!(r.collision && (r.first_inside_s.unwrap() - (a + 0.01)).abs() < 1e-12);
+        // beyond t_final the end point (3.6, 0, 0) is held: a static box there collides only
+        // in the held stretch
+        let parked = Obstacle::fixed(Vector3::new(3.6, 0.0, 0.0), Vector3::repeat(0.2));
+        let hold = CollisionWindow {
+            obstacle_time_offset_s: 0.0,
+            from_s: 0.0,
+            until_s: 6.0,
+        };
+        let r = exact_collision_window(&position, &parked, &hold);
+        assert!(r.collision);
+        assert!(r.time_inside_s > 2.0 - 1e-9, "{r:?}");
+        // refused windows are collisions (undecided)
+        let bad = CollisionWindow {
+            from_s: 1.0,
+            until_s: 1.0,
+            ..hold
+        };
+        assert!(try_exact_collision_window(&position, &parked, &bad).is_err());
+    }
 
     /// What a dense sampled check sees, on the grid `k dt` (and `t_final`).
     struct Sampled {

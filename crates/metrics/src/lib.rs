@@ -10,7 +10,7 @@ use cgd_trajectory::{sample_times, PiecewisePolynomial, Trajectory};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-pub use collision::{exact_collision, CollisionReport};
+pub use collision::{exact_collision, exact_collision_window, CollisionReport, CollisionWindow};
 pub use plan::{load_plan, parse_plan, save_plan, MetricsJson, PlanJson, TrajectoryJson};
 
 /// The paper's cost weights and the camera cone, defaults in one place.

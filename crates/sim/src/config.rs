@@ -1,0 +1,420 @@
+//! The simulation config (one TOML file per world, e.g. `configs/sim/single.toml`): the world
+//! (start, goal, limits and the obstacles' motion families with the ranges each episode draws
+//! from), the replanning loop's settings, the run (episodes, seed, output folder) and one
+//! `[[rows]]` entry per planner, exactly as `cgd eval`'s rows. Parsing is strict (unknown keys
+//! are errors) and every error names the file and the field. Every default is in the
+//! `Default` impls below.
+//!
+//! ```toml
+//! title = "Single moving obstacle"
+//! episodes = 20
+//! seed = 0                        # episode i uses seed + i
+//! output = "results/sim/single"
+//!
+//! [loop]
+//! period_s = 0.1                  # Δ
+//! timeout_s = 40.0
+//! local_goal_m = 3.0
+//! prediction = "exact"            # exact | constant-velocity
+//! clock = "frozen"                # frozen | wall
+//!
+//! [world]
+//! goal = [10.0, 0.0, 0.0]
+//! [[world.obstacles]]
+//! families = ["trefoil", "figure-eight", "square", "epitrochoid", "static"]
+//!
+//! [[rows]]
+//! kind = "expert"
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use cgd_eval::RowConfig;
+use cgd_expert::ExpertConfig;
+use cgd_sampler::{ModuleSet, SamplerConfig};
+use cgd_trajectory::Limits;
+use serde::{Deserialize, Serialize};
+
+use crate::SimError;
+
+/// How an obstacle's centre moves (a closed curve of unit size, scaled by the amplitude and
+/// run once per period), or not at all.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Family {
+    Trefoil,
+    FigureEight,
+    Square,
+    Epitrochoid,
+    Static,
+}
+
+impl Family {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Family::Trefoil => "trefoil",
+            Family::FigureEight => "figure-eight",
+            Family::Square => "square",
+            Family::Epitrochoid => "epitrochoid",
+            Family::Static => "static",
+        }
+    }
+}
+
+/// Where the predicted obstacle paths come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Prediction {
+    /// The true path over the next 10 s.
+    Exact,
+    /// The centre and velocity observed at the replanning instant, extrapolated on a line.
+    ConstantVelocity,
+}
+
+/// Whether planning time is charged.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Clock {
+    /// Not charged: deterministic, episodes in parallel.
+    Frozen,
+    /// Charged: a new plan starts at t + max(Δ, planning time); one episode at a time.
+    Wall,
+}
+
+/// How a world box (axis-aligned in the world) is given to the planner in the agent frame,
+/// which is rotated by the UAV's yaw ψ.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AgentBox {
+    /// The axis-aligned bounding box of the rotated box (conservative; up to √2 wider in x
+    /// and y, so beyond the students' trained box size when ψ is not a multiple of 90°).
+    Bounding,
+    /// The same side lengths, ignoring the rotation (the trained size; not conservative).
+    Same,
+}
+
+/// The replanning loop's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// Δ: time between replanning instants, and the time a new plan takes over after its
+    /// instant (s).
+    pub period_s: f64,
+    /// An episode that has neither succeeded nor collided by then is a timeout (s).
+    pub timeout_s: f64,
+    /// The local goal is the global goal within this distance, else the point this far along
+    /// the straight line to it (m).
+    pub local_goal_m: f64,
+    pub prediction: Prediction,
+    pub clock: Clock,
+    pub agent_box: AgentBox,
+    /// Success: within this distance of the goal ...
+    pub goal_tolerance_m: f64,
+    /// ... at under this speed.
+    pub goal_speed_m_s: f64,
+    /// A local goal inside a predicted box is moved back toward the UAV by this step (m).
+    pub goal_backoff_step_m: f64,
+    /// Knot spacing of the obstacles' whole-episode paths (s).
+    pub path_segment_s: f64,
+    /// Sampling period of the non-safety metrics (path length, FOV, limit use) (s).
+    pub sample_period_s: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            period_s: 0.1,
+            timeout_s: 40.0,
+            local_goal_m: 3.0,
+            prediction: Prediction::Exact,
+            clock: Clock::Frozen,
+            agent_box: AgentBox::Bounding,
+            goal_tolerance_m: 0.1,
+            goal_speed_m_s: 0.1,
+            goal_backoff_step_m: 0.05,
+            path_segment_s: 0.25,
+            sample_period_s: 0.01,
+        }
+    }
+}
+
+/// One obstacle of the world and the ranges its motion is drawn from, per episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObstacleConfig {
+    /// Episode i uses `families[i mod len]`.
+    pub families: Vec<Family>,
+    /// Side of the box before inflation (m), drawn.
+    pub side_m: [f64; 2],
+    /// UAV radius added on every side (m).
+    pub uav_radius_m: f64,
+    /// Where along start→goal the centre meets the straight line (fraction), drawn.
+    pub crossing_fraction: [f64; 2],
+    /// Sideways distance of that meeting point from the line (m, random direction), drawn.
+    pub crossing_offset_m: [f64; 2],
+    /// When the centre is at the meeting point (s), drawn.
+    pub crossing_time_s: [f64; 2],
+    /// Scale of the unit curve (m), drawn.
+    pub amplitude_m: [f64; 2],
+    /// One loop of the curve per period (s), drawn: the speed.
+    pub period_s: [f64; 2],
+}
+
+impl Default for ObstacleConfig {
+    fn default() -> Self {
+        Self {
+            families: vec![
+                Family::Trefoil,
+                Family::FigureEight,
+                Family::Square,
+                Family::Epitrochoid,
+                Family::Static,
+            ],
+            side_m: [0.8, 0.8],
+            uav_radius_m: 0.1,
+            crossing_fraction: [0.35, 0.65],
+            crossing_offset_m: [0.0, 0.0],
+            crossing_time_s: [2.0, 4.0],
+            amplitude_m: [0.6, 1.2],
+            period_s: [6.0, 10.0],
+        }
+    }
+}
+
+/// The world, in world coordinates.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldConfig {
+    /// Start position (m); the UAV starts at rest.
+    pub start: [f64; 3],
+    /// Start yaw (rad).
+    pub start_yaw_rad: f64,
+    pub goal: [f64; 3],
+    pub limits: Limits,
+    pub obstacles: Vec<ObstacleConfig>,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self {
+            start: [0.0; 3],
+            start_yaw_rad: 0.0,
+            goal: [10.0, 0.0, 0.0],
+            limits: Limits::TRAINING,
+            obstacles: vec![ObstacleConfig::default()],
+        }
+    }
+}
+
+fn default_episodes() -> usize {
+    20
+}
+
+fn default_output() -> PathBuf {
+    PathBuf::from("results/sim")
+}
+
+/// One simulation run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    #[serde(default)]
+    pub title: String,
+    /// Episodes per row.
+    #[serde(default = "default_episodes")]
+    pub episodes: usize,
+    /// Episode i uses seed `seed + i` (world draw and the students' noise).
+    #[serde(default)]
+    pub seed: u64,
+    /// Output folder (the CLI's `--out` replaces it).
+    #[serde(default = "default_output")]
+    pub output: PathBuf,
+    #[serde(default)]
+    pub world: WorldConfig,
+    #[serde(default, rename = "loop")]
+    pub loop_: LoopConfig,
+    /// Base sampler configuration of every student row.
+    #[serde(default)]
+    pub sampler: Option<SamplerConfig>,
+    /// Expert configuration of every expert row.
+    #[serde(default)]
+    pub expert: Option<ExpertConfig>,
+    pub rows: Vec<RowConfig>,
+}
+
+/// The goal distances the shipped checkpoints were trained on (m).
+pub const TRAINED_GOAL_DISTANCE_M: [f64; 2] = [2.0, 4.0];
+
+impl SimConfig {
+    /// Reads, parses and validates a config; errors name `path` and the field.
+    pub fn load(path: &Path) -> Result<SimConfig, SimError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates config text; `path` names the source in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<SimConfig, SimError> {
+        let config: SimConfig = toml::from_str(text).map_err(|e| SimError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.validate(path)?;
+        Ok(config)
+    }
+
+    /// Checks every number (the worlds themselves are checked when drawn).
+    pub fn validate(&self, path: &Path) -> Result<(), SimError> {
+        let bad = |field: &str, reason: String| SimError::Config {
+            path: path.to_path_buf(),
+            field: field.to_string(),
+            reason,
+        };
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, format!("must be positive and finite, got {v}")))
+            }
+        };
+        if self.episodes == 0 {
+            return Err(bad("episodes", "must be at least 1".into()));
+        }
+        if self.seed.checked_add(self.episodes as u64).is_none() {
+            return Err(bad("seed", "seed + episodes overflows".into()));
+        }
+        let l = &self.loop_;
+        positive("loop.period_s", l.period_s)?;
+        positive("loop.timeout_s", l.timeout_s)?;
+        positive("loop.local_goal_m", l.local_goal_m)?;
+        positive("loop.goal_tolerance_m", l.goal_tolerance_m)?;
+        positive("loop.goal_speed_m_s", l.goal_speed_m_s)?;
+        positive("loop.goal_backoff_step_m", l.goal_backoff_step_m)?;
+        positive("loop.path_segment_s", l.path_segment_s)?;
+        positive("loop.sample_period_s", l.sample_period_s)?;
+        if l.period_s > l.timeout_s {
+            return Err(bad(
+                "loop.period_s",
+                format!("exceeds loop.timeout_s {}", l.timeout_s),
+            ));
+        }
+        let w = &self.world;
+        for (field, v) in [("world.start", w.start), ("world.goal", w.goal)] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(bad(field, format!("non-finite value {v:?}")));
+            }
+        }
+        if !w.start_yaw_rad.is_finite() {
+            return Err(bad("world.start_yaw_rad", "must be finite".into()));
+        }
+        positive("world.limits.velocity", w.limits.velocity)?;
+        positive("world.limits.acceleration", w.limits.acceleration)?;
+        positive("world.limits.jerk", w.limits.jerk)?;
+        positive("world.limits.yaw_rate", w.limits.yaw_rate)?;
+        if w.obstacles.is_empty() {
+            return Err(bad(
+                "world.obstacles",
+                "give at least one [[world.obstacles]] entry".into(),
+            ));
+        }
+        for (i, o) in w.obstacles.iter().enumerate() {
+            let field = |name: &str| format!("world.obstacles[{i}].{name}");
+            if o.families.is_empty() {
+                return Err(bad(&field("families"), "list at least one family".into()));
+            }
+            let ranges = [
+                ("side_m", o.side_m, true),
+                ("crossing_fraction", o.crossing_fraction, false),
+                ("crossing_offset_m", o.crossing_offset_m, false),
+                ("crossing_time_s", o.crossing_time_s, false),
+                ("amplitude_m", o.amplitude_m, false),
+                ("period_s", o.period_s, true),
+            ];
+            for (name, [lo, hi], strictly_positive) in ranges {
+                let ok = lo.is_finite()
+                    && hi.is_finite()
+                    && lo <= hi
+                    && if strictly_positive { lo > 0.0 } else { lo >= 0.0 };
+                if !ok {
+                    return Err(bad(
+                        &field(name),
+                        format!(
+                            "need a range [lo, hi] with {} lo <= hi, got [{lo}, {hi}]",
+                            if strictly_positive { "0 <" } else { "0 <=" }
+                        ),
+                    ));
+                }
+            }
+            if !(o.uav_radius_m.is_finite() && o.uav_radius_m >= 0.0) {
+                return Err(bad(&field("uav_radius_m"), "must be >= 0".into()));
+            }
+        }
+        if self.rows.is_empty() {
+            return Err(bad("rows", "at least one [[rows]] entry is needed".into()));
+        }
+        if let Some(e) = &self.expert {
+            e.validate()
+                .map_err(|e| bad("expert", e.to_string()))?;
+        }
+        if let Some(s) = &self.sampler {
+            s.validate().map_err(|e| bad("sampler", e.to_string()))?;
+        }
+        for (i, row) in self.rows.iter().enumerate() {
+            if let RowConfig::Student {
+                checkpoint,
+                modules,
+                start_step,
+                rollouts,
+                ..
+            } = row
+            {
+                let field = |name: &str| format!("rows[{i}].{name}");
+                modules
+                    .parse::<ModuleSet>()
+                    .map_err(|e| bad(&field("modules"), e))?;
+                if *start_step == Some(0) {
+                    return Err(bad(
+                        &field("start_step"),
+                        "denoising steps are numbered from 1".into(),
+                    ));
+                }
+                if *rollouts == Some(0) {
+                    return Err(bad(&field("rollouts"), "must be at least 1".into()));
+                }
+                if !checkpoint.exists() {
+                    return Err(bad(
+                        &field("checkpoint"),
+                        format!("{} does not exist", checkpoint.display()),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Warnings that do not stop a run: a local goal farther than the students were trained
+    /// for, or a wall clock run (one episode at a time).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let has_student = self
+            .rows
+            .iter()
+            .any(|r| matches!(r, RowConfig::Student { .. }));
+        let [lo, hi] = TRAINED_GOAL_DISTANCE_M;
+        if has_student && self.loop_.local_goal_m > hi {
+            out.push(format!(
+                "loop.local_goal_m = {} m is beyond the goal distances the checkpoints were trained on ({lo}–{hi} m): the students plan out of distribution",
+                self.loop_.local_goal_m
+            ));
+        }
+        if has_student && self.loop_.local_goal_m < lo {
+            out.push(format!(
+                "loop.local_goal_m = {} m is below the goal distances the checkpoints were trained on ({lo}–{hi} m)",
+                self.loop_.local_goal_m
+            ));
+        }
+        out
+    }
+}

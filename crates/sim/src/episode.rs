@@ -1,0 +1,561 @@
+//! One episode of closed-loop replanning ([`run_episode`]).
+//!
+//! A perfect tracker flies the committed plan (at first: hovering at the start). At each
+//! replanning instant `t` the planner is asked for a plan that takes over at the switch time
+//! `t_s = t + Δ` (clock `frozen`; `wall`: see below):
+//!
+//! 1. the committed plan's state at `t_s` (beyond its end: hovering at its end point) gives
+//!    the agent frame: translated to the position `p`, rotated by the yaw `ψ`;
+//! 2. the local goal is the global goal if it lies within `local_goal_m` of `p`, else the
+//!    point `local_goal_m` along the straight line to it; a local goal inside a predicted box
+//!    (at 0 or 10 s, the scenario validator's rule) is moved back toward `p` in steps of
+//!    `goal_backoff_step_m` (none left: a fallback);
+//! 3. every obstacle's predicted centre path over `[t_s, t_s + 10]` — `exact`: the true path;
+//!    `constant-velocity`: the centre and velocity observed at `t`, on a line — is fitted
+//!    with `cgd_scenario::distribution::fit_path` in world coordinates, then mapped into the
+//!    agent frame (control points, exactly); the box is the rotated box's bounding box (or the
+//!    same size, `agent_box = "same"`);
+//! 4. the agent-frame scenario is validated (a state whose per-axis velocity or acceleration
+//!    exceeds a limit after the rotation is refused: a fallback, never a clamp, so the flown
+//!    path stays continuous), the planner plans, and its trajectory returns to the world
+//!    (position control points rotated and translated, `ψ` added to the yaw's);
+//! 5. the plan is committed only if the planner reports it feasible *and* the exact test finds
+//!    it clear of every predicted obstacle in the world frame (the true, axis-aligned box); else
+//!    the drone keeps its plan (a fallback). A planner error ends the episode as a failure
+//!    with the reason. Once the UAV is within `goal_tolerance_m` of the goal no more queries
+//!    are made.
+//!
+//! Clock `wall`: the state at `t + max(Δ, planning time)` cannot be known before the query
+//! ends, so the query plans from the state at `t + max(Δ, the previous query's time)`; a query
+//! that takes longer than that is late and dropped (a fallback, counted in the queries past Δ),
+//! and the next instant is `t + max(that step, planning time)`.
+//!
+//! Safety is decided exactly, never sampled: each flown stretch `[t, t_next]` of the committed
+//! piece is run through [`cgd_metrics::exact_collision_window`] against every true world path
+//! (the obstacle's clock shifted by the piece's start). A collision ends the episode at the end
+//! of the stretch in which it begins (so the deepest penetration is that stretch's);
+//! `flight_time_s` is then the first instant inside. Success is checked at the replanning
+//! instants: within `goal_tolerance_m` of the goal at under `goal_speed_m_s`. Path length, FOV
+//! and limit use are sampled every `sample_period_s`; the jerk integral is exact.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use cgd_expert::{ExpertConfig, ExpertError};
+use cgd_metrics::{exact_collision, exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
+use cgd_sampler::{PlanStatus, Planner};
+use cgd_scenario::{distribution::fit_path, Obstacle, Scenario};
+use cgd_trajectory::{BSpline, InitialState, Trajectory};
+use nalgebra::{Vector1, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{AgentBox, Clock, LoopConfig, Prediction};
+use crate::frame::AgentFrame;
+use crate::world::{World, PREDICTION_HORIZON_S};
+
+/// Half-angle of the camera cone of the FOV metric (deg), as the cost's.
+pub const FOV_HALF_ANGLE_DEG: f64 = 38.0;
+
+/// What a planner answered to one agent-frame query.
+pub enum Proposal {
+    /// A plan the planner reports feasible (agent frame).
+    Feasible(Trajectory),
+    /// No feasible plan, and why.
+    Infeasible(String),
+}
+
+/// A planner the loop can ask: the expert or a student through the guided sampler.
+pub trait LocalPlanner {
+    /// One query; `Err` is a planner error (the episode ends as a failure with it).
+    fn propose(&mut self, scenario: &Scenario, seed: u64) -> Result<Proposal, String>;
+}
+
+/// The optimisation expert; its answer is its cheapest demonstration.
+pub struct ExpertPlanner {
+    pub config: ExpertConfig,
+}
+
+impl LocalPlanner for ExpertPlanner {
+    fn propose(&mut self, scenario: &Scenario, _seed: u64) -> Result<Proposal, String> {
+        match cgd_expert::plan(scenario, &self.config) {
+            Ok(outcome) => Ok(match outcome.demonstrations.into_iter().next() {
+                Some(d) => Proposal::Feasible(d.trajectory),
+                None => Proposal::Infeasible("the expert returned no demonstration".into()),
+            }),
+            Err(ExpertError::Infeasible { reason, .. }) => Ok(Proposal::Infeasible(reason)),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+}
+
+impl LocalPlanner for Planner {
+    fn propose(&mut self, scenario: &Scenario, seed: u64) -> Result<Proposal, String> {
+        let plan = self.plan_seeded(scenario, seed).map_err(|e| e.to_string())?;
+        match (plan.status, plan.best_rollout().and_then(|r| r.trajectory.clone())) {
+            (PlanStatus::Feasible, Some(t)) => Ok(Proposal::Feasible(t)),
+            (status, _) => Ok(Proposal::Infeasible(format!("sampler: {status:?}"))),
+        }
+    }
+}
+
+/// One committed plan, in world coordinates: flown from `t_start_s` to `t_end_s` (world time),
+/// the UAV at `trajectory.position(t − t_start_s)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Piece {
+    pub t_start_s: f64,
+    pub t_end_s: f64,
+    pub trajectory: Trajectory,
+}
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    Success,
+    Collision,
+    Timeout,
+    Failure,
+}
+
+impl Outcome {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Outcome::Success => "success",
+            Outcome::Collision => "collision",
+            Outcome::Timeout => "timeout",
+            Outcome::Failure => "failure",
+        }
+    }
+}
+
+/// Everything the summary needs about one episode (also written beside its flight file, so
+/// that a resumed run keeps it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeRecord {
+    pub index: usize,
+    pub seed: u64,
+    pub families: Vec<String>,
+    pub outcome: Outcome,
+    /// Why a failure failed.
+    pub reason: Option<String>,
+    /// Success: when the goal was reached; collision: the first instant inside; else the end.
+    pub flight_time_s: f64,
+    pub collision: bool,
+    /// Deepest penetration into a true box (0 without a collision) (m).
+    pub max_penetration_m: f64,
+    /// Smallest exact distance to a true box over the flight (m).
+    pub min_clearance_m: f64,
+    pub path_length_m: f64,
+    /// ∫‖jerk‖² dt over the flight (m²/s⁵), exact.
+    pub jerk_integral: f64,
+    /// Largest |value| / limit per axis over the flight, world frame, sampled.
+    pub limit_use: LimitUsage,
+    /// Fraction of the flight with the nearest obstacle's centre inside the camera cone.
+    pub fov_fraction: f64,
+    /// Replanning instants at which a query was due (not counting those at the goal).
+    pub replans: usize,
+    /// Planner calls.
+    pub queries: usize,
+    /// Instants whose new plan was not committed, and why (short keys).
+    pub fallbacks: usize,
+    pub fallback_reasons: BTreeMap<String, usize>,
+    /// Queries that took longer than Δ.
+    pub queries_past_period: usize,
+    /// Wall time of every planner call (ms).
+    pub planning_ms: Vec<f64>,
+}
+
+/// An episode: its world, the flown pieces and its record.
+#[derive(Clone, Debug)]
+pub struct Episode {
+    pub world: World,
+    pub pieces: Vec<Piece>,
+    pub record: EpisodeRecord,
+}
+
+/// The UAV's state at `tau_s` on `trajectory`; beyond its end, hovering at the end point.
+pub fn state_at(trajectory: &Trajectory, tau_s: f64) -> InitialState {
+    let t_final = trajectory.t_final_s();
+    if tau_s >= t_final {
+        return InitialState {
+            position: trajectory.position.value(t_final),
+            velocity: Vector3::zeros(),
+            acceleration: Vector3::zeros(),
+            yaw: trajectory.yaw.value(t_final)[0],
+            yaw_rate: 0.0,
+        };
+    }
+    let velocity = trajectory.position.derivative();
+    InitialState {
+        position: trajectory.position.value(tau_s),
+        velocity: velocity.value(tau_s),
+        acceleration: velocity.derivative().value(tau_s),
+        yaw: trajectory.yaw.value(tau_s)[0],
+        yaw_rate: trajectory.yaw.derivative().value(tau_s)[0],
+    }
+}
+
+/// A trajectory of the standard shape that hovers at `position` with `yaw` for `duration_s`.
+pub fn hover(position: Vector3<f64>, yaw: f64, duration_s: f64) -> Trajectory {
+    let duration_s = if duration_s.is_finite() && duration_s > 0.0 {
+        duration_s
+    } else {
+        1.0
+    };
+    // 10 / 9 equal control points with a positive duration: always a valid spline
+    let p = BSpline::new(3, duration_s, vec![position; 10]);
+    let y = BSpline::new(2, duration_s, vec![Vector1::new(yaw); 9]);
+    match (p, y) {
+        (Ok(position), Ok(yaw)) => Trajectory { position, yaw },
+        _ => unreachable!("equal control points over a positive span are a valid spline"),
+    }
+}
+
+/// The predicted centre path of `obstacle` (true path in world time) over `[t_switch, t_switch
+/// + 10]`, observed at `t_observe`, fitted in world coordinates with time 0 at `t_switch`.
+fn predict(
+    obstacle: &Obstacle,
+    prediction: Prediction,
+    t_observe_s: f64,
+    t_switch_s: f64,
+) -> Result<Obstacle, String> {
+    let path = match prediction {
+        Prediction::Exact => fit_path(|tau| obstacle.path.value(t_switch_s + tau)),
+        Prediction::ConstantVelocity => {
+            let c0 = obstacle.path.value(t_observe_s);
+            let v = if t_observe_s < obstacle.path.t_final_s() {
+                obstacle.path.derivative().value(t_observe_s)
+            } else {
+                Vector3::zeros()
+            };
+            fit_path(|tau| c0 + v * (t_switch_s + tau - t_observe_s))
+        }
+    }
+    .map_err(|e| format!("prediction fit: {e}"))?;
+    Ok(Obstacle {
+        inflated_size: obstacle.inflated_size,
+        path,
+    })
+}
+
+/// The exact test of `piece` over world time `[from_s, until_s]` against the true paths.
+fn flown_collision(piece: &Piece, world: &World, from_s: f64, until_s: f64) -> CollisionReport {
+    let window = CollisionWindow {
+        obstacle_time_offset_s: piece.t_start_s,
+        from_s: (from_s - piece.t_start_s).max(0.0),
+        until_s: until_s - piece.t_start_s,
+    };
+    world
+        .obstacles
+        .iter()
+        .map(|o| exact_collision_window(&piece.trajectory.position, o, &window))
+        .fold(CollisionReport::CLEAR, CollisionReport::merge)
+}
+
+/// What one replanning instant produced.
+enum Replan {
+    Committed(Trajectory),
+    Fallback(&'static str),
+    Skipped,
+    Error(String),
+}
+
+/// Runs one episode of `world` with `planner`; never panics on planner trouble (a planner
+/// error is a failure outcome). `seed` is the episode's seed: query `k` uses
+/// `seed × 1_000_003 + k` (wrapping) as its noise seed.
+pub fn run_episode(
+    world: &World,
+    config: &LoopConfig,
+    planner: &mut dyn LocalPlanner,
+    index: usize,
+    seed: u64,
+) -> Episode {
+    let period = config.period_s;
+    let mut pieces = vec![Piece {
+        t_start_s: 0.0,
+        t_end_s: 0.0,
+        trajectory: hover(world.start.position, world.start.yaw, period),
+    }];
+    let mut record = EpisodeRecord {
+        index,
+        seed,
+        families: world.families.iter().map(|f| f.name().to_string()).collect(),
+        outcome: Outcome::Timeout,
+        reason: None,
+        flight_time_s: 0.0,
+        collision: false,
+        max_penetration_m: 0.0,
+        min_clearance_m: f64::INFINITY,
+        path_length_m: 0.0,
+        jerk_integral: 0.0,
+        limit_use: LimitUsage::default(),
+        fov_fraction: 0.0,
+        replans: 0,
+        queries: 0,
+        fallbacks: 0,
+        fallback_reasons: BTreeMap::new(),
+        queries_past_period: 0,
+        planning_ms: Vec::new(),
+    };
+    let mut t = 0.0;
+    let mut step_index: u64 = 0;
+    let mut last_planning_s = 0.0;
+    let mut safety = CollisionReport::CLEAR;
+    let end_s = loop {
+        let current = pieces.len() - 1;
+        let state = state_at(&pieces[current].trajectory, t - pieces[current].t_start_s);
+        if (state.position - world.goal).norm() <= config.goal_tolerance_m
+            && state.velocity.norm() < config.goal_speed_m_s
+        {
+            record.outcome = Outcome::Success;
+            break t;
+        }
+        if t >= config.timeout_s - 1e-9 {
+            record.outcome = Outcome::Timeout;
+            break t;
+        }
+        let step = match config.clock {
+            Clock::Frozen => period,
+            Clock::Wall => period.max(last_planning_s),
+        };
+        let t_switch = t + step;
+        let query_seed = seed.wrapping_mul(1_000_003).wrapping_add(step_index);
+        let started = Instant::now();
+        let outcome = replan(world, config, &pieces[current], t, t_switch, planner, query_seed, &mut record);
+        let planning_s = started.elapsed().as_secs_f64();
+        let (outcome, t_next) = match config.clock {
+            Clock::Frozen => (outcome, t_switch),
+            Clock::Wall => {
+                if !matches!(outcome, Replan::Skipped) {
+                    last_planning_s = planning_s;
+                }
+                if planning_s > step {
+                    let late = match outcome {
+                        Replan::Committed(_) => Replan::Fallback("late"),
+                        other => other,
+                    };
+                    (late, t + planning_s)
+                } else {
+                    (outcome, t_switch)
+                }
+            }
+        };
+        // the stretch flown while planning, on the committed piece, against the true paths
+        let flown = flown_collision(&pieces[current], world, t, t_next);
+        safety = safety.merge(flown);
+        if flown.collision {
+            record.outcome = Outcome::Collision;
+            record.collision = true;
+            let first = flown.first_inside_s.unwrap_or(0.0) + pieces[current].t_start_s;
+            record.flight_time_s = first;
+            pieces[current].t_end_s = t_next;
+            break t_next;
+        }
+        match outcome {
+            Replan::Committed(trajectory) => {
+                pieces[current].t_end_s = t_next;
+                pieces.push(Piece {
+                    t_start_s: t_next,
+                    t_end_s: t_next,
+                    trajectory,
+                });
+            }
+            Replan::Fallback(why) => {
+                record.fallbacks += 1;
+                *record.fallback_reasons.entry(why.to_string()).or_insert(0) += 1;
+            }
+            Replan::Skipped => {}
+            Replan::Error(reason) => {
+                record.outcome = Outcome::Failure;
+                record.reason = Some(reason);
+                break t;
+            }
+        }
+        step_index += 1;
+        t = match config.clock {
+            // no drift: the k-th instant is exactly k Δ
+            Clock::Frozen => step_index as f64 * period,
+            Clock::Wall => t_next,
+        };
+    };
+    if let Some(last) = pieces.last_mut() {
+        last.t_end_s = last.t_end_s.max(end_s);
+    }
+    // a piece never flown (committed at the very end) is dropped
+    pieces.retain(|p| p.t_end_s > p.t_start_s);
+    if record.outcome != Outcome::Collision {
+        record.flight_time_s = end_s;
+    }
+    record.max_penetration_m = safety.max_penetration_m;
+    // finite, so that the record reads back (JSON has no infinity)
+    record.min_clearance_m = if safety.min_clearance_m.is_finite() {
+        safety.min_clearance_m
+    } else {
+        f64::MAX
+    };
+    flight_metrics(world, &pieces, config.sample_period_s, &mut record);
+    Episode {
+        world: world.clone(),
+        pieces,
+        record,
+    }
+}
+
+/// One replanning instant (see the module doc).
+#[allow(clippy::too_many_arguments)]
+fn replan(
+    world: &World,
+    config: &LoopConfig,
+    current: &Piece,
+    t_observe_s: f64,
+    t_switch_s: f64,
+    planner: &mut dyn LocalPlanner,
+    query_seed: u64,
+    record: &mut EpisodeRecord,
+) -> Replan {
+    let state = state_at(&current.trajectory, t_switch_s - current.t_start_s);
+    let p = state.position;
+    if (p - world.goal).norm() <= config.goal_tolerance_m {
+        return Replan::Skipped;
+    }
+    record.replans += 1;
+    let frame = AgentFrame::new(p, state.yaw);
+    let mut predicted_world = Vec::with_capacity(world.obstacles.len());
+    for o in &world.obstacles {
+        match predict(o, config.prediction, t_observe_s, t_switch_s) {
+            Ok(p) => predicted_world.push(p),
+            Err(e) => return Replan::Error(e),
+        }
+    }
+    let obstacles: Vec<Obstacle> = predicted_world
+        .iter()
+        .map(|o| Obstacle {
+            inflated_size: match config.agent_box {
+                AgentBox::Bounding => frame.bounding_size(&o.inflated_size),
+                AgentBox::Same => o.inflated_size,
+            },
+            path: frame.path_to_agent(&o.path),
+        })
+        .collect();
+    // local goal, moved back toward the UAV while inside a predicted box
+    let to_goal = world.goal - p;
+    let distance = to_goal.norm();
+    let local_world = if distance <= config.local_goal_m {
+        world.goal
+    } else {
+        p + to_goal * (config.local_goal_m / distance)
+    };
+    let mut goal = frame.point_to_agent(&local_world);
+    let direction = goal / goal.norm().max(1e-12);
+    let mut reach = goal.norm();
+    let blocked = |g: &Vector3<f64>| {
+        obstacles
+            .iter()
+            .any(|o| o.contains(g, 0.0) || o.contains(g, PREDICTION_HORIZON_S))
+    };
+    while blocked(&goal) {
+        reach -= config.goal_backoff_step_m;
+        if reach < config.goal_backoff_step_m {
+            return Replan::Fallback("no_clear_local_goal");
+        }
+        goal = direction * reach;
+    }
+    let scenario = Scenario {
+        start: InitialState {
+            position: Vector3::zeros(),
+            velocity: frame.vector_to_agent(&state.velocity),
+            acceleration: frame.vector_to_agent(&state.acceleration),
+            yaw: 0.0,
+            yaw_rate: state.yaw_rate,
+        },
+        goal,
+        obstacles,
+        limits: world.limits,
+    };
+    if scenario.validate("agent frame").is_err() {
+        return Replan::Fallback("invalid_agent_scenario");
+    }
+    let started = Instant::now();
+    let answer = planner.propose(&scenario, query_seed);
+    let ms = started.elapsed().as_secs_f64() * 1e3;
+    record.queries += 1;
+    record.planning_ms.push(ms);
+    if ms > config.period_s * 1e3 {
+        record.queries_past_period += 1;
+    }
+    let trajectory = match answer {
+        Err(reason) => return Replan::Error(format!("planner error at t = {t_observe_s:.2} s: {reason}")),
+        Ok(Proposal::Infeasible(_)) => return Replan::Fallback("infeasible"),
+        Ok(Proposal::Feasible(t)) => frame.trajectory_to_world(&t),
+    };
+    let clear = predicted_world
+        .iter()
+        .all(|o| !exact_collision(&trajectory.position, o).collision);
+    if !clear {
+        return Replan::Fallback("collides_with_prediction");
+    }
+    Replan::Committed(trajectory)
+}
+
+/// Path length, jerk integral, limit use and FOV over the flown pieces.
+fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut EpisodeRecord) {
+    let cos_half = FOV_HALF_ANGLE_DEG.to_radians().cos();
+    let limits = &world.limits;
+    let mut in_view = 0usize;
+    let mut samples = 0usize;
+    let mut previous: Option<Vector3<f64>> = None;
+    for piece in pieces {
+        let traj = &piece.trajectory;
+        let flown_s = piece.t_end_s - piece.t_start_s;
+        let t_final = traj.t_final_s();
+        let v = traj.position.derivative();
+        let a = v.derivative();
+        let j = a.derivative();
+        let yaw_rate = traj.yaw.derivative();
+        // exact jerk integral: jerk is constant on each segment, zero while hovering
+        let h = j.segment_duration_s();
+        for (k, jk) in j.control_points().iter().enumerate() {
+            let overlap = (flown_s.min((k + 1) as f64 * h) - k as f64 * h).max(0.0);
+            record.jerk_integral += jk.norm_squared() * overlap;
+        }
+        let steps = (flown_s / sample_s).ceil().max(1.0) as usize;
+        for s in 0..=steps {
+            let tau = (s as f64 * sample_s).min(flown_s);
+            let p = traj.position.value(tau);
+            if let Some(q) = previous {
+                record.path_length_m += (p - q).norm();
+            }
+            previous = Some(p);
+            let moving = tau < t_final;
+            let axis_max = |x: Vector3<f64>| x.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+            if moving {
+                let u = &mut record.limit_use;
+                u.velocity = u.velocity.max(axis_max(v.value(tau)) / limits.velocity);
+                u.acceleration = u.acceleration.max(axis_max(a.value(tau)) / limits.acceleration);
+                u.jerk = u.jerk.max(axis_max(j.value(tau)) / limits.jerk);
+                u.yaw_rate = u.yaw_rate.max(yaw_rate.value(tau)[0].abs() / limits.yaw_rate);
+            }
+            let world_t = piece.t_start_s + tau;
+            let nearest = world
+                .obstacles
+                .iter()
+                .map(|o| o.center_at(world_t) - p)
+                .min_by(|x, y| x.norm().total_cmp(&y.norm()));
+            if let Some(d) = nearest {
+                let psi = traj.yaw.value(tau)[0];
+                let n = d.norm();
+                let cos = if n > 1e-9 {
+                    (d.x * psi.cos() + d.y * psi.sin()) / n
+                } else {
+                    1.0
+                };
+                if cos >= cos_half {
+                    in_view += 1;
+                }
+            }
+            samples += 1;
+        }
+    }
+    record.fov_fraction = in_view as f64 / samples.max(1) as f64;
+}

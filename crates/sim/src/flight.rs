@@ -1,0 +1,125 @@
+//! The flight file of one episode, `episodes/ROW/NNN.json` (FORMATS.md, "Flights"):
+//!
+//! ```json
+//! {"world": {"start": {"position": [0,0,0], "velocity": [0,0,0], "acceleration": [0,0,0],
+//!            "yaw": 0.0, "yaw_rate": 0.0},
+//!            "goal": [10,0,0], "limits": {"velocity": 2.5, ...},
+//!            "obstacles": [{"inflated_size": [1,1,1],
+//!                           "path": {"degree": 3, "knots": [...], "control_points": [...]}}]},
+//!  "pieces": [{"t_start": 0.0, "t_end": 0.1,
+//!              "trajectory": {"t_final": ..., "position": {...}, "yaw": {...}}}],
+//!  "result": {"outcome": "success", "flight_time_s": 7.9, "collision": false}}
+//! ```
+//!
+//! Everything is in world coordinates and world time (s, m, rad). An obstacle's `path` is its
+//! centre over the whole episode (clamped uniform cubic, knots over `[0, T]`; held at its end
+//! beyond `T`). Piece `k` is flown from `t_start` to `t_end` (= the next piece's `t_start`):
+//! the UAV is at `trajectory.position(t − t_start)`, held at the trajectory's end point when
+//! `t − t_start` exceeds `t_final` (hovering). `outcome` is `success`, `collision`, `timeout` or
+//! `failure`; a failure adds `reason`. Written atomically.
+
+use std::path::Path;
+
+use cgd_metrics::TrajectoryJson;
+use cgd_scenario::file::{write_atomically, ObstacleJson, StartJson};
+use cgd_trajectory::Limits;
+use serde::{Deserialize, Serialize};
+
+use crate::episode::{Episode, Outcome};
+use crate::SimError;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldJson {
+    pub start: StartJson,
+    pub goal: [f64; 3],
+    pub limits: Limits,
+    pub obstacles: Vec<ObstacleJson>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PieceJson {
+    pub t_start: f64,
+    pub t_end: f64,
+    pub trajectory: TrajectoryJson,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResultJson {
+    pub outcome: Outcome,
+    pub flight_time_s: f64,
+    pub collision: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// One flight file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightJson {
+    pub world: WorldJson,
+    pub pieces: Vec<PieceJson>,
+    pub result: ResultJson,
+}
+
+impl FlightJson {
+    pub fn from_episode(e: &Episode) -> Self {
+        let s = &e.world.start;
+        let v = |v: &nalgebra::Vector3<f64>| [v.x, v.y, v.z];
+        Self {
+            world: WorldJson {
+                start: StartJson {
+                    position: v(&s.position),
+                    velocity: v(&s.velocity),
+                    acceleration: v(&s.acceleration),
+                    yaw: s.yaw,
+                    yaw_rate: s.yaw_rate,
+                },
+                goal: v(&e.world.goal),
+                limits: e.world.limits,
+                obstacles: e.world.obstacles.iter().map(ObstacleJson::from_obstacle).collect(),
+            },
+            pieces: e
+                .pieces
+                .iter()
+                .map(|p| PieceJson {
+                    t_start: p.t_start_s,
+                    t_end: p.t_end_s,
+                    trajectory: TrajectoryJson::from_trajectory(&p.trajectory),
+                })
+                .collect(),
+            result: ResultJson {
+                outcome: e.record.outcome,
+                flight_time_s: e.record.flight_time_s,
+                collision: e.record.collision,
+                reason: e.record.reason.clone(),
+            },
+        }
+    }
+}
+
+/// Writes `value` as pretty JSON, atomically.
+pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SimError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| SimError::Serialize {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    write_atomically(path, text.as_bytes()).map_err(|source| SimError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads a flight file strictly.
+pub fn load_flight(path: &Path) -> Result<FlightJson, SimError> {
+    let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| SimError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}

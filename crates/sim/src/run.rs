@@ -1,0 +1,590 @@
+//! A whole simulation run: every row of a config over the same drawn worlds (episode `i` uses
+//! seed `seed + i`), episodes in parallel under the frozen clock (one at a time under the wall
+//! clock), each written as it finishes — `episodes/ROW/NNN.json` (the flight) then
+//! `episodes/ROW/records/NNN.json` (its [`EpisodeRecord`], which marks it finished) — and the
+//! summary `summary.md`, `summary.csv`, `summary.json`. `--resume` keeps every episode whose
+//! record is there (same seed) and runs only the others; the config it ran with is kept in
+//! `config.json` and a resumed run must match it (the episode count may change).
+
+use std::path::{Path, PathBuf};
+
+use cgd_eval::RowConfig;
+use cgd_expert::ExpertConfig;
+use cgd_models::Student;
+use cgd_sampler::{ModuleSet, Planner, SamplerConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Clock, SimConfig};
+use crate::episode::{run_episode, EpisodeRecord, ExpertPlanner, LocalPlanner, Outcome};
+use crate::flight::{write_json, FlightJson};
+use crate::world::{draw_world, World, PREDICTION_HORIZON_S};
+use crate::SimError;
+
+/// How a run is done (the CLI's flags).
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Keep finished episodes of an earlier run in the same folder.
+    pub resume: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Run only these rows: indices, slugs or labels (all when empty).
+    pub rows: Vec<String>,
+}
+
+/// One row's numbers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RowSummary {
+    pub label: String,
+    /// Folder name under `episodes/`.
+    pub slug: String,
+    pub kind: String,
+    pub checkpoint: Option<PathBuf>,
+    pub modules: Option<String>,
+    pub start_step: Option<usize>,
+    pub episodes: usize,
+    pub success_pct: f64,
+    pub collision_pct: f64,
+    pub timeout_pct: f64,
+    pub failure_pct: f64,
+    /// Deepest penetration over every episode (m).
+    pub deepest_penetration_m: f64,
+    /// Means over the successful episodes (None without one).
+    pub mean_flight_time_s: Option<f64>,
+    pub mean_path_length_m: Option<f64>,
+    pub mean_jerk_integral: Option<f64>,
+    /// Largest |value| / limit of velocity, acceleration, jerk or yaw rate over every flight.
+    pub max_limit_use: f64,
+    /// Smallest exact clearance over every episode (m).
+    pub min_clearance_m: f64,
+    pub planning_ms_mean: f64,
+    pub planning_ms_p50: f64,
+    pub planning_ms_p99: f64,
+    pub planning_ms_max: f64,
+    pub queries: usize,
+    /// Queries that took longer than Δ (%).
+    pub past_period_pct: f64,
+    /// Replanning instants whose plan was not committed (%).
+    pub fallback_pct: f64,
+    /// Mean fraction of flight time with the nearest obstacle in the camera cone (%).
+    pub fov_pct: f64,
+    /// Each failure's reason, with its episode.
+    pub failures: Vec<String>,
+}
+
+/// What a run wrote.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SimReport {
+    pub title: String,
+    pub episodes: usize,
+    pub seed: u64,
+    pub warnings: Vec<String>,
+    pub rows: Vec<RowSummary>,
+    pub config: SimConfig,
+}
+
+/// A resolved row: its label, slug and how to make its planner.
+struct Row {
+    label: String,
+    slug: String,
+    kind: &'static str,
+    checkpoint: Option<PathBuf>,
+    modules: Option<String>,
+    start_step: Option<usize>,
+    maker: Maker,
+}
+
+enum Maker {
+    Expert(ExpertConfig),
+    Student {
+        student: Student,
+        config: SamplerConfig,
+        envelope: Option<cgd_sampler::ObservationEnvelope>,
+    },
+}
+
+impl Maker {
+    fn make(&self) -> Result<Box<dyn LocalPlanner>, String> {
+        match self {
+            Maker::Expert(config) => Ok(Box::new(ExpertPlanner {
+                config: config.clone(),
+            })),
+            Maker::Student {
+                student,
+                config,
+                envelope,
+            } => Planner::new(student.clone(), config.clone())
+                .map(|p| Box::new(p.with_envelope(envelope.clone())) as Box<dyn LocalPlanner>)
+                .map_err(|e| e.to_string()),
+        }
+    }
+}
+
+fn slugify(label: &str) -> String {
+    let mut out = String::new();
+    for c in label.chars() {
+        if c.is_ascii_alphanumeric() {
+            out.push(c.to_ascii_lowercase());
+        } else if !out.ends_with('-') {
+            out.push('-');
+        }
+    }
+    let out = out.trim_matches('-').to_string();
+    if out.is_empty() {
+        "row".into()
+    } else {
+        out
+    }
+}
+
+fn resolve_rows(config: &SimConfig) -> Result<Vec<Row>, SimError> {
+    let device = cgd_models::default_device();
+    let mut rows: Vec<Row> = Vec::with_capacity(config.rows.len());
+    for (i, row) in config.rows.iter().enumerate() {
+        let mut resolved = match row {
+            RowConfig::Expert { label, expert } => Row {
+                label: label.clone().unwrap_or_else(|| "Expert".into()),
+                slug: String::new(),
+                kind: "expert",
+                checkpoint: None,
+                modules: None,
+                start_step: None,
+                maker: Maker::Expert(
+                    expert
+                        .clone()
+                        .or_else(|| config.expert.clone())
+                        .unwrap_or_default(),
+                ),
+            },
+            RowConfig::Student {
+                label,
+                checkpoint,
+                modules,
+                start_step,
+                rollouts,
+                sampler,
+            } => {
+                let set: ModuleSet = modules.parse().map_err(|e: String| SimError::Config {
+                    path: PathBuf::from("<sim config>"),
+                    field: format!("rows[{i}].modules"),
+                    reason: e,
+                })?;
+                let mut sampler_config = sampler
+                    .clone()
+                    .or_else(|| config.sampler.clone())
+                    .unwrap_or_default()
+                    .with_modules(set, *start_step);
+                if let Some(n) = rollouts {
+                    sampler_config.rollouts = *n;
+                }
+                let context = || format!("rows[{i}]: checkpoint {}", checkpoint.display());
+                let planner = Planner::from_checkpoint(checkpoint, sampler_config.clone(), &device)
+                    .map_err(|e| SimError::Planner {
+                        context: context(),
+                        reason: e.to_string(),
+                    })?;
+                let envelope = cgd_sampler::envelope::read_envelope(checkpoint).map_err(|reason| {
+                    SimError::Planner {
+                        context: context(),
+                        reason,
+                    }
+                })?;
+                let name = match planner.student() {
+                    Student::Ddpm(_) => "DDPM",
+                    Student::Mlp(_) => "MLP",
+                };
+                let mut default_label = format!("{name} [{}]", set.label());
+                if let Some(k) = start_step {
+                    default_label.push_str(&format!(" t≤{k}"));
+                }
+                Row {
+                    label: label.clone().unwrap_or(default_label),
+                    slug: String::new(),
+                    kind: "student",
+                    checkpoint: Some(checkpoint.clone()),
+                    modules: Some(set.label()),
+                    start_step: *start_step,
+                    maker: Maker::Student {
+                        student: planner.student().clone(),
+                        config: planner.config().clone(),
+                        envelope,
+                    },
+                }
+            }
+        };
+        let mut slug = slugify(&resolved.label);
+        if rows.iter().any(|r| r.slug == slug) {
+            slug = format!("{slug}-{i}");
+        }
+        resolved.slug = slug;
+        rows.push(resolved);
+    }
+    Ok(rows)
+}
+
+fn select_rows(rows: Vec<Row>, wanted: &[String]) -> Result<Vec<Row>, SimError> {
+    if wanted.is_empty() {
+        return Ok(rows);
+    }
+    let mut keep = vec![false; rows.len()];
+    for w in wanted {
+        let w = w.trim();
+        let index = match w.parse::<usize>() {
+            Ok(i) if i < rows.len() => Some(i),
+            _ => rows
+                .iter()
+                .position(|r| r.slug == w || r.label.eq_ignore_ascii_case(w)),
+        };
+        match index {
+            Some(i) => keep[i] = true,
+            None => {
+                let known: Vec<String> = rows
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| format!("{i} = {}", r.slug))
+                    .collect();
+                return Err(SimError::Rows(format!(
+                    "no row `{w}` (rows: {})",
+                    known.join(", ")
+                )));
+            }
+        }
+    }
+    Ok(rows
+        .into_iter()
+        .zip(keep)
+        .filter_map(|(r, k)| k.then_some(r))
+        .collect())
+}
+
+fn record_path(out_dir: &Path, slug: &str, index: usize) -> PathBuf {
+    out_dir
+        .join("episodes")
+        .join(slug)
+        .join("records")
+        .join(format!("{index:03}.json"))
+}
+
+fn flight_path(out_dir: &Path, slug: &str, index: usize) -> PathBuf {
+    out_dir
+        .join("episodes")
+        .join(slug)
+        .join(format!("{index:03}.json"))
+}
+
+/// The finished episode's record, if `--resume` may keep it.
+fn finished(out_dir: &Path, slug: &str, index: usize, seed: u64) -> Option<EpisodeRecord> {
+    let text = std::fs::read_to_string(record_path(out_dir, slug, index)).ok()?;
+    let record: EpisodeRecord = serde_json::from_str(&text).ok()?;
+    let flight = flight_path(out_dir, slug, index);
+    (record.index == index && record.seed == seed && flight.exists()).then_some(record)
+}
+
+/// The config as a resumed run compares it (the episode count and output may differ).
+fn comparable(config: &SimConfig) -> Result<serde_json::Value, SimError> {
+    let mut c = config.clone();
+    c.episodes = 0;
+    c.output = PathBuf::new();
+    serde_json::to_value(&c).map_err(|e| SimError::Serialize {
+        path: PathBuf::from("config.json"),
+        message: e.to_string(),
+    })
+}
+
+/// Runs every (selected) row of `config` and writes the episodes and the summary into
+/// `out_dir`.
+pub fn run_simulation(
+    config: &SimConfig,
+    out_dir: &Path,
+    options: &RunOptions,
+) -> Result<SimReport, SimError> {
+    config.validate(Path::new("<sim config>"))?;
+    let config_path = out_dir.join("config.json");
+    if options.resume {
+        if let Ok(text) = std::fs::read_to_string(&config_path) {
+            let earlier: SimConfig = serde_json::from_str(&text).map_err(|e| SimError::Parse {
+                path: config_path.clone(),
+                message: e.to_string(),
+            })?;
+            if comparable(&earlier)? != comparable(config)? {
+                return Err(SimError::Resume(format!(
+                    "{} was written by a run with a different config: resume with the same one, or start afresh without --resume",
+                    config_path.display()
+                )));
+            }
+        }
+    }
+    std::fs::create_dir_all(out_dir).map_err(|source| SimError::Io {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    write_json(&config_path, config)?;
+    let rows = select_rows(resolve_rows(config)?, &options.rows)?;
+    let l = &config.loop_;
+    let episode_s = l.timeout_s + PREDICTION_HORIZON_S + 1.0;
+    let worlds: Vec<(u64, World)> = (0..config.episodes)
+        .map(|i| {
+            let seed = config.seed + i as u64;
+            draw_world(&config.world, i, seed, episode_s, l.path_segment_s, "<sim config>")
+                .map(|w| (seed, w))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut todo: Vec<Vec<usize>> = Vec::with_capacity(rows.len());
+    for row in &rows {
+        todo.push(
+            (0..config.episodes)
+                .filter(|&i| {
+                    !(options.resume && finished(out_dir, &row.slug, i, worlds[i].0).is_some())
+                })
+                .collect(),
+        );
+    }
+    let total: usize = todo.iter().map(Vec::len).sum();
+    let bar = progress_bar(total as u64, options.progress);
+    let mut summaries = Vec::with_capacity(rows.len());
+    for (row, todo) in rows.iter().zip(&todo) {
+        bar.set_message(row.label.clone());
+        let one = |planner: &mut Box<dyn LocalPlanner>, i: usize| -> Result<(), SimError> {
+            let (seed, world) = &worlds[i];
+            let episode = run_episode(world, l, planner.as_mut(), i, *seed);
+            write_json(&flight_path(out_dir, &row.slug, i), &FlightJson::from_episode(&episode))?;
+            write_json(&record_path(out_dir, &row.slug, i), &episode.record)?;
+            bar.inc(1);
+            Ok(())
+        };
+        let planner_error = |reason: String| SimError::Planner {
+            context: row.label.clone(),
+            reason,
+        };
+        match l.clock {
+            Clock::Frozen => todo
+                .par_iter()
+                .map_init(
+                    || row.maker.make(),
+                    |planner, &i| match planner {
+                        Ok(p) => one(p, i),
+                        Err(e) => Err(planner_error(e.clone())),
+                    },
+                )
+                .collect::<Result<Vec<()>, SimError>>()?,
+            Clock::Wall => {
+                let mut planner = row.maker.make().map_err(planner_error)?;
+                todo.iter()
+                    .map(|&i| one(&mut planner, i))
+                    .collect::<Result<Vec<()>, SimError>>()?
+            }
+        };
+        let mut records = Vec::with_capacity(config.episodes);
+        for (i, (seed, _)) in worlds.iter().enumerate() {
+            let record = finished(out_dir, &row.slug, i, *seed).ok_or_else(|| SimError::Io {
+                path: record_path(out_dir, &row.slug, i),
+                source: std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    "the episode's record is missing or unreadable",
+                ),
+            })?;
+            records.push(record);
+        }
+        summaries.push(summarize(row, &records));
+    }
+    bar.finish_and_clear();
+    let report = SimReport {
+        title: config.title.clone(),
+        episodes: config.episodes,
+        seed: config.seed,
+        warnings: config.warnings(),
+        rows: summaries,
+        config: config.clone(),
+    };
+    let write = |name: &str, text: String| {
+        let path = out_dir.join(name);
+        cgd_scenario::file::write_atomically(&path, text.as_bytes())
+            .map_err(|source| SimError::Io { path, source })
+    };
+    write("summary.md", report.markdown())?;
+    write("summary.csv", report.csv())?;
+    write_json(&out_dir.join("summary.json"), &report)?;
+    Ok(report)
+}
+
+fn progress_bar(total: u64, show: bool) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    if let Ok(style) = ProgressStyle::with_template(
+        "{elapsed_precise} [{bar:40}] {pos}/{len} episodes, eta {eta} — {msg}",
+    ) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (q * (sorted.len() - 1) as f64).round() as usize;
+    sorted[rank.min(sorted.len() - 1)]
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
+    let n = records.len().max(1) as f64;
+    let pct = |o: Outcome| 100.0 * records.iter().filter(|r| r.outcome == o).count() as f64 / n;
+    let successes = || records.iter().filter(|r| r.outcome == Outcome::Success);
+    let mut times: Vec<f64> = records.iter().flat_map(|r| r.planning_ms.iter().copied()).collect();
+    times.sort_by(f64::total_cmp);
+    let queries: usize = records.iter().map(|r| r.queries).sum();
+    let replans: usize = records.iter().map(|r| r.replans).sum();
+    let fallbacks: usize = records.iter().map(|r| r.fallbacks).sum();
+    let past: usize = records.iter().map(|r| r.queries_past_period).sum();
+    RowSummary {
+        label: row.label.clone(),
+        slug: row.slug.clone(),
+        kind: row.kind.to_string(),
+        checkpoint: row.checkpoint.clone(),
+        modules: row.modules.clone(),
+        start_step: row.start_step,
+        episodes: records.len(),
+        success_pct: pct(Outcome::Success),
+        collision_pct: pct(Outcome::Collision),
+        timeout_pct: pct(Outcome::Timeout),
+        failure_pct: pct(Outcome::Failure),
+        deepest_penetration_m: records.iter().map(|r| r.max_penetration_m).fold(0.0, f64::max),
+        mean_flight_time_s: mean(successes().map(|r| r.flight_time_s)),
+        mean_path_length_m: mean(successes().map(|r| r.path_length_m)),
+        mean_jerk_integral: mean(successes().map(|r| r.jerk_integral)),
+        max_limit_use: records
+            .iter()
+            .map(|r| {
+                let u = &r.limit_use;
+                u.velocity.max(u.acceleration).max(u.jerk).max(u.yaw_rate)
+            })
+            .fold(0.0, f64::max),
+        min_clearance_m: records
+            .iter()
+            .map(|r| r.min_clearance_m)
+            .fold(f64::INFINITY, f64::min),
+        planning_ms_mean: mean(times.iter().copied()).unwrap_or(0.0),
+        planning_ms_p50: percentile(&times, 0.5),
+        planning_ms_p99: percentile(&times, 0.99),
+        planning_ms_max: times.last().copied().unwrap_or(0.0),
+        queries,
+        past_period_pct: 100.0 * past as f64 / queries.max(1) as f64,
+        fallback_pct: 100.0 * fallbacks as f64 / replans.max(1) as f64,
+        fov_pct: 100.0 * mean(records.iter().map(|r| r.fov_fraction)).unwrap_or(0.0),
+        failures: records
+            .iter()
+            .filter_map(|r| r.reason.as_ref().map(|why| format!("episode {}: {why}", r.index)))
+            .collect(),
+    }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("–".into(), |v| format!("{v:.digits$}"))
+}
+
+impl SimReport {
+    /// The summary table (Markdown).
+    pub fn markdown(&self) -> String {
+        let l = &self.config.loop_;
+        let mut s = String::new();
+        if !self.title.is_empty() {
+            s.push_str(&format!("## {}\n\n", self.title));
+        }
+        s.push_str(&format!(
+            "{} episodes per row (seeds {}..{}), Δ = {} s, prediction {:?}, clock {:?}, timeout {} s, local goal {} m.\n\n",
+            self.episodes,
+            self.seed,
+            self.seed + self.episodes as u64,
+            l.period_s,
+            l.prediction,
+            l.clock,
+            l.timeout_s,
+            l.local_goal_m
+        ));
+        s.push_str("| row | success % | collision % | timeout % | failure % | deepest pen. (m) | flight time (s) | path (m) | jerk ∫ | limit use | min clearance (m) | plan ms mean / p50 / p99 / max | past Δ % | fallbacks % | FOV % |\n");
+        s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+        for r in &self.rows {
+            s.push_str(&format!(
+                "| {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} | {:.2} | {:.3} | {:.1} / {:.1} / {:.1} / {:.1} | {:.1} | {:.1} | {:.0} |\n",
+                r.label,
+                r.success_pct,
+                r.collision_pct,
+                r.timeout_pct,
+                r.failure_pct,
+                r.deepest_penetration_m,
+                opt(r.mean_flight_time_s, 2),
+                opt(r.mean_path_length_m, 2),
+                opt(r.mean_jerk_integral, 0),
+                r.max_limit_use,
+                r.min_clearance_m,
+                r.planning_ms_mean,
+                r.planning_ms_p50,
+                r.planning_ms_p99,
+                r.planning_ms_max,
+                r.past_period_pct,
+                r.fallback_pct,
+                r.fov_pct
+            ));
+        }
+        s.push_str("\nFlight time, path length and jerk integral are means over the successful episodes; planning times are wall times of every query");
+        if l.clock == Clock::Frozen {
+            s.push_str(" (episodes ran in parallel, so they include contention)");
+        }
+        s.push_str(".\n");
+        for w in &self.warnings {
+            s.push_str(&format!("\nWarning: {w}\n"));
+        }
+        for r in &self.rows {
+            for f in &r.failures {
+                s.push_str(&format!("\n{}: {f}", r.label));
+            }
+        }
+        s.push('\n');
+        s
+    }
+
+    /// One line per row (CSV).
+    pub fn csv(&self) -> String {
+        let mut s = String::from("label,slug,kind,checkpoint,modules,start_step,episodes,success_pct,collision_pct,timeout_pct,failure_pct,deepest_penetration_m,mean_flight_time_s,mean_path_length_m,mean_jerk_integral,max_limit_use,min_clearance_m,planning_ms_mean,planning_ms_p50,planning_ms_p99,planning_ms_max,queries,past_period_pct,fallback_pct,fov_pct\n");
+        let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+        for r in &self.rows {
+            s.push_str(&format!(
+                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                r.label.replace('"', "\"\""),
+                r.slug,
+                r.kind,
+                r.checkpoint.as_ref().map_or(String::new(), |p| p.display().to_string()),
+                r.modules.as_deref().unwrap_or("").replace(',', "+"),
+                r.start_step.map_or(String::new(), |k| k.to_string()),
+                r.episodes,
+                r.success_pct,
+                r.collision_pct,
+                r.timeout_pct,
+                r.failure_pct,
+                r.deepest_penetration_m,
+                o(r.mean_flight_time_s),
+                o(r.mean_path_length_m),
+                o(r.mean_jerk_integral),
+                r.max_limit_use,
+                r.min_clearance_m,
+                r.planning_ms_mean,
+                r.planning_ms_p50,
+                r.planning_ms_p99,
+                r.planning_ms_max,
+                r.queries,
+                r.past_period_pct,
+                r.fallback_pct,
+                r.fov_pct
+            ));
+        }
+        s
+    }
+}

@@ -1,0 +1,157 @@
+//! Tests of the loop on tiny worlds with the expert: a static box is flown around without a
+//! collision and the flown pieces join continuously; bad worlds and periods are refused by
+//! field; a resumed run keeps its finished episodes.
+
+use std::path::Path;
+
+use cgd_expert::ExpertConfig;
+
+use crate::config::{Family, LoopConfig, ObstacleConfig, SimConfig, WorldConfig};
+use crate::episode::{run_episode, state_at, ExpertPlanner, Outcome};
+use crate::run::{run_simulation, RunOptions};
+use crate::world::draw_world;
+
+fn static_world() -> WorldConfig {
+    WorldConfig {
+        goal: [5.0, 0.0, 0.0],
+        obstacles: vec![ObstacleConfig {
+            families: vec![Family::Static],
+            crossing_fraction: [0.4, 0.4],
+            ..ObstacleConfig::default()
+        }],
+        ..WorldConfig::default()
+    }
+}
+
+fn fast_expert() -> ExpertConfig {
+    ExpertConfig {
+        max_modes: 2,
+        ..ExpertConfig::default()
+    }
+}
+
+fn quick_loop() -> LoopConfig {
+    LoopConfig {
+        period_s: 0.2,
+        timeout_s: 20.0,
+        ..LoopConfig::default()
+    }
+}
+
+#[test]
+fn expert_flies_around_a_static_box_continuously() {
+    let l = quick_loop();
+    let world = draw_world(&static_world(), 0, 7, 31.0, l.path_segment_s, "test").unwrap();
+    let mut planner = ExpertPlanner {
+        config: fast_expert(),
+    };
+    let episode = run_episode(&world, &l, &mut planner, 0, 7);
+    let r = &episode.record;
+    assert_eq!(r.outcome, Outcome::Success, "{r:?}");
+    assert!(!r.collision && r.max_penetration_m == 0.0);
+    assert!(r.min_clearance_m > 0.0 && r.min_clearance_m < 1.0, "{r:?}");
+    assert!(r.path_length_m > 5.0 && r.flight_time_s > 2.0, "{r:?}");
+    assert!(episode.pieces.len() > 3, "{}", episode.pieces.len());
+    // pieces tile the flight and join continuously (position and velocity, 1e-9)
+    assert_eq!(episode.pieces[0].t_start_s, 0.0);
+    for pair in episode.pieces.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        assert!((a.t_end_s - b.t_start_s).abs() < 1e-12);
+        let end = state_at(&a.trajectory, a.t_end_s - a.t_start_s);
+        let start = state_at(&b.trajectory, 0.0);
+        assert!((end.position - start.position).norm() < 1e-9, "{end:?} {start:?}");
+        assert!((end.velocity - start.velocity).norm() < 1e-9, "{end:?} {start:?}");
+        assert!((end.yaw - start.yaw).abs() < 1e-9);
+    }
+    let last = episode.pieces.last().unwrap();
+    let at_end = state_at(&last.trajectory, last.t_end_s - last.t_start_s);
+    assert!((at_end.position - world.goal).norm() <= 0.1);
+}
+
+#[test]
+fn a_start_inside_a_box_is_refused_by_field() {
+    let mut w = static_world();
+    w.obstacles[0].crossing_fraction = [0.0, 0.0];
+    let e = draw_world(&w, 0, 1, 31.0, 0.25, "single.toml").unwrap_err().to_string();
+    assert!(e.contains("single.toml") && e.contains("world.start"), "{e}");
+    let mut w = static_world();
+    w.obstacles[0].crossing_fraction = [1.0, 1.0];
+    let e = draw_world(&w, 0, 1, 31.0, 0.25, "x").unwrap_err().to_string();
+    assert!(e.contains("world.goal"), "{e}");
+}
+
+const TINY: &str = r#"
+title = "tiny"
+episodes = 1
+output = "unused"
+[loop]
+period_s = 0.2
+timeout_s = 20.0
+[world]
+goal = [5.0, 0.0, 0.0]
+[[world.obstacles]]
+families = ["static"]
+crossing_fraction = [0.4, 0.4]
+[expert]
+max_modes = 2
+[[rows]]
+kind = "expert"
+"#;
+
+#[test]
+fn bad_periods_and_unknown_keys_are_refused_by_field() {
+    assert!(SimConfig::parse(TINY, Path::new("t.toml")).is_ok());
+    for period in ["0.0", "-0.1"] {
+        let text = TINY.replace("period_s = 0.2", &format!("period_s = {period}"));
+        let e = SimConfig::parse(&text, Path::new("t.toml")).unwrap_err().to_string();
+        assert!(e.contains("t.toml") && e.contains("loop.period_s"), "{e}");
+    }
+    let text = TINY.replace("timeout_s = 20.0", "timeout_s = 20.0\nwarp = 1");
+    let e = SimConfig::parse(&text, Path::new("t.toml")).unwrap_err().to_string();
+    assert!(e.contains("warp"), "{e}");
+}
+
+#[test]
+fn resume_keeps_finished_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = SimConfig::parse(TINY, Path::new("t.toml")).unwrap();
+    let options = RunOptions::default();
+    let first = run_simulation(&config, dir.path(), &options).unwrap();
+    assert_eq!(first.rows[0].episodes, 1);
+    assert_eq!(first.rows[0].success_pct, 100.0);
+    // mark episode 0's record: a resumed run must keep it as it is
+    let record = dir.path().join("episodes/expert/records/000.json");
+    let mut value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    value["queries"] = serde_json::json!(123_456);
+    std::fs::write(&record, value.to_string()).unwrap();
+    config.episodes = 2;
+    let resumed = run_simulation(
+        &config,
+        dir.path(),
+        &RunOptions {
+            resume: true,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(resumed.rows[0].episodes, 2);
+    assert!(resumed.rows[0].queries > 123_456, "{:?}", resumed.rows[0]);
+    assert!(dir.path().join("episodes/expert/001.json").exists());
+    for name in ["summary.md", "summary.csv", "summary.json"] {
+        assert!(dir.path().join(name).exists(), "{name}");
+    }
+    // a different config is refused on resume
+    config.loop_.local_goal_m = 2.5;
+    let e = run_simulation(
+        &config,
+        dir.path(),
+        &RunOptions {
+            resume: true,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--resume"), "{e}");
+}
