@@ -10,7 +10,7 @@ use cgd_scenario::{Distribution, DistributionConfig, Scenario, ScenarioJson};
 use cgd_trajectory::Trajectory;
 use serde_json::json;
 
-use crate::{Backend, Command, Failure};
+use crate::{Backend, ClockArg, Command, Failure, PredictionArg};
 
 pub fn run(command: Command) -> Result<(), Failure> {
     match command {
@@ -85,6 +85,29 @@ pub fn run(command: Command) -> Result<(), Failure> {
             println!("wrote {}", out.display());
             Ok(())
         }
+        Command::Simulate {
+            config,
+            rows,
+            episodes,
+            seed,
+            period,
+            prediction,
+            clock,
+            out,
+            resume,
+            quiet,
+        } => simulate(SimulateArgs {
+            config: &config,
+            rows,
+            episodes,
+            seed,
+            period,
+            prediction,
+            clock,
+            out,
+            resume,
+            progress: !quiet,
+        }),
         Command::Compare {
             checkpoints,
             dist,
@@ -545,4 +568,67 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
             args.out.display()
         ))),
     }
+}
+
+struct SimulateArgs<'a> {
+    config: &'a Path,
+    rows: Vec<String>,
+    episodes: Option<usize>,
+    seed: Option<u64>,
+    period: Option<f64>,
+    prediction: Option<PredictionArg>,
+    clock: Option<ClockArg>,
+    out: Option<std::path::PathBuf>,
+    resume: bool,
+    progress: bool,
+}
+
+/// `cgd simulate`: the config, the flags over it, the run, the table.
+fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
+    let mut config = cgd_sim::SimConfig::load(args.config).map_err(anyhow::Error::from)?;
+    if let Some(n) = args.episodes {
+        if n == 0 {
+            return Err(anyhow!("--episodes: must be at least 1").into());
+        }
+        config.episodes = n;
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(p) = args.period {
+        if !(p.is_finite() && p > 0.0) {
+            return Err(anyhow!("--period (loop.period_s): must be positive and finite, got {p}").into());
+        }
+        config.loop_.period_s = p;
+    }
+    if let Some(p) = args.prediction {
+        config.loop_.prediction = match p {
+            PredictionArg::Exact => cgd_sim::Prediction::Exact,
+            PredictionArg::ConstantVelocity => cgd_sim::Prediction::ConstantVelocity,
+        };
+    }
+    if let Some(c) = args.clock {
+        config.loop_.clock = match c {
+            ClockArg::Frozen => cgd_sim::Clock::Frozen,
+            ClockArg::Wall => cgd_sim::Clock::Wall,
+        };
+    }
+    config.validate(args.config).map_err(anyhow::Error::from)?;
+    for w in config.warnings() {
+        eprintln!("warning: {w}");
+    }
+    let out = args.out.unwrap_or_else(|| config.output.clone());
+    let report = cgd_sim::run_simulation(
+        &config,
+        &out,
+        &cgd_sim::RunOptions {
+            resume: args.resume,
+            progress: args.progress,
+            rows: args.rows,
+        },
+    )
+    .map_err(anyhow::Error::from)?;
+    println!("{}", report.markdown());
+    println!("wrote {}", out.display());
+    Ok(())
 }

@@ -1,5 +1,5 @@
 //! The `cgd` command line: one subcommand per job (scenario, check, expert, generate, train,
-//! sample, eval, compare). Errors are handled once, here: bad input prints one line naming the
+//! sample, eval, compare, simulate). Errors are handled once, here: bad input prints one line naming the
 //! file and the field and exits with 2; a plan that collides or violates a limit exits with 1.
 
 mod commands;
@@ -197,6 +197,58 @@ pub enum Command {
         #[arg(long)]
         demonstrations: bool,
     },
+    /// Fly it: closed-loop replanning around moving obstacles, one episode per drawn world,
+    /// for every row of a simulation config (resumable).
+    Simulate {
+        /// Simulation config, e.g. configs/sim/single.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Run only these rows: indices, slugs or labels, comma-separated.
+        #[arg(long, value_delimiter = ',')]
+        rows: Vec<String>,
+        /// Episodes per row instead of the config's.
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Seed of episode 0 instead of the config's (episode i uses seed + i).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Replanning period Δ (s) instead of the config's.
+        #[arg(long)]
+        period: Option<f64>,
+        /// Obstacle prediction instead of the config's.
+        #[arg(long, value_enum)]
+        prediction: Option<PredictionArg>,
+        /// Clock instead of the config's.
+        #[arg(long, value_enum)]
+        clock: Option<ClockArg>,
+        /// Output folder (summary.md/.csv/.json, episodes/ROW/NNN.json); defaults to the config's.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Keep the finished episodes of a killed run in the output folder.
+        #[arg(long)]
+        resume: bool,
+        /// Hide the progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+}
+
+/// Where `cgd simulate` takes the obstacles' predicted paths from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PredictionArg {
+    /// The true path.
+    Exact,
+    /// The last observed centre and velocity, on a line.
+    ConstantVelocity,
+}
+
+/// Whether `cgd simulate` charges planning time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClockArg {
+    /// Not charged: deterministic, episodes in parallel.
+    Frozen,
+    /// Charged: a plan starts at t + max(period, planning time); one episode at a time.
+    Wall,
 }
 
 /// A failure and the exit code it maps to.

@@ -163,8 +163,9 @@ pub fn try_exact_collision(
 /// obstacle's clock the trajectory's time 0 falls.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CollisionWindow {
-    /// The obstacle's time at the trajectory's time 0 (s, >= 0): the trajectory at `τ` meets
-    /// the obstacle at `obstacle_time_offset_s + τ`.
+    /// The obstacle's time at the trajectory's time 0 (s): the trajectory at `τ` meets the
+    /// obstacle at `obstacle_time_offset_s + τ`. It may be negative as long as the window
+    /// starts at or after the obstacle's time 0 (`from_s + obstacle_time_offset_s >= 0`).
     pub obstacle_time_offset_s: f64,
     /// Start of the tested stretch, in trajectory time (s, >= 0).
     pub from_s: f64,
@@ -189,7 +190,8 @@ impl CollisionWindow {
 /// (held at its end point beyond `t_final`) against the obstacle whose clock reads
 /// `obstacle_time_offset_s` at the trajectory's time 0. The same exact method (the window's
 /// ends and the shifted obstacle knots become interval ends); `first_inside_s` is in
-/// trajectory time. A window with a negative offset or start, or an empty span, is refused.
+/// trajectory time. A window that starts before the obstacle's time 0 or before the
+/// trajectory's, or an empty span, is refused.
 pub fn exact_collision_window(
     position: &BSpline<3>,
     obstacle: &Obstacle,
@@ -212,9 +214,9 @@ pub fn try_exact_collision_window(
         from_s,
         until_s,
     } = *window;
-    if !(obstacle_time_offset_s.is_finite() && obstacle_time_offset_s >= 0.0) {
+    if !(obstacle_time_offset_s.is_finite() && from_s + obstacle_time_offset_s >= -1e-9) {
         return Err(ExactCollisionError::NonFinite(
-            "window obstacle_time_offset_s (must be finite and >= 0)",
+            "window obstacle_time_offset_s (must be finite, with from_s + offset >= 0)",
         ));
     }
     if !(from_s.is_finite() && until_s.is_finite() && from_s >= 0.0 && until_s > from_s) {

@@ -22,8 +22,10 @@
 //! 5. the plan is committed only if the planner reports it feasible *and* the exact test finds
 //!    it clear of every predicted obstacle in the world frame (the true, axis-aligned box); else
 //!    the drone keeps its plan (a fallback). A planner error ends the episode as a failure
-//!    with the reason. Once the UAV is within `goal_tolerance_m` of the goal no more queries
-//!    are made.
+//!    with the reason. A committed plan that ends within `goal_tolerance_m` of the goal and is
+//!    clear of every predicted obstacle over the next 10 s (exact test) is kept without a
+//!    query: near the goal a fresh plan only adds detours (the students, asked for goals
+//!    closer than they were trained on, otherwise circle it).
 //!
 //! Clock `wall`: the state at `t + max(Δ, planning time)` cannot be known before the query
 //! ends, so the query plans from the state at `t + max(Δ, the previous query's time)`; a query
@@ -149,7 +151,9 @@ pub struct EpisodeRecord {
     pub path_length_m: f64,
     /// ∫‖jerk‖² dt over the flight (m²/s⁵), exact.
     pub jerk_integral: f64,
-    /// Largest |value| / limit per axis over the flight, world frame, sampled.
+    /// Largest |value| / limit per axis over the flight, sampled, each piece in the agent frame
+    /// it was planned in (per-axis limits depend on the frame; in the world frame a plan at
+    /// the limit on two axes reads up to √2).
     pub limit_use: LimitUsage,
     /// Fraction of the flight with the nearest obstacle's centre inside the camera cone.
     pub fov_fraction: f64,
@@ -414,13 +418,9 @@ fn replan(
     query_seed: u64,
     record: &mut EpisodeRecord,
 ) -> Replan {
-    let state = state_at(&current.trajectory, t_switch_s - current.t_start_s);
+    let tau_switch_s = t_switch_s - current.t_start_s;
+    let state = state_at(&current.trajectory, tau_switch_s);
     let p = state.position;
-    if (p - world.goal).norm() <= config.goal_tolerance_m {
-        return Replan::Skipped;
-    }
-    record.replans += 1;
-    let frame = AgentFrame::new(p, state.yaw);
     let mut predicted_world = Vec::with_capacity(world.obstacles.len());
     for o in &world.obstacles {
         match predict(o, config.prediction, t_observe_s, t_switch_s) {
@@ -428,6 +428,24 @@ fn replan(
             Err(e) => return Replan::Error(e),
         }
     }
+    // A committed plan that ends at the goal and stays clear of every predicted obstacle over
+    // the next 10 s is kept without a query: near the goal a fresh plan only adds detours.
+    let end_m = current.trajectory.position.value(current.trajectory.t_final_s());
+    if (end_m - world.goal).norm() <= config.goal_tolerance_m {
+        let window = CollisionWindow {
+            obstacle_time_offset_s: -tau_switch_s,
+            from_s: tau_switch_s,
+            until_s: tau_switch_s + PREDICTION_HORIZON_S,
+        };
+        let clear = predicted_world.iter().all(|o| {
+            !exact_collision_window(&current.trajectory.position, o, &window).collision
+        });
+        if clear {
+            return Replan::Skipped;
+        }
+    }
+    record.replans += 1;
+    let frame = AgentFrame::new(p, state.yaw);
     let obstacles: Vec<Obstacle> = predicted_world
         .iter()
         .map(|o| Obstacle {
@@ -513,6 +531,8 @@ fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut E
         let a = v.derivative();
         let j = a.derivative();
         let yaw_rate = traj.yaw.derivative();
+        // limits are per axis of the agent frame the piece was planned in (its yaw at 0)
+        let frame = AgentFrame::new(Vector3::zeros(), traj.yaw.value(0.0)[0]);
         // exact jerk integral: jerk is constant on each segment, zero while hovering
         let h = j.segment_duration_s();
         for (k, jk) in j.control_points().iter().enumerate() {
@@ -531,9 +551,10 @@ fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut E
             let axis_max = |x: Vector3<f64>| x.iter().fold(0.0f64, |m, c| m.max(c.abs()));
             if moving {
                 let u = &mut record.limit_use;
-                u.velocity = u.velocity.max(axis_max(v.value(tau)) / limits.velocity);
-                u.acceleration = u.acceleration.max(axis_max(a.value(tau)) / limits.acceleration);
-                u.jerk = u.jerk.max(axis_max(j.value(tau)) / limits.jerk);
+                let local = |x: Vector3<f64>| axis_max(frame.vector_to_agent(&x));
+                u.velocity = u.velocity.max(local(v.value(tau)) / limits.velocity);
+                u.acceleration = u.acceleration.max(local(a.value(tau)) / limits.acceleration);
+                u.jerk = u.jerk.max(local(j.value(tau)) / limits.jerk);
                 u.yaw_rate = u.yaw_rate.max(yaw_rate.value(tau)[0].abs() / limits.yaw_rate);
             }
             let world_t = piece.t_start_s + tau;
