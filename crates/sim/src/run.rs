@@ -69,6 +69,8 @@ pub struct RowSummary {
     pub fallback_pct: f64,
     /// Mean fraction of flight time with the nearest obstacle in the camera cone (%).
     pub fov_pct: f64,
+    /// Fallbacks by reason, over every episode.
+    pub fallback_reasons: std::collections::BTreeMap<String, usize>,
     /// Each failure's reason, with its episode.
     pub failures: Vec<String>,
 }
@@ -479,6 +481,12 @@ fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
         past_period_pct: 100.0 * past as f64 / queries.max(1) as f64,
         fallback_pct: 100.0 * fallbacks as f64 / replans.max(1) as f64,
         fov_pct: 100.0 * mean(records.iter().map(|r| r.fov_fraction)).unwrap_or(0.0),
+        fallback_reasons: records.iter().fold(Default::default(), |mut all, r| {
+            for (k, n) in &r.fallback_reasons {
+                *all.entry(k.clone()).or_insert(0) += n;
+            }
+            all
+        }),
         failures: records
             .iter()
             .filter_map(|r| r.reason.as_ref().map(|why| format!("episode {}: {why}", r.index)))
@@ -538,6 +546,18 @@ impl SimReport {
         if l.clock == Clock::Frozen {
             s.push_str(" (episodes ran in parallel, so they include contention)");
         }
+        s.push_str(".\n");
+        s.push_str("\nFallbacks by reason: ");
+        let reasons: Vec<String> = self
+            .rows
+            .iter()
+            .map(|r| {
+                let parts: Vec<String> =
+                    r.fallback_reasons.iter().map(|(k, n)| format!("{k} {n}")).collect();
+                format!("{}: {}", r.label, if parts.is_empty() { "none".into() } else { parts.join(", ") })
+            })
+            .collect();
+        s.push_str(&reasons.join("; "));
         s.push_str(".\n");
         for w in &self.warnings {
             s.push_str(&format!("\nWarning: {w}\n"));

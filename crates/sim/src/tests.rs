@@ -155,3 +155,65 @@ fn resume_keeps_finished_episodes() {
     .to_string();
     assert!(e.contains("--resume"), "{e}");
 }
+
+/// Plans with the expert, then fails on its fourth call.
+struct FailsOnFourth {
+    inner: ExpertPlanner,
+    calls: usize,
+}
+
+impl crate::episode::LocalPlanner for FailsOnFourth {
+    fn propose(
+        &mut self,
+        scenario: &cgd_scenario::Scenario,
+        seed: u64,
+    ) -> Result<crate::episode::Proposal, String> {
+        self.calls += 1;
+        if self.calls == 4 {
+            return Err("the network is on fire".into());
+        }
+        self.inner.propose(scenario, seed)
+    }
+}
+
+#[test]
+fn a_planner_error_ends_the_episode_as_a_failure_with_its_reason() {
+    let l = quick_loop();
+    let world = draw_world(&static_world(), 0, 7, 31.0, l.path_segment_s, "test").unwrap();
+    let mut planner = FailsOnFourth {
+        inner: ExpertPlanner {
+            config: fast_expert(),
+        },
+        calls: 0,
+    };
+    let episode = run_episode(&world, &l, &mut planner, 0, 7);
+    assert_eq!(episode.record.outcome, Outcome::Failure);
+    assert!(episode.record.reason.as_deref().unwrap().contains("on fire"));
+    assert_eq!(episode.record.queries, 4);
+}
+
+#[test]
+fn constant_velocity_prediction_and_the_wall_clock_fly_continuously() {
+    let mut w = static_world();
+    w.obstacles[0].families = vec![Family::FigureEight];
+    w.obstacles[0].crossing_time_s = [1.5, 1.5];
+    let l = LoopConfig {
+        prediction: crate::config::Prediction::ConstantVelocity,
+        clock: crate::config::Clock::Wall,
+        ..quick_loop()
+    };
+    let world = draw_world(&w, 1, 3, 31.0, l.path_segment_s, "test").unwrap();
+    let mut planner = ExpertPlanner {
+        config: fast_expert(),
+    };
+    let episode = run_episode(&world, &l, &mut planner, 1, 3);
+    assert!(episode.record.queries > 3, "{:?}", episode.record);
+    for pair in episode.pieces.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        assert!(b.t_start_s - a.t_start_s >= l.period_s - 1e-12);
+        let end = state_at(&a.trajectory, a.t_end_s - a.t_start_s);
+        let start = state_at(&b.trajectory, 0.0);
+        assert!((end.position - start.position).norm() < 1e-9);
+        assert!((end.velocity - start.velocity).norm() < 1e-9);
+    }
+}

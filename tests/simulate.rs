@@ -1,0 +1,110 @@
+//! End-to-end test of `cgd simulate`: the expert on 2 episodes of a small world writes the
+//! summary and one flight file per episode, a resumed run redoes nothing, and bad input
+//! (Δ ≤ 0, an unknown key, an unknown row) exits with 2 naming the field.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn cgd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cgd"))
+        .args(args)
+        .output()
+        .expect("the cgd binary runs")
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().expect("utf-8 temp path")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+const CONFIG: &str = r#"
+title = "e2e"
+episodes = 2
+output = "unused"
+[loop]
+period_s = 0.2
+timeout_s = 20.0
+[world]
+goal = [5.0, 0.0, 0.0]
+[[world.obstacles]]
+families = ["static", "trefoil"]
+crossing_fraction = [0.4, 0.5]
+crossing_time_s = [1.0, 2.0]
+[expert]
+max_modes = 2
+[[rows]]
+kind = "expert"
+"#;
+
+#[test]
+fn simulate_the_expert_on_two_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("sim.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let out = dir.path().join("out");
+    let o = cgd(&["simulate", "--config", path(&config), "--out", path(&out), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("| Expert |"), "{table}");
+    for name in ["summary.md", "summary.csv", "summary.json", "config.json"] {
+        assert!(out.join(name).exists(), "{name}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let row = &summary["rows"][0];
+    assert_eq!(row["episodes"], 2);
+    assert_eq!(row["collision_pct"], 0.0);
+    assert_eq!(row["success_pct"], 100.0, "{row}");
+    for i in 0..2 {
+        let flight: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(format!("episodes/expert/{i:03}.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(flight["result"]["outcome"], "success");
+        assert_eq!(flight["result"]["collision"], false);
+        assert_eq!(flight["world"]["obstacles"][0]["path"]["degree"], 3);
+        let pieces = flight["pieces"].as_array().unwrap();
+        assert!(pieces.len() > 2);
+        assert_eq!(pieces[0]["t_start"], 0.0);
+        for pair in pieces.windows(2) {
+            assert_eq!(pair[0]["t_end"], pair[1]["t_start"]);
+        }
+        assert!(pieces[1]["trajectory"]["position"]["control_points"].is_array());
+    }
+    // --resume redoes nothing: the flight files stay as they are
+    let before = std::fs::metadata(out.join("episodes/expert/000.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let o = cgd(&["simulate", "--config", path(&config), "--out", path(&out), "--resume", "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let after = std::fs::metadata(out.join("episodes/expert/000.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(before, after);
+
+    // bad input: exit 2, naming the field
+    let o = cgd(&["simulate", "--config", path(&config), "--period", "0", "--out", path(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("period"), "{}", stderr(&o));
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, CONFIG.replace("period_s = 0.2", "period_s = -0.2")).unwrap();
+    let o = cgd(&["simulate", "--config", path(&bad), "--out", path(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("bad.toml") && stderr(&o).contains("loop.period_s"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::write(&bad, CONFIG.replace("[world]", "[world]\nwarp = 2")).unwrap();
+    let o = cgd(&["simulate", "--config", path(&bad), "--out", path(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("warp"), "{}", stderr(&o));
+    let o = cgd(&["simulate", "--config", path(&config), "--rows", "ddpm", "--out", path(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--rows"), "{}", stderr(&o));
+}
