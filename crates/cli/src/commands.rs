@@ -95,6 +95,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             clock,
             out,
             resume,
+            plot,
             quiet,
         } => simulate(SimulateArgs {
             config: &config,
@@ -106,6 +107,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             clock,
             out,
             resume,
+            plot,
             progress: !quiet,
         }),
         Command::Compare {
@@ -580,6 +582,7 @@ struct SimulateArgs<'a> {
     clock: Option<ClockArg>,
     out: Option<std::path::PathBuf>,
     resume: bool,
+    plot: bool,
     progress: bool,
 }
 
@@ -625,6 +628,7 @@ fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
             resume: args.resume,
             progress: args.progress,
             rows: args.rows,
+            plot: args.plot,
         },
     )
     .map_err(anyhow::Error::from)?;

@@ -227,6 +227,9 @@ pub enum Command {
         /// Keep the finished episodes of a killed run in the output folder.
         #[arg(long)]
         resume: bool,
+        /// Also draw each episode: episodes/ROW/NNN.png (top and side views).
+        #[arg(long)]
+        plot: bool,
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,

@@ -12,6 +12,7 @@ pub mod config;
 pub mod episode;
 pub mod flight;
 pub mod frame;
+pub mod plot;
 pub mod run;
 pub mod world;
 
@@ -54,6 +55,8 @@ pub enum SimError {
     Resume(String),
     #[error("--rows: {0}")]
     Rows(String),
+    #[error("plot: {0}")]
+    Plot(String),
     #[error("{}: cannot serialise: {message}", path.display())]
     Serialize { path: PathBuf, message: String },
 }

@@ -31,6 +31,8 @@ pub struct RunOptions {
     pub progress: bool,
     /// Run only these rows: indices, slugs or labels (all when empty).
     pub rows: Vec<String>,
+    /// Also draw each episode (`episodes/ROW/NNN.png`).
+    pub plot: bool,
 }
 
 /// One row's numbers.
@@ -351,6 +353,16 @@ pub fn run_simulation(
             let (seed, world) = &worlds[i];
             let episode = run_episode(world, l, planner.as_mut(), i, *seed);
             write_json(&flight_path(out_dir, &row.slug, i), &FlightJson::from_episode(&episode))?;
+            if options.plot {
+                let figure = flight_path(out_dir, &row.slug, i).with_extension("png");
+                let title = format!(
+                    "{} — episode {i} ({}): {}",
+                    row.label,
+                    episode.record.families.join(", "),
+                    episode.record.outcome.name()
+                );
+                crate::plot::plot_flight(&figure, &episode, &title)?;
+            }
             write_json(&record_path(out_dir, &row.slug, i), &episode.record)?;
             bar.inc(1);
             Ok(())
