@@ -45,7 +45,14 @@ fn simulate_the_expert_on_two_episodes() {
     let config = dir.path().join("sim.toml");
     std::fs::write(&config, CONFIG).unwrap();
     let out = dir.path().join("out");
-    let o = cgd(&["simulate", "--config", path(&config), "--out", path(&out), "--quiet"]);
+    let o = cgd(&[
+        "simulate",
+        "--config",
+        path(&config),
+        "--out",
+        path(&out),
+        "--quiet",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(table.contains("| Expert |"), "{table}");
@@ -79,7 +86,15 @@ fn simulate_the_expert_on_two_episodes() {
         .unwrap()
         .modified()
         .unwrap();
-    let o = cgd(&["simulate", "--config", path(&config), "--out", path(&out), "--resume", "--quiet"]);
+    let o = cgd(&[
+        "simulate",
+        "--config",
+        path(&config),
+        "--out",
+        path(&out),
+        "--resume",
+        "--quiet",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let after = std::fs::metadata(out.join("episodes/expert/000.json"))
         .unwrap()
@@ -88,7 +103,15 @@ fn simulate_the_expert_on_two_episodes() {
     assert_eq!(before, after);
 
     // bad input: exit 2, naming the field
-    let o = cgd(&["simulate", "--config", path(&config), "--period", "0", "--out", path(&out)]);
+    let o = cgd(&[
+        "simulate",
+        "--config",
+        path(&config),
+        "--period",
+        "0",
+        "--out",
+        path(&out),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("period"), "{}", stderr(&o));
     let bad = dir.path().join("bad.toml");
@@ -104,7 +127,15 @@ fn simulate_the_expert_on_two_episodes() {
     let o = cgd(&["simulate", "--config", path(&bad), "--out", path(&out)]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("warp"), "{}", stderr(&o));
-    let o = cgd(&["simulate", "--config", path(&config), "--rows", "ddpm", "--out", path(&out)]);
+    let o = cgd(&[
+        "simulate",
+        "--config",
+        path(&config),
+        "--rows",
+        "ddpm",
+        "--out",
+        path(&out),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--rows"), "{}", stderr(&o));
 }

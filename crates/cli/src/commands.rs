@@ -600,7 +600,9 @@ fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
     }
     if let Some(p) = args.period {
         if !(p.is_finite() && p > 0.0) {
-            return Err(anyhow!("--period (loop.period_s): must be positive and finite, got {p}").into());
+            return Err(
+                anyhow!("--period (loop.period_s): must be positive and finite, got {p}").into(),
+            );
         }
         config.loop_.period_s = p;
     }

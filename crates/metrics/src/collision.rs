@@ -197,9 +197,8 @@ pub fn exact_collision_window(
     obstacle: &Obstacle,
     window: &CollisionWindow,
 ) -> CollisionReport {
-    try_exact_collision_window(position, obstacle, window).unwrap_or_else(|_| {
-        CollisionReport::undecided((window.until_s - window.from_s).max(0.0))
-    })
+    try_exact_collision_window(position, obstacle, window)
+        .unwrap_or_else(|_| CollisionReport::undecided((window.until_s - window.from_s).max(0.0)))
 }
 
 /// [`exact_collision_window`], but an input it cannot test is an error naming why.
@@ -481,8 +480,7 @@ fn relative_intervals(
             } else {
                 hover
             };
-            let relative_m: [Poly; 3] =
-                std::array::from_fn(|axis| trajectory[axis] - center[axis]);
+            let relative_m: [Poly; 3] = std::array::from_fn(|axis| trajectory[axis] - center[axis]);
             if !relative_m.iter().all(Poly::is_finite) {
                 return Err(ExactCollisionError::NonFinite(
                     "relative polynomial (arithmetic overflow)",
@@ -634,7 +632,9 @@ mod tests {
         let position = BSpline::new(
             3,
             4.0,
-            (0..10).map(|k| Vector3::new(k as f64 * 0.4, 0.0, 0.0)).collect(),
+            (0..10)
+                .map(|k| Vector3::new(k as f64 * 0.4, 0.0, 0.0))
+                .collect(),
         )
         .unwrap();
         let moving = |shift_s: f64| Obstacle {
@@ -659,7 +659,10 @@ mod tests {
         let shifted = exact_collision_window(&position, &moving(0.0), &window);
         let refit = exact_collision(&position, &moving(1.5));
         assert_eq!(shifted.collision, refit.collision);
-        let (a, b) = (shifted.first_inside_s.unwrap(), refit.first_inside_s.unwrap());
+        let (a, b) = (
+            shifted.first_inside_s.unwrap(),
+            refit.first_inside_s.unwrap(),
+        );
         assert!((a - b).abs() < 1e-9, "{a} {b}");
         assert!((shifted.time_inside_s - refit.time_inside_s).abs() < 1e-9);
         // a window that stops before the crossing sees none; one that starts inside sees it

@@ -336,7 +336,11 @@ impl SimConfig {
                 let ok = lo.is_finite()
                     && hi.is_finite()
                     && lo <= hi
-                    && if strictly_positive { lo > 0.0 } else { lo >= 0.0 };
+                    && if strictly_positive {
+                        lo > 0.0
+                    } else {
+                        lo >= 0.0
+                    };
                 if !ok {
                     return Err(bad(
                         &field(name),
@@ -355,8 +359,7 @@ impl SimConfig {
             return Err(bad("rows", "at least one [[rows]] entry is needed".into()));
         }
         if let Some(e) = &self.expert {
-            e.validate()
-                .map_err(|e| bad("expert", e.to_string()))?;
+            e.validate().map_err(|e| bad("expert", e.to_string()))?;
         }
         if let Some(s) = &self.sampler {
             s.validate().map_err(|e| bad("sampler", e.to_string()))?;

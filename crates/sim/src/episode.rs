@@ -44,7 +44,9 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use cgd_expert::{ExpertConfig, ExpertError};
-use cgd_metrics::{exact_collision, exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
+use cgd_metrics::{
+    exact_collision, exact_collision_window, CollisionReport, CollisionWindow, LimitUsage,
+};
 use cgd_sampler::{PlanStatus, Planner};
 use cgd_scenario::{distribution::fit_path, Obstacle, Scenario};
 use cgd_trajectory::{BSpline, InitialState, Trajectory};
@@ -92,8 +94,13 @@ impl LocalPlanner for ExpertPlanner {
 
 impl LocalPlanner for Planner {
     fn propose(&mut self, scenario: &Scenario, seed: u64) -> Result<Proposal, String> {
-        let plan = self.plan_seeded(scenario, seed).map_err(|e| e.to_string())?;
-        match (plan.status, plan.best_rollout().and_then(|r| r.trajectory.clone())) {
+        let plan = self
+            .plan_seeded(scenario, seed)
+            .map_err(|e| e.to_string())?;
+        match (
+            plan.status,
+            plan.best_rollout().and_then(|r| r.trajectory.clone()),
+        ) {
             (PlanStatus::Feasible, Some(t)) => Ok(Proposal::Feasible(t)),
             (status, _) => Ok(Proposal::Infeasible(format!("sampler: {status:?}"))),
         }
@@ -284,7 +291,11 @@ pub fn run_episode(
     let mut record = EpisodeRecord {
         index,
         seed,
-        families: world.families.iter().map(|f| f.name().to_string()).collect(),
+        families: world
+            .families
+            .iter()
+            .map(|f| f.name().to_string())
+            .collect(),
         outcome: Outcome::Timeout,
         reason: None,
         flight_time_s: 0.0,
@@ -326,7 +337,16 @@ pub fn run_episode(
         let t_switch = t + step;
         let query_seed = seed.wrapping_mul(1_000_003).wrapping_add(step_index);
         let started = Instant::now();
-        let outcome = replan(world, config, &pieces[current], t, t_switch, planner, query_seed, &mut record);
+        let outcome = replan(
+            world,
+            config,
+            &pieces[current],
+            t,
+            t_switch,
+            planner,
+            query_seed,
+            &mut record,
+        );
         let planning_s = started.elapsed().as_secs_f64();
         let (outcome, t_next) = match config.clock {
             Clock::Frozen => (outcome, t_switch),
@@ -430,16 +450,19 @@ fn replan(
     }
     // A committed plan that ends at the goal and stays clear of every predicted obstacle over
     // the next 10 s is kept without a query: near the goal a fresh plan only adds detours.
-    let end_m = current.trajectory.position.value(current.trajectory.t_final_s());
+    let end_m = current
+        .trajectory
+        .position
+        .value(current.trajectory.t_final_s());
     if (end_m - world.goal).norm() <= config.goal_tolerance_m {
         let window = CollisionWindow {
             obstacle_time_offset_s: -tau_switch_s,
             from_s: tau_switch_s,
             until_s: tau_switch_s + PREDICTION_HORIZON_S,
         };
-        let clear = predicted_world.iter().all(|o| {
-            !exact_collision_window(&current.trajectory.position, o, &window).collision
-        });
+        let clear = predicted_world
+            .iter()
+            .all(|o| !exact_collision_window(&current.trajectory.position, o, &window).collision);
         if clear {
             return Replan::Skipped;
         }
@@ -503,7 +526,9 @@ fn replan(
         record.queries_past_period += 1;
     }
     let trajectory = match answer {
-        Err(reason) => return Replan::Error(format!("planner error at t = {t_observe_s:.2} s: {reason}")),
+        Err(reason) => {
+            return Replan::Error(format!("planner error at t = {t_observe_s:.2} s: {reason}"))
+        }
         Ok(Proposal::Infeasible(_)) => return Replan::Fallback("infeasible"),
         Ok(Proposal::Feasible(t)) => frame.trajectory_to_world(&t),
     };
@@ -553,9 +578,13 @@ fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut E
                 let u = &mut record.limit_use;
                 let local = |x: Vector3<f64>| axis_max(frame.vector_to_agent(&x));
                 u.velocity = u.velocity.max(local(v.value(tau)) / limits.velocity);
-                u.acceleration = u.acceleration.max(local(a.value(tau)) / limits.acceleration);
+                u.acceleration = u
+                    .acceleration
+                    .max(local(a.value(tau)) / limits.acceleration);
                 u.jerk = u.jerk.max(local(j.value(tau)) / limits.jerk);
-                u.yaw_rate = u.yaw_rate.max(yaw_rate.value(tau)[0].abs() / limits.yaw_rate);
+                u.yaw_rate = u
+                    .yaw_rate
+                    .max(yaw_rate.value(tau)[0].abs() / limits.yaw_rate);
             }
             let world_t = piece.t_start_s + tau;
             let nearest = world

@@ -79,7 +79,12 @@ impl FlightJson {
                 },
                 goal: v(&e.world.goal),
                 limits: e.world.limits,
-                obstacles: e.world.obstacles.iter().map(ObstacleJson::from_obstacle).collect(),
+                obstacles: e
+                    .world
+                    .obstacles
+                    .iter()
+                    .map(ObstacleJson::from_obstacle)
+                    .collect(),
             },
             pieces: e
                 .pieces

@@ -18,8 +18,12 @@ pub mod world;
 
 use std::path::PathBuf;
 
-pub use config::{AgentBox, Clock, Family, LoopConfig, ObstacleConfig, Prediction, SimConfig, WorldConfig};
-pub use episode::{run_episode, Episode, EpisodeRecord, ExpertPlanner, LocalPlanner, Outcome, Piece, Proposal};
+pub use config::{
+    AgentBox, Clock, Family, LoopConfig, ObstacleConfig, Prediction, SimConfig, WorldConfig,
+};
+pub use episode::{
+    run_episode, Episode, EpisodeRecord, ExpertPlanner, LocalPlanner, Outcome, Piece, Proposal,
+};
 pub use flight::{load_flight, FlightJson};
 pub use run::{run_simulation, RowSummary, RunOptions, SimReport};
 pub use world::{draw_world, fit_long_path, World};

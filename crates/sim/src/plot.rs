@@ -28,11 +28,7 @@ fn flown_position(pieces: &[Piece], t_s: f64) -> nalgebra::Vector3<f64> {
 
 /// Writes the figure of `episode` to `path` (PNG or SVG by extension).
 pub fn plot_flight(path: &Path, episode: &Episode, title: &str) -> Result<(), SimError> {
-    let end_s = episode
-        .pieces
-        .last()
-        .map_or(0.0, |p| p.t_end_s)
-        .max(0.1);
+    let end_s = episode.pieces.last().map_or(0.0, |p| p.t_end_s).max(0.1);
     let flown = fit_long_path(|t| flown_position(&episode.pieces, t), end_s, 0.05)?;
     let yaw = BSpline::new(2, end_s, vec![Vector1::new(0.0); 9])
         .map_err(|e| SimError::Fit(e.to_string()))?;

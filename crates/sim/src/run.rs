@@ -188,12 +188,13 @@ fn resolve_rows(config: &SimConfig) -> Result<Vec<Row>, SimError> {
                         context: context(),
                         reason: e.to_string(),
                     })?;
-                let envelope = cgd_sampler::envelope::read_envelope(checkpoint).map_err(|reason| {
-                    SimError::Planner {
-                        context: context(),
-                        reason,
-                    }
-                })?;
+                let envelope =
+                    cgd_sampler::envelope::read_envelope(checkpoint).map_err(|reason| {
+                        SimError::Planner {
+                            context: context(),
+                            reason,
+                        }
+                    })?;
                 let name = match planner.student() {
                     Student::Ddpm(_) => "DDPM",
                     Student::Mlp(_) => "MLP",
@@ -330,8 +331,15 @@ pub fn run_simulation(
     let worlds: Vec<(u64, World)> = (0..config.episodes)
         .map(|i| {
             let seed = config.seed + i as u64;
-            draw_world(&config.world, i, seed, episode_s, l.path_segment_s, "<sim config>")
-                .map(|w| (seed, w))
+            draw_world(
+                &config.world,
+                i,
+                seed,
+                episode_s,
+                l.path_segment_s,
+                "<sim config>",
+            )
+            .map(|w| (seed, w))
         })
         .collect::<Result<_, _>>()?;
     let mut todo: Vec<Vec<usize>> = Vec::with_capacity(rows.len());
@@ -352,7 +360,10 @@ pub fn run_simulation(
         let one = |planner: &mut Box<dyn LocalPlanner>, i: usize| -> Result<(), SimError> {
             let (seed, world) = &worlds[i];
             let episode = run_episode(world, l, planner.as_mut(), i, *seed);
-            write_json(&flight_path(out_dir, &row.slug, i), &FlightJson::from_episode(&episode))?;
+            write_json(
+                &flight_path(out_dir, &row.slug, i),
+                &FlightJson::from_episode(&episode),
+            )?;
             if options.plot {
                 let figure = flight_path(out_dir, &row.slug, i).with_extension("png");
                 let title = format!(
@@ -452,7 +463,10 @@ fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
     let n = records.len().max(1) as f64;
     let pct = |o: Outcome| 100.0 * records.iter().filter(|r| r.outcome == o).count() as f64 / n;
     let successes = || records.iter().filter(|r| r.outcome == Outcome::Success);
-    let mut times: Vec<f64> = records.iter().flat_map(|r| r.planning_ms.iter().copied()).collect();
+    let mut times: Vec<f64> = records
+        .iter()
+        .flat_map(|r| r.planning_ms.iter().copied())
+        .collect();
     times.sort_by(f64::total_cmp);
     let queries: usize = records.iter().map(|r| r.queries).sum();
     let replans: usize = records.iter().map(|r| r.replans).sum();
@@ -470,7 +484,10 @@ fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
         collision_pct: pct(Outcome::Collision),
         timeout_pct: pct(Outcome::Timeout),
         failure_pct: pct(Outcome::Failure),
-        deepest_penetration_m: records.iter().map(|r| r.max_penetration_m).fold(0.0, f64::max),
+        deepest_penetration_m: records
+            .iter()
+            .map(|r| r.max_penetration_m)
+            .fold(0.0, f64::max),
         mean_flight_time_s: mean(successes().map(|r| r.flight_time_s)),
         mean_path_length_m: mean(successes().map(|r| r.path_length_m)),
         mean_jerk_integral: mean(successes().map(|r| r.jerk_integral)),
@@ -501,7 +518,11 @@ fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
         }),
         failures: records
             .iter()
-            .filter_map(|r| r.reason.as_ref().map(|why| format!("episode {}: {why}", r.index)))
+            .filter_map(|r| {
+                r.reason
+                    .as_ref()
+                    .map(|why| format!("episode {}: {why}", r.index))
+            })
             .collect(),
     }
 }
@@ -564,9 +585,20 @@ impl SimReport {
             .rows
             .iter()
             .map(|r| {
-                let parts: Vec<String> =
-                    r.fallback_reasons.iter().map(|(k, n)| format!("{k} {n}")).collect();
-                format!("{}: {}", r.label, if parts.is_empty() { "none".into() } else { parts.join(", ") })
+                let parts: Vec<String> = r
+                    .fallback_reasons
+                    .iter()
+                    .map(|(k, n)| format!("{k} {n}"))
+                    .collect();
+                format!(
+                    "{}: {}",
+                    r.label,
+                    if parts.is_empty() {
+                        "none".into()
+                    } else {
+                        parts.join(", ")
+                    }
+                )
             })
             .collect();
         s.push_str(&reasons.join("; "));
@@ -593,7 +625,9 @@ impl SimReport {
                 r.label.replace('"', "\"\""),
                 r.slug,
                 r.kind,
-                r.checkpoint.as_ref().map_or(String::new(), |p| p.display().to_string()),
+                r.checkpoint
+                    .as_ref()
+                    .map_or(String::new(), |p| p.display().to_string()),
                 r.modules.as_deref().unwrap_or("").replace(',', "+"),
                 r.start_step.map_or(String::new(), |k| k.to_string()),
                 r.episodes,

@@ -59,8 +59,14 @@ fn expert_flies_around_a_static_box_continuously() {
         assert!((a.t_end_s - b.t_start_s).abs() < 1e-12);
         let end = state_at(&a.trajectory, a.t_end_s - a.t_start_s);
         let start = state_at(&b.trajectory, 0.0);
-        assert!((end.position - start.position).norm() < 1e-9, "{end:?} {start:?}");
-        assert!((end.velocity - start.velocity).norm() < 1e-9, "{end:?} {start:?}");
+        assert!(
+            (end.position - start.position).norm() < 1e-9,
+            "{end:?} {start:?}"
+        );
+        assert!(
+            (end.velocity - start.velocity).norm() < 1e-9,
+            "{end:?} {start:?}"
+        );
         assert!((end.yaw - start.yaw).abs() < 1e-9);
     }
     let last = episode.pieces.last().unwrap();
@@ -72,11 +78,18 @@ fn expert_flies_around_a_static_box_continuously() {
 fn a_start_inside_a_box_is_refused_by_field() {
     let mut w = static_world();
     w.obstacles[0].crossing_fraction = [0.0, 0.0];
-    let e = draw_world(&w, 0, 1, 31.0, 0.25, "single.toml").unwrap_err().to_string();
-    assert!(e.contains("single.toml") && e.contains("world.start"), "{e}");
+    let e = draw_world(&w, 0, 1, 31.0, 0.25, "single.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("single.toml") && e.contains("world.start"),
+        "{e}"
+    );
     let mut w = static_world();
     w.obstacles[0].crossing_fraction = [1.0, 1.0];
-    let e = draw_world(&w, 0, 1, 31.0, 0.25, "x").unwrap_err().to_string();
+    let e = draw_world(&w, 0, 1, 31.0, 0.25, "x")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("world.goal"), "{e}");
 }
 
@@ -103,11 +116,15 @@ fn bad_periods_and_unknown_keys_are_refused_by_field() {
     assert!(SimConfig::parse(TINY, Path::new("t.toml")).is_ok());
     for period in ["0.0", "-0.1"] {
         let text = TINY.replace("period_s = 0.2", &format!("period_s = {period}"));
-        let e = SimConfig::parse(&text, Path::new("t.toml")).unwrap_err().to_string();
+        let e = SimConfig::parse(&text, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("t.toml") && e.contains("loop.period_s"), "{e}");
     }
     let text = TINY.replace("timeout_s = 20.0", "timeout_s = 20.0\nwarp = 1");
-    let e = SimConfig::parse(&text, Path::new("t.toml")).unwrap_err().to_string();
+    let e = SimConfig::parse(&text, Path::new("t.toml"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("warp"), "{e}");
 }
 
@@ -188,7 +205,12 @@ fn a_planner_error_ends_the_episode_as_a_failure_with_its_reason() {
     };
     let episode = run_episode(&world, &l, &mut planner, 0, 7);
     assert_eq!(episode.record.outcome, Outcome::Failure);
-    assert!(episode.record.reason.as_deref().unwrap().contains("on fire"));
+    assert!(episode
+        .record
+        .reason
+        .as_deref()
+        .unwrap()
+        .contains("on fire"));
     assert_eq!(episode.record.queries, 4);
 }
 
@@ -216,4 +238,22 @@ fn constant_velocity_prediction_and_the_wall_clock_fly_continuously() {
         assert!((end.position - start.position).norm() < 1e-9);
         assert!((end.velocity - start.velocity).norm() < 1e-9);
     }
+}
+
+#[test]
+fn a_local_goal_beyond_the_trained_range_is_warned_about_by_field() {
+    let mut config = SimConfig::parse(TINY, Path::new("t.toml")).unwrap();
+    assert!(config.warnings().is_empty());
+    config.rows.push(cgd_eval::RowConfig::Student {
+        label: None,
+        checkpoint: "checkpoints/mlp".into(),
+        modules: "all".into(),
+        start_step: None,
+        rollouts: None,
+        sampler: None,
+    });
+    assert!(config.warnings().is_empty());
+    config.loop_.local_goal_m = 6.0;
+    let w = config.warnings();
+    assert!(w.len() == 1 && w[0].contains("loop.local_goal_m"), "{w:?}");
 }

@@ -117,9 +117,14 @@ pub fn fit_long_path(
     let n = segments + degree;
     let samples = 4 * segments + 1;
     let spline_error = |e: cgd_trajectory::TrajectoryError| SimError::Fit(e.to_string());
-    let mut unit = BSpline::new(degree, t_total_s, vec![Vector3::zeros(); n]).map_err(spline_error)?;
+    let mut unit =
+        BSpline::new(degree, t_total_s, vec![Vector3::zeros(); n]).map_err(spline_error)?;
     let mut normal = DMatrix::<f64>::zeros(n, n);
-    let mut rhs = [DVector::<f64>::zeros(n), DVector::zeros(n), DVector::zeros(n)];
+    let mut rhs = [
+        DVector::<f64>::zeros(n),
+        DVector::zeros(n),
+        DVector::zeros(n),
+    ];
     let h = t_total_s / segments as f64;
     let mut basis = [0.0; 4];
     for k in 0..samples {
@@ -186,7 +191,9 @@ pub fn draw_world(
         let mut families = Vec::with_capacity(config.obstacles.len());
         for o in &config.obstacles {
             let family = o.families[index % o.families.len()];
-            obstacles.push(draw_obstacle(o, family, &start, &goal, &mut rng, episode_s, segment_s)?);
+            obstacles.push(draw_obstacle(
+                o, family, &start, &goal, &mut rng, episode_s, segment_s,
+            )?);
             families.push(family);
         }
         let world = World {
@@ -245,7 +252,8 @@ fn draw_obstacle(
     let fraction = uniform(rng, o.crossing_fraction);
     let offset_angle = rng.random_range(0.0..std::f64::consts::TAU);
     let offset = uniform(rng, o.crossing_offset_m);
-    let meeting = start + line * fraction + (side * offset_angle.cos() + up * offset_angle.sin()) * offset;
+    let meeting =
+        start + line * fraction + (side * offset_angle.cos() + up * offset_angle.sin()) * offset;
     let t_cross = uniform(rng, o.crossing_time_s);
     let amplitude = uniform(rng, o.amplitude_m);
     let period = uniform(rng, o.period_s);
@@ -253,7 +261,9 @@ fn draw_obstacle(
     let omega = std::f64::consts::TAU / period;
     let world_of = move |u: Vector3<f64>| side * u.x + up * u.y + along * u.z;
     let at_cross = world_of(unit_curve(family, phase + omega * t_cross)) * amplitude;
-    let center = move |t: f64| meeting + world_of(unit_curve(family, phase + omega * t)) * amplitude - at_cross;
+    let center = move |t: f64| {
+        meeting + world_of(unit_curve(family, phase + omega * t)) * amplitude - at_cross
+    };
     let path = if family == Family::Static {
         BSpline::new(3, episode_s, vec![meeting; 8]).map_err(|e| SimError::Fit(e.to_string()))?
     } else {
@@ -271,7 +281,8 @@ mod tests {
 
     #[test]
     fn long_fit_reproduces_lines_and_follows_curves() {
-        let line = fit_long_path(|t| Vector3::new(1.0 + 0.3 * t, -0.2 * t, 0.5), 50.0, 0.25).unwrap();
+        let line =
+            fit_long_path(|t| Vector3::new(1.0 + 0.3 * t, -0.2 * t, 0.5), 50.0, 0.25).unwrap();
         for k in 0..=500 {
             let t = k as f64 * 0.1;
             let want = Vector3::new(1.0 + 0.3 * t, -0.2 * t, 0.5);
