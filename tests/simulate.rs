@@ -1,5 +1,5 @@
 //! End-to-end test of `cgd simulate`: the expert on 2 episodes of a small world writes the
-//! summary and one flight file per episode, a resumed run redoes nothing, and bad input
+//! summary, one flight file, figure and Foxglove scene per episode, a resumed run redoes nothing, and bad input
 //! (Δ ≤ 0, an unknown key, an unknown row) exits with 2 naming the field.
 
 use std::path::Path;
@@ -52,8 +52,16 @@ fn simulate_the_expert_on_two_episodes() {
         "--out",
         path(&out),
         "--quiet",
+        "--plot",
+        "--mcap",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    for i in 0..2 {
+        let png = std::fs::read(out.join(format!("episodes/expert/{i:03}.png"))).unwrap();
+        assert!(png.len() > 1000 && png.starts_with(b"\x89PNG"));
+        let mcap = std::fs::read(out.join(format!("episodes/expert/{i:03}.mcap"))).unwrap();
+        assert!(mcap.starts_with(b"\x89MCAP"), "not an MCAP file");
+    }
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(table.contains("| Expert |"), "{table}");
     for name in ["summary.md", "summary.csv", "summary.json", "config.json"] {

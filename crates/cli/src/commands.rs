@@ -96,6 +96,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             out,
             resume,
             plot,
+            mcap,
             quiet,
         } => simulate(SimulateArgs {
             config: &config,
@@ -108,6 +109,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             out,
             resume,
             plot,
+            mcap,
             progress: !quiet,
         }),
         Command::Compare {
@@ -583,6 +585,7 @@ struct SimulateArgs<'a> {
     out: Option<std::path::PathBuf>,
     resume: bool,
     plot: bool,
+    mcap: bool,
     progress: bool,
 }
 
@@ -631,6 +634,7 @@ fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
             progress: args.progress,
             rows: args.rows,
             plot: args.plot,
+            mcap: args.mcap,
         },
     )
     .map_err(anyhow::Error::from)?;

@@ -230,6 +230,9 @@ pub enum Command {
         /// Also draw each episode: episodes/ROW/NNN.png (top and side views).
         #[arg(long)]
         plot: bool,
+        /// Also write each episode's Foxglove scene: episodes/ROW/NNN.mcap.
+        #[arg(long)]
+        mcap: bool,
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,

@@ -330,11 +330,15 @@ pub fn run_episode(
             record.outcome = Outcome::Timeout;
             break t;
         }
-        let step = match config.clock {
-            Clock::Frozen => period,
-            Clock::Wall => period.max(last_planning_s),
+        // frozen: the k-th instant is exactly k Δ (no drift), and each stretch starts where
+        // the last one ended, so the exact checks tile the flight without gaps
+        let (step, t_switch) = match config.clock {
+            Clock::Frozen => (period, (step_index + 1) as f64 * period),
+            Clock::Wall => {
+                let step = period.max(last_planning_s);
+                (step, t + step)
+            }
         };
-        let t_switch = t + step;
         let query_seed = seed.wrapping_mul(1_000_003).wrapping_add(step_index);
         let started = Instant::now();
         let outcome = replan(
@@ -397,11 +401,7 @@ pub fn run_episode(
             }
         }
         step_index += 1;
-        t = match config.clock {
-            // no drift: the k-th instant is exactly k Δ
-            Clock::Frozen => step_index as f64 * period,
-            Clock::Wall => t_next,
-        };
+        t = t_next;
     };
     if let Some(last) = pieces.last_mut() {
         last.t_end_s = last.t_end_s.max(end_s);

@@ -33,6 +33,8 @@ pub struct RunOptions {
     pub rows: Vec<String>,
     /// Also draw each episode (`episodes/ROW/NNN.png`).
     pub plot: bool,
+    /// Also write each episode's Foxglove scene (`episodes/ROW/NNN.mcap`).
+    pub mcap: bool,
 }
 
 /// One row's numbers.
@@ -373,6 +375,10 @@ pub fn run_simulation(
                     episode.record.outcome.name()
                 );
                 crate::plot::plot_flight(&figure, &episode, &title)?;
+            }
+            if options.mcap {
+                let scene = flight_path(out_dir, &row.slug, i).with_extension("mcap");
+                crate::plot::write_flight_mcap(&scene, &episode)?;
             }
             write_json(&record_path(out_dir, &row.slug, i), &episode.record)?;
             bar.inc(1);
