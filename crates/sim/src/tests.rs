@@ -257,3 +257,46 @@ fn a_local_goal_beyond_the_trained_range_is_warned_about_by_field() {
     let w = config.warnings();
     assert!(w.len() == 1 && w[0].contains("loop.local_goal_m"), "{w:?}");
 }
+
+/// Never finds a plan: the UAV hovers where it is.
+struct NeverFeasible;
+
+impl crate::episode::LocalPlanner for NeverFeasible {
+    fn propose(
+        &mut self,
+        _scenario: &cgd_scenario::Scenario,
+        _seed: u64,
+    ) -> Result<crate::episode::Proposal, String> {
+        Ok(crate::episode::Proposal::Infeasible("never".into()))
+    }
+}
+
+#[test]
+fn a_box_that_sweeps_through_the_hovering_uav_is_an_exact_collision() {
+    let mut w = static_world();
+    w.obstacles[0].families = vec![Family::FigureEight];
+    w.obstacles[0].crossing_fraction = [0.0, 0.0];
+    w.obstacles[0].crossing_time_s = [2.0, 2.0];
+    w.obstacles[0].amplitude_m = [1.5, 1.5];
+    let l = quick_loop();
+    let world = draw_world(&w, 0, 5, 31.0, l.path_segment_s, "test").unwrap();
+    let episode = run_episode(&world, &l, &mut NeverFeasible, 0, 5);
+    let r = &episode.record;
+    assert_eq!(r.outcome, Outcome::Collision, "{r:?}");
+    assert!(r.collision && r.max_penetration_m > 0.0 && r.min_clearance_m == 0.0);
+    // every plan was refused (the last instant's answer is moot: the collision ends it)
+    assert!(r.replans > 3 && r.replans - r.fallbacks <= 1, "{r:?}");
+    // the first instant inside agrees with a fine sampled check of the hovering start
+    let first_sampled = (0..4000)
+        .map(|k| k as f64 * 1e-3)
+        .find(|&t| world.obstacles[0].contains(&world.start.position, t))
+        .unwrap();
+    assert!(
+        (r.flight_time_s - first_sampled).abs() < 1.1e-3,
+        "{} vs {first_sampled}",
+        r.flight_time_s
+    );
+    // the flight stops at the end of the period in which the collision began
+    let end = episode.pieces.last().unwrap().t_end_s;
+    assert!(end >= r.flight_time_s && end - r.flight_time_s <= l.period_s + 1e-9);
+}
