@@ -135,6 +135,21 @@ fn simulate_the_expert_on_two_episodes() {
     let o = cgd(&["simulate", "--config", path(&bad), "--out", path(&out)]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("warp"), "{}", stderr(&o));
+    std::fs::write(
+        &bad,
+        CONFIG.replace(
+            "crossing_fraction = [0.4, 0.5]",
+            "crossing_fraction = [0.0, 0.0]",
+        ),
+    )
+    .unwrap();
+    let o = cgd(&["simulate", "--config", path(&bad), "--out", path(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("bad.toml") && stderr(&o).contains("world.start"),
+        "{}",
+        stderr(&o)
+    );
     let o = cgd(&[
         "simulate",
         "--config",

@@ -635,6 +635,7 @@ fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
             rows: args.rows,
             plot: args.plot,
             mcap: args.mcap,
+            config_name: args.config.display().to_string(),
         },
     )
     .map_err(anyhow::Error::from)?;

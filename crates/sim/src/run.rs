@@ -35,6 +35,8 @@ pub struct RunOptions {
     pub plot: bool,
     /// Also write each episode's Foxglove scene (`episodes/ROW/NNN.mcap`).
     pub mcap: bool,
+    /// The config's file name, for errors (`<sim config>` when empty).
+    pub config_name: String,
 }
 
 /// One row's numbers.
@@ -306,7 +308,12 @@ pub fn run_simulation(
     out_dir: &Path,
     options: &RunOptions,
 ) -> Result<SimReport, SimError> {
-    config.validate(Path::new("<sim config>"))?;
+    let source = if options.config_name.is_empty() {
+        "<sim config>".to_string()
+    } else {
+        options.config_name.clone()
+    };
+    config.validate(Path::new(&source))?;
     let config_path = out_dir.join("config.json");
     if options.resume {
         if let Ok(text) = std::fs::read_to_string(&config_path) {
@@ -322,28 +329,21 @@ pub fn run_simulation(
             }
         }
     }
-    std::fs::create_dir_all(out_dir).map_err(|source| SimError::Io {
-        path: out_dir.to_path_buf(),
-        source,
-    })?;
-    write_json(&config_path, config)?;
     let rows = select_rows(resolve_rows(config)?, &options.rows)?;
     let l = &config.loop_;
     let episode_s = l.timeout_s + PREDICTION_HORIZON_S + 1.0;
     let worlds: Vec<(u64, World)> = (0..config.episodes)
         .map(|i| {
             let seed = config.seed + i as u64;
-            draw_world(
-                &config.world,
-                i,
-                seed,
-                episode_s,
-                l.path_segment_s,
-                "<sim config>",
-            )
-            .map(|w| (seed, w))
+            draw_world(&config.world, i, seed, episode_s, l.path_segment_s, &source)
+                .map(|w| (seed, w))
         })
         .collect::<Result<_, _>>()?;
+    std::fs::create_dir_all(out_dir).map_err(|source| SimError::Io {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    write_json(&config_path, config)?;
     let mut todo: Vec<Vec<usize>> = Vec::with_capacity(rows.len());
     for row in &rows {
         todo.push(
