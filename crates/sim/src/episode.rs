@@ -153,7 +153,8 @@ pub struct EpisodeRecord {
     pub collision: bool,
     /// Deepest penetration into a true box (0 without a collision) (m).
     pub max_penetration_m: f64,
-    /// Smallest exact distance to a true box over the flight (m).
+    /// Smallest exact distance to a true box over the flight (m; `f64::MAX` when nothing was
+    /// flown, since JSON has no infinity).
     pub min_clearance_m: f64,
     pub path_length_m: f64,
     /// ∫‖jerk‖² dt over the flight (m²/s⁵), exact.
@@ -207,20 +208,17 @@ pub fn state_at(trajectory: &Trajectory, tau_s: f64) -> InitialState {
     }
 }
 
-/// A trajectory of the standard shape that hovers at `position` with `yaw` for `duration_s`.
-pub fn hover(position: Vector3<f64>, yaw: f64, duration_s: f64) -> Trajectory {
-    let duration_s = if duration_s.is_finite() && duration_s > 0.0 {
-        duration_s
-    } else {
-        1.0
-    };
-    // 10 / 9 equal control points with a positive duration: always a valid spline
-    let p = BSpline::new(3, duration_s, vec![position; 10]);
-    let y = BSpline::new(2, duration_s, vec![Vector1::new(yaw); 9]);
-    match (p, y) {
-        (Ok(position), Ok(yaw)) => Trajectory { position, yaw },
-        _ => unreachable!("equal control points over a positive span are a valid spline"),
-    }
+/// A trajectory of the standard shape (10 position, 9 yaw control points) that hovers at
+/// `position` with `yaw` for `duration_s` (> 0).
+pub fn hover(
+    position: Vector3<f64>,
+    yaw: f64,
+    duration_s: f64,
+) -> Result<Trajectory, cgd_trajectory::TrajectoryError> {
+    Ok(Trajectory {
+        position: BSpline::new(3, duration_s, vec![position; 10])?,
+        yaw: BSpline::new(2, duration_s, vec![Vector1::new(yaw); 9])?,
+    })
 }
 
 /// The predicted centre path of `obstacle` (true path in world time) over `[t_switch, t_switch
@@ -283,11 +281,6 @@ pub fn run_episode(
     seed: u64,
 ) -> Episode {
     let period = config.period_s;
-    let mut pieces = vec![Piece {
-        t_start_s: 0.0,
-        t_end_s: 0.0,
-        trajectory: hover(world.start.position, world.start.yaw, period),
-    }];
     let mut record = EpisodeRecord {
         index,
         seed,
@@ -312,6 +305,23 @@ pub fn run_episode(
         fallback_reasons: BTreeMap::new(),
         queries_past_period: 0,
         planning_ms: Vec::new(),
+    };
+    let mut pieces = match hover(world.start.position, world.start.yaw, period) {
+        Ok(trajectory) => vec![Piece {
+            t_start_s: 0.0,
+            t_end_s: 0.0,
+            trajectory,
+        }],
+        Err(e) => {
+            record.outcome = Outcome::Failure;
+            record.reason = Some(format!("cannot hover at the start: {e}"));
+            record.min_clearance_m = f64::MAX;
+            return Episode {
+                world: world.clone(),
+                pieces: Vec::new(),
+                record,
+            };
+        }
     };
     let mut t = 0.0;
     let mut step_index: u64 = 0;
