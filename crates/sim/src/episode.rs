@@ -70,8 +70,14 @@ pub enum Proposal {
 
 /// A planner the loop can ask: the expert or a student through the guided sampler.
 pub trait LocalPlanner {
-    /// One query; `Err` is a planner error (the episode ends as a failure with it).
-    fn propose(&mut self, scenario: &Scenario, seed: u64) -> Result<Proposal, String>;
+    /// One query: the answer and the planner's warnings (a student's observation fields
+    /// outside its checkpoint's training envelope); `Err` is a planner error (the episode
+    /// ends as a failure with it).
+    fn propose(
+        &mut self,
+        scenario: &Scenario,
+        seed: u64,
+    ) -> Result<(Proposal, Vec<String>), String>;
 }
 
 /// The optimisation expert; its answer is its cheapest demonstration.
@@ -80,30 +86,40 @@ pub struct ExpertPlanner {
 }
 
 impl LocalPlanner for ExpertPlanner {
-    fn propose(&mut self, scenario: &Scenario, _seed: u64) -> Result<Proposal, String> {
-        match cgd_expert::plan(scenario, &self.config) {
+    fn propose(
+        &mut self,
+        scenario: &Scenario,
+        _seed: u64,
+    ) -> Result<(Proposal, Vec<String>), String> {
+        let proposal = match cgd_expert::plan(scenario, &self.config) {
             Ok(outcome) => Ok(match outcome.demonstrations.into_iter().next() {
                 Some(d) => Proposal::Feasible(d.trajectory),
                 None => Proposal::Infeasible("the expert returned no demonstration".into()),
             }),
             Err(ExpertError::Infeasible { reason, .. }) => Ok(Proposal::Infeasible(reason)),
             Err(e) => Err(e.to_string()),
-        }
+        }?;
+        Ok((proposal, Vec::new()))
     }
 }
 
 impl LocalPlanner for Planner {
-    fn propose(&mut self, scenario: &Scenario, seed: u64) -> Result<Proposal, String> {
+    fn propose(
+        &mut self,
+        scenario: &Scenario,
+        seed: u64,
+    ) -> Result<(Proposal, Vec<String>), String> {
         let plan = self
             .plan_seeded(scenario, seed)
             .map_err(|e| e.to_string())?;
-        match (
+        let proposal = match (
             plan.status,
             plan.best_rollout().and_then(|r| r.trajectory.clone()),
         ) {
-            (PlanStatus::Feasible, Some(t)) => Ok(Proposal::Feasible(t)),
-            (status, _) => Ok(Proposal::Infeasible(format!("sampler: {status:?}"))),
-        }
+            (PlanStatus::Feasible, Some(t)) => Proposal::Feasible(t),
+            (status, _) => Proposal::Infeasible(format!("sampler: {status:?}")),
+        };
+        Ok((proposal, plan.warnings))
     }
 }
 
@@ -174,6 +190,10 @@ pub struct EpisodeRecord {
     pub fallback_reasons: BTreeMap<String, usize>,
     /// Queries that took longer than Δ.
     pub queries_past_period: usize,
+    /// Queries whose observation left the student's training envelope, and how often each
+    /// observation field did (`goal`, `velocity`, …).
+    pub out_of_envelope_queries: usize,
+    pub out_of_envelope_fields: BTreeMap<String, usize>,
     /// Wall time of every planner call (ms).
     pub planning_ms: Vec<f64>,
 }
@@ -304,6 +324,8 @@ pub fn run_episode(
         fallbacks: 0,
         fallback_reasons: BTreeMap::new(),
         queries_past_period: 0,
+        out_of_envelope_queries: 0,
+        out_of_envelope_fields: BTreeMap::new(),
         planning_ms: Vec::new(),
     };
     let mut pieces = match hover(world.start.position, world.start.yaw, period) {
@@ -535,7 +557,17 @@ fn replan(
     if ms > config.period_s * 1e3 {
         record.queries_past_period += 1;
     }
-    let trajectory = match answer {
+    if let Ok((_, warnings)) = &answer {
+        if !warnings.is_empty() {
+            record.out_of_envelope_queries += 1;
+        }
+        for w in warnings {
+            let field = w.split(':').next().unwrap_or("").trim();
+            let field = field.split('[').next().unwrap_or(field).to_string();
+            *record.out_of_envelope_fields.entry(field).or_insert(0) += 1;
+        }
+    }
+    let trajectory = match answer.map(|(proposal, _)| proposal) {
         Err(reason) => {
             return Replan::Error(format!("planner error at t = {t_observe_s:.2} s: {reason}"))
         }

@@ -75,6 +75,10 @@ pub struct RowSummary {
     pub fallback_pct: f64,
     /// Mean fraction of flight time with the nearest obstacle in the camera cone (%).
     pub fov_pct: f64,
+    /// Queries whose observation left the student's training envelope (%), and how often
+    /// each observation field did.
+    pub out_of_envelope_pct: f64,
+    pub out_of_envelope_fields: std::collections::BTreeMap<String, usize>,
     /// Fallbacks by reason, over every episode.
     pub fallback_reasons: std::collections::BTreeMap<String, usize>,
     /// Each failure's reason, with its episode.
@@ -516,6 +520,18 @@ fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
         past_period_pct: 100.0 * past as f64 / queries.max(1) as f64,
         fallback_pct: 100.0 * fallbacks as f64 / replans.max(1) as f64,
         fov_pct: 100.0 * mean(records.iter().map(|r| r.fov_fraction)).unwrap_or(0.0),
+        out_of_envelope_pct: 100.0
+            * records
+                .iter()
+                .map(|r| r.out_of_envelope_queries)
+                .sum::<usize>() as f64
+            / queries.max(1) as f64,
+        out_of_envelope_fields: records.iter().fold(Default::default(), |mut all, r| {
+            for (k, n) in &r.out_of_envelope_fields {
+                *all.entry(k.clone()).or_insert(0) += n;
+            }
+            all
+        }),
         fallback_reasons: records.iter().fold(Default::default(), |mut all, r| {
             for (k, n) in &r.fallback_reasons {
                 *all.entry(k.clone()).or_insert(0) += n;
@@ -609,6 +625,35 @@ impl SimReport {
             .collect();
         s.push_str(&reasons.join("; "));
         s.push_str(".\n");
+        let students: Vec<String> = self
+            .rows
+            .iter()
+            .filter(|r| r.kind == "student")
+            .map(|r| {
+                let mut fields: Vec<(&String, &usize)> = r.out_of_envelope_fields.iter().collect();
+                fields.sort_by(|a, b| b.1.cmp(a.1));
+                let top: Vec<String> = fields
+                    .iter()
+                    .take(4)
+                    .map(|(k, n)| format!("{k} {n}"))
+                    .collect();
+                format!(
+                    "{}: {:.0} % of queries ({})",
+                    r.label,
+                    r.out_of_envelope_pct,
+                    if top.is_empty() {
+                        "none".into()
+                    } else {
+                        top.join(", ")
+                    }
+                )
+            })
+            .collect();
+        if !students.is_empty() {
+            s.push_str("\nStudent observations outside the training envelope: ");
+            s.push_str(&students.join("; "));
+            s.push_str(".\n");
+        }
         for w in &self.warnings {
             s.push_str(&format!("\nWarning: {w}\n"));
         }

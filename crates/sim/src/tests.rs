@@ -184,7 +184,7 @@ impl crate::episode::LocalPlanner for FailsOnFourth {
         &mut self,
         scenario: &cgd_scenario::Scenario,
         seed: u64,
-    ) -> Result<crate::episode::Proposal, String> {
+    ) -> Result<(crate::episode::Proposal, Vec<String>), String> {
         self.calls += 1;
         if self.calls == 4 {
             return Err("the network is on fire".into());
@@ -266,8 +266,11 @@ impl crate::episode::LocalPlanner for NeverFeasible {
         &mut self,
         _scenario: &cgd_scenario::Scenario,
         _seed: u64,
-    ) -> Result<crate::episode::Proposal, String> {
-        Ok(crate::episode::Proposal::Infeasible("never".into()))
+    ) -> Result<(crate::episode::Proposal, Vec<String>), String> {
+        Ok((
+            crate::episode::Proposal::Infeasible("never".into()),
+            Vec::new(),
+        ))
     }
 }
 
