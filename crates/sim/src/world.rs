@@ -1,6 +1,6 @@
 //! The world of one episode, in world coordinates: start, goal, limits and every obstacle with
 //! its true path over the whole episode — one clamped uniform cubic B-spline per obstacle over
-//! `[0, T]` (T = timeout + the 10 s prediction horizon), least-squares fitted
+//! `[0, T]` (T = timeout + the 10 s prediction horizon + 1 s), least-squares fitted
 //! ([`fit_long_path`]) to the family curve when the world is drawn ([`draw_world`]).
 //!
 //! Placement: the family's unit curve `f(s)` (s = phase + 2π t / period) is scaled by the
