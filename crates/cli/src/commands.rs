@@ -338,26 +338,12 @@ fn print_evaluation(e: &cgd_metrics::Evaluation) {
     );
 }
 
-fn plan_json(
-    scenario: &Scenario,
-    trajectory: &Trajectory,
-    evaluation: &cgd_metrics::Evaluation,
-    computation_ms: f64,
-    certificate: Option<cgd_safety::Certificate>,
-    extra: serde_json::Value,
-) -> PlanJson {
-    let extra = match extra {
+/// A producer's extra plan fields, from a JSON object literal.
+fn extra_fields(extra: serde_json::Value) -> serde_json::Map<String, serde_json::Value> {
+    match extra {
         serde_json::Value::Object(map) => map,
         _ => Default::default(),
-    };
-    PlanJson::new(
-        scenario,
-        trajectory,
-        evaluation,
-        Some(computation_ms),
-        certificate,
-        extra,
-    )
+    }
 }
 
 fn expert(
@@ -427,13 +413,13 @@ fn expert(
         &scenario.obstacles,
         config.sweep_samples_per_segment,
     );
-    let plan = plan_json(
+    let plan = PlanJson::new(
         &scenario,
         &best.trajectory,
         &best.evaluation,
-        outcome.stats.wall_time_ms,
+        Some(outcome.stats.wall_time_ms),
         certificate,
-        extra,
+        extra_fields(extra),
     );
     cgd_metrics::save_plan(out, &plan).map_err(anyhow::Error::from)?;
     println!("wrote {}", out.display());
@@ -547,13 +533,13 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
         "warnings": plan.warnings,
         "rollouts": rollouts,
     });
-    let plan_file = plan_json(
+    let plan_file = PlanJson::new(
         args.scenario,
         trajectory,
         evaluation,
-        t.total_ms,
+        Some(t.total_ms),
         best.certificate.clone(),
-        extra,
+        extra_fields(extra),
     );
     cgd_metrics::save_plan(args.out, &plan_file).map_err(anyhow::Error::from)?;
     let trajectories: Vec<Trajectory> = plan
@@ -593,7 +579,11 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
             modules.label()
         );
         print_evaluation(evaluation);
-        let certified = plan.rollouts.iter().filter(|r| r.certificate.is_some()).count();
+        let certified = plan
+            .rollouts
+            .iter()
+            .filter(|r| r.certificate.is_some())
+            .count();
         println!(
             "min clearance {:.4} m; certificate {} ({certified} of {} rollouts certified by the safe QP)",
             evaluation.safety.min_clearance_m,

@@ -264,25 +264,6 @@ fn elapsed_ms(t0: Instant) -> f64 {
     t0.elapsed().as_secs_f64() * 1e3
 }
 
-/// The plan object of SPEC §7 for a chosen trajectory, with the extra fields of a table.
-fn plan_json(
-    scenario: &Scenario,
-    trajectory: &cgd_trajectory::Trajectory,
-    evaluation: &Evaluation,
-    computation_ms: f64,
-    certificate: Option<cgd_safety::Certificate>,
-    extra: Map<String, Value>,
-) -> PlanJson {
-    PlanJson::new(
-        scenario,
-        trajectory,
-        evaluation,
-        Some(computation_ms),
-        certificate,
-        extra,
-    )
-}
-
 fn status_name(status: QueryStatus) -> Value {
     serde_json::to_value(status).unwrap_or(Value::Null)
 }
@@ -427,11 +408,11 @@ pub(crate) fn student_query(
     }
     let certificate = plan.best_rollout().and_then(|r| r.certificate.clone());
     extra.insert("certified".into(), json!(certificate.is_some()));
-    let plan_json = plan_json(
+    let plan_json = PlanJson::new(
         scenario,
         trajectory,
         &evaluation,
-        computation_ms,
+        Some(computation_ms),
         certificate,
         extra,
     );
@@ -536,11 +517,11 @@ pub(crate) fn expert_query(
     );
 
     extra.insert("certified".into(), json!(certificate.is_some()));
-    let plan = plan_json(
+    let plan = PlanJson::new(
         scenario,
         &demo.trajectory,
         &demo.evaluation,
-        computation_ms,
+        Some(computation_ms),
         certificate,
         extra,
     );

@@ -16,10 +16,22 @@ use rand::{Rng, SeedableRng};
 /// Row i: the coefficients of MINVO basis polynomial λ_i(u) = [u³, u², u, 1] · row, u ∈ [0, 1].
 fn minvo_basis() -> Matrix4<f64> {
     Matrix4::new(
-        -3.4416308968564118, 6.9895481477801393, -4.4622887507045297, 0.91437149978080234,
-        6.6792587327074839, -11.845989901556747, 5.2523596690684613, 0.0,
-        -6.6792587327074839, 8.1917862965657040, -1.5981560640774179, 0.085628500219197656,
-        3.4416308968564118, -3.3353445427890960, 0.80808514571348655, 0.0,
+        -3.4416308968564118,
+        6.9895481477801393,
+        -4.4622887507045297,
+        0.91437149978080234,
+        6.6792587327074839,
+        -11.845989901556747,
+        5.2523596690684613,
+        0.0,
+        -6.6792587327074839,
+        8.1917862965657040,
+        -1.5981560640774179,
+        0.085628500219197656,
+        3.4416308968564118,
+        -3.3353445427890960,
+        0.80808514571348655,
+        0.0,
     )
 }
 
@@ -64,7 +76,12 @@ fn main() {
         for seg in 0..SEGMENTS {
             let [b0, b1, b2, b3] = bezier[seg];
             // power basis on u ∈ [0, 1]: p(u) = a u³ + b u² + c u + d
-            let coefficients = [-b0 + b1 * 3.0 - b2 * 3.0 + b3, b0 * 3.0 - b1 * 6.0 + b2 * 3.0, (b1 - b0) * 3.0, b0];
+            let coefficients = [
+                -b0 + b1 * 3.0 - b2 * 3.0 + b3,
+                b0 * 3.0 - b1 * 6.0 + b2 * 3.0,
+                (b1 - b0) * 3.0,
+                b0,
+            ];
             let mut minvo = [Vector3::zeros(); 4];
             for axis in 0..3 {
                 let row = RowVector4::new(
@@ -83,12 +100,18 @@ fn main() {
             let bspline = [q[seg], q[seg + 1], q[seg + 2], q[seg + 3]];
             let h = t.position.segment_duration_s();
             let curve: Vec<Vector3<f64>> = (0..=400)
-                .map(|k| t.position.value_on_segment(seg, h * (seg as f64 + k as f64 / 400.0)))
+                .map(|k| {
+                    t.position
+                        .value_on_segment(seg, h * (seg as f64 + k as f64 / 400.0))
+                })
                 .collect();
             for n in directions() {
                 let exact = curve.iter().map(|p| n.dot(p)).fold(f64::INFINITY, f64::min);
                 for (which, points) in [bspline, [b0, b1, b2, b3], minvo].iter().enumerate() {
-                    let bound = points.iter().map(|p| n.dot(p)).fold(f64::INFINITY, f64::min);
+                    let bound = points
+                        .iter()
+                        .map(|p| n.dot(p))
+                        .fold(f64::INFINITY, f64::min);
                     slack[which].push(exact - bound);
                 }
             }
