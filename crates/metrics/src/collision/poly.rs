@@ -622,8 +622,12 @@ mod tests {
                 let isolated = roots.iter().filter(|s| (*s - r).abs() < 1e-3).count() == 1
                     && (r - a).abs() > 1e-9 && (r - b).abs() > 1e-9;
                 if isolated {
-                    prop_assert!(found.as_slice().iter().any(|x| (x - r).abs() < 1e-10),
-                        "missed {r} in {:?} for {roots:?}", found.as_slice());
+                    // a root is only as well defined as rounding allows: |δx| ≈ |δp| / |p'(r)|
+                    // with |δp| the evaluation's rounding bound (clustered roots make p' small)
+                    let slope = p.derivative().eval(r).abs();
+                    let tolerance = 1e-10f64.max(p.eval_error_bound(r) / slope.max(1e-300));
+                    prop_assert!(found.as_slice().iter().any(|x| (x - r).abs() < tolerance),
+                        "missed {r} (tolerance {tolerance:e}) in {:?} for {roots:?}", found.as_slice());
                 }
             }
             let sorted = found.as_slice().windows(2).all(|w| w[0] <= w[1]);
