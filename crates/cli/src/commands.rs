@@ -1,4 +1,8 @@
 //! The subcommands' bodies: each reads its inputs, runs one library call and writes its outputs.
+//!
+//! One file, though over 600 lines: it is the binary's only glue, one short function per
+//! subcommand that all share the same error type, file helpers and printing; splitting it by
+//! subcommand is part of the restructuring issue (#13).
 
 use std::path::Path;
 

@@ -7,6 +7,10 @@
 //! query on one thread (SPEC §5). With `timing = false` the scenarios of a row run in
 //! parallel (one planner per worker) and the computation column only shows what it cost.
 //! Each checkpoint is loaded once; its planner is reused across rows with `set_config`.
+//!
+//! One file, though over 600 lines, for now: it mixes rendering, execution and row
+//! orchestration, and the restructuring issue (#13) splits it; until then the three share the
+//! row and record types defined here.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

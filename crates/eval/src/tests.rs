@@ -1,6 +1,10 @@
 //! Tests of the evaluation: aggregation against hand-computed values, config errors naming the
 //! file and field, the shipped table configs, mode counting, and a tiny end-to-end run (5
 //! scenarios, checkpoints trained here in about a second) of `run_eval` and `compare`.
+//!
+//! One file, though over 600 lines: the crate's tests share the fixtures defined here (record
+//! builders, the blocked scenario, the tiny training helper); they split with `run.rs` in the
+//! restructuring issue (#13).
 
 use std::path::{Path, PathBuf};
 

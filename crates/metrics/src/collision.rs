@@ -37,6 +37,9 @@
 //! [`CollisionReport::undecided`] — a collision over the whole span (first inside at 0, time
 //! inside `t_final`, infinite penetration, zero clearance) — so a NaN plan is never ranked as
 //! feasible. Every loop is bounded (the root finder caps its iterations), so no input can hang.
+//!
+//! One file, though over 600 lines: about half is its property tests against sampled checks,
+//! which need the private interval and candidate helpers; the method itself is one algorithm.
 
 pub mod poly;
 

@@ -13,6 +13,9 @@
 //! "Exact" therefore means: every sign change of the polynomial *as evaluated in floating point*
 //! is found to within [`ROOT_TOLERANCE`]; near a root of multiplicity `k` the computed and the
 //! true root can differ by about `(rounding error / |p^(k)|)^(1/k)`, as for any method.
+//!
+//! One file, though over 600 lines: the polynomial type, its root finder and their property
+//! tests (about a quarter of the file) belong together.
 
 use std::ops::{Add, Neg, Sub};
 
