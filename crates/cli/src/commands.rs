@@ -247,10 +247,10 @@ fn check_one(
     let certificate = plan.certificate.as_ref().map(|c| {
         cgd_safety::verify(c, &trajectory.position, &scenario.obstacles).map_err(|e| e.to_string())
     });
-    let certificate_word = match &certificate {
-        None => "absent".to_string(),
-        Some(Ok(())) => "valid".to_string(),
-        Some(Err(reason)) => format!("invalid: {reason}"),
+    let certificate_status = match &certificate {
+        None => "absent",
+        Some(Ok(())) => "valid",
+        Some(Err(_)) => "invalid",
     };
     if as_json {
         let mut metrics = serde_json::to_value(MetricsJson::from_evaluation(&e, None))
@@ -258,11 +258,7 @@ fn check_one(
         metrics["min_clearance_m"] = json!(e.safety.min_clearance_m);
         metrics["max_penetration_m"] = json!(e.safety.max_penetration_m);
         metrics["first_collision_s"] = json!(e.first_collision_s);
-        metrics["certificate"] = json!(match &certificate {
-            None => "absent",
-            Some(Ok(())) => "valid",
-            Some(Err(_)) => "invalid",
-        });
+        metrics["certificate"] = json!(certificate_status);
         if let Some(Err(reason)) = &certificate {
             metrics["certificate_error"] = json!(reason);
         }
@@ -273,7 +269,7 @@ fn check_one(
     } else {
         print_evaluation(&e);
         println!(
-            "min clearance {:.4} m  deepest penetration {:.4} m  time inside {:.4} s  certificate {certificate_word}",
+            "min clearance {:.4} m  deepest penetration {:.4} m  time inside {:.4} s  certificate {certificate_status}",
             e.safety.min_clearance_m, e.safety.max_penetration_m, e.safety.time_inside_s
         );
     }

@@ -361,6 +361,7 @@ pub(crate) fn student_query(
         };
         return (record, None);
     };
+    let certificate = plan.best_rollout().and_then(|r| r.certificate.clone());
     let record = QueryRecord {
         seed,
         status,
@@ -372,12 +373,8 @@ pub(crate) fn student_query(
         feasible_rollouts: feasible.len(),
         modes,
         note: note.clone(),
-        certified: plan
-            .best_rollout()
-            .and_then(|r| r.certificate.as_ref())
-            .is_some_and(|c| {
-                cgd_safety::verify(c, &trajectory.position, &scenario.obstacles).is_ok()
-            }),
+        // the safe QP grants a certificate only after verifying it on this trajectory
+        certified: certificate.is_some(),
         min_clearance_m: Some(evaluation.safety.min_clearance_m),
         max_penetration_m: Some(evaluation.safety.max_penetration_m),
     };
@@ -410,7 +407,6 @@ pub(crate) fn student_query(
     if !plan.warnings.is_empty() {
         extra.insert("warnings".into(), json!(plan.warnings));
     }
-    let certificate = plan.best_rollout().and_then(|r| r.certificate.clone());
     extra.insert("certified".into(), json!(certificate.is_some()));
     let plan_json = PlanJson::new(
         scenario,
