@@ -101,6 +101,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             resume,
             plot,
             mcap,
+            record_queries,
             quiet,
         } => simulate(SimulateArgs {
             config: &config,
@@ -114,6 +115,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             resume,
             plot,
             mcap,
+            record_queries,
             progress: !quiet,
         }),
         Command::Compare {
@@ -627,6 +629,7 @@ struct SimulateArgs<'a> {
     resume: bool,
     plot: bool,
     mcap: bool,
+    record_queries: bool,
     progress: bool,
 }
 
@@ -661,6 +664,9 @@ fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
             ClockArg::Frozen => cgd_sim::Clock::Frozen,
             ClockArg::Wall => cgd_sim::Clock::Wall,
         };
+    }
+    if args.record_queries {
+        config.loop_.record_queries = true;
     }
     config.validate(args.config).map_err(anyhow::Error::from)?;
     for w in config.warnings() {

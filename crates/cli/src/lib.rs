@@ -240,6 +240,11 @@ pub enum Command {
         /// Also write each episode's Foxglove scene: episodes/ROW/NNN.mcap.
         #[arg(long)]
         mcap: bool,
+        /// Also keep every agent-frame query the planners were asked (episodes/ROW/queries/
+        /// NNN.jsonl, and all of them in queries.jsonl): the states a planner visits, for the
+        /// expert to label (`cgd generate` with distribution = "flight"; DAgger).
+        #[arg(long)]
+        record_queries: bool,
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,

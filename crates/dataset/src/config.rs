@@ -19,8 +19,13 @@ pub struct DatasetConfig {
     pub name: String,
     /// Output file; `datasets/<name>.mcap` when absent.
     pub output: Option<PathBuf>,
-    /// Scenario distribution: `id`, `ood-goal` or `ood-tight`.
+    /// Scenario distribution: `id`, `ood-goal`, `ood-tight`, `id-multi-3`, `id-multi-5`, or
+    /// `flight` (the scenarios are read from `queries`).
     pub distribution: Distribution,
+    /// `flight` only: a JSON-lines file of agent-frame scenarios, one scenario file per line
+    /// (`cgd simulate --record-queries` writes `queries.jsonl`); scenario `i` of `n` is line
+    /// `⌊i · lines / n⌋`, so `n` may be fewer than the lines (spread over the whole file).
+    pub queries: Option<PathBuf>,
     /// Number of scenarios (planning queries).
     pub scenarios: usize,
     /// Master seed; scenario `i` uses [`crate::scenario_seed`]`(seed, i)`.
@@ -39,6 +44,7 @@ impl Default for DatasetConfig {
             name: "train".to_string(),
             output: None,
             distribution: Distribution::Id,
+            queries: None,
             scenarios: 1000,
             seed: 0,
             threads: None,
@@ -93,6 +99,24 @@ impl DatasetConfig {
         if self.scenarios == 0 {
             return Err(invalid("scenarios", "must be at least 1".into()));
         }
+        match (self.distribution, &self.queries) {
+            (Distribution::Flight, None) => {
+                return Err(invalid(
+                    "queries",
+                    "distribution `flight` reads its scenarios from a file: give `queries` (e.g. results/sim/single/queries.jsonl from `cgd simulate --record-queries`)".into(),
+                ))
+            }
+            (Distribution::Flight, Some(q)) if q.as_os_str().is_empty() => {
+                return Err(invalid("queries", "must not be empty".into()))
+            }
+            (d, Some(_)) if d != Distribution::Flight => {
+                return Err(invalid(
+                    "queries",
+                    format!("only distribution `flight` reads a queries file; `{d}` is drawn from `seed`"),
+                ))
+            }
+            _ => {}
+        }
         if self.scenarios as u64 > u32::MAX as u64 {
             return Err(invalid(
                 "scenarios",
@@ -138,6 +162,55 @@ impl DatasetConfig {
             .unwrap_or_default();
         name.push(".partial");
         output.with_file_name(name)
+    }
+
+    /// The scenarios of a `flight` config, read from `queries` (one scenario per line, each
+    /// validated; errors name the file and line), and the file's SHA-256 (hex); `None` for a
+    /// drawn distribution.
+    pub fn load_queries(&self) -> Result<Option<(Vec<cgd_scenario::Scenario>, String)>, DatasetError> {
+        let Some(path) = &self.queries else {
+            return Ok(None);
+        };
+        let shown = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| DatasetError::Io {
+            path: shown.clone(),
+            source: e,
+        })?;
+        let sha = {
+            use sha2::Digest;
+            let digest = sha2::Sha256::digest(&bytes);
+            digest.iter().map(|b| format!("{b:02x}")).collect::<String>()
+        };
+        let text = String::from_utf8(bytes).map_err(|_| DatasetError::Config {
+            path: shown.clone(),
+            message: "not UTF-8 text".into(),
+        })?;
+        let mut scenarios = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let source = format!("{shown}:{}", n + 1);
+            let scenario = cgd_scenario::file::parse_scenario(line, &source).map_err(|e| {
+                DatasetError::Config {
+                    path: shown.clone(),
+                    message: e.to_string(),
+                }
+            })?;
+            scenarios.push(scenario);
+        }
+        if scenarios.len() < self.scenarios {
+            return Err(DatasetError::InvalidConfig {
+                path: shown,
+                field: "scenarios".into(),
+                reason: format!(
+                    "{} scenarios asked, the queries file holds {}",
+                    self.scenarios,
+                    scenarios.len()
+                ),
+            });
+        }
+        Ok(Some((scenarios, sha)))
     }
 
     /// The whole config as TOML text.

@@ -100,19 +100,45 @@ fn scene_bytes(index: u64, scenario: &Scenario, trajectories: &[Trajectory]) -> 
         .into_bytes()
 }
 
+/// Scenario `index`: drawn from the distribution with its seed, or (`flight`) line
+/// `⌊index · lines / scenarios⌋` of the queries file, whose number is then its "seed".
+fn scenario_of(
+    config: &DatasetConfig,
+    queries: Option<&[Scenario]>,
+    index: u64,
+) -> Result<(u64, Scenario), DatasetError> {
+    match queries {
+        Some(lines) => {
+            let line = (index as u128 * lines.len() as u128 / config.scenarios as u128) as usize;
+            lines
+                .get(line)
+                .map(|s| (line as u64, s.clone()))
+                .ok_or_else(|| DatasetError::Scenario {
+                    index,
+                    message: format!("the queries file has no line {line}"),
+                })
+        }
+        None => {
+            let seed = scenario_seed(config.seed, index);
+            config
+                .scenario
+                .sample(config.distribution, seed)
+                .map(|s| (seed, s))
+                .map_err(|e| DatasetError::Scenario {
+                    index,
+                    message: e.to_string(),
+                })
+        }
+    }
+}
+
 fn run_one(
     config: &DatasetConfig,
+    queries: Option<&[Scenario]>,
     planner: &Planner<'_>,
     index: u64,
 ) -> Result<Encoded, DatasetError> {
-    let seed = scenario_seed(config.seed, index);
-    let scenario = config
-        .scenario
-        .sample(config.distribution, seed)
-        .map_err(|e| DatasetError::Scenario {
-            index,
-            message: e.to_string(),
-        })?;
+    let (seed, scenario) = scenario_of(config, queries, index)?;
     let started = Instant::now();
     let outcome = match planner(&scenario) {
         Ok(outcome) => Ok(outcome),
@@ -375,7 +401,13 @@ pub fn generate_with_planner(
 ) -> Result<GenerateSummary, DatasetError> {
     let started = Instant::now();
     config.validate("<dataset config>")?;
-    let identity = config.identity_toml()?;
+    let queries = config.load_queries()?;
+    // a flight data set is also tied to the bytes of its queries file
+    let identity = match &queries {
+        Some((_, sha)) => format!("{}# queries sha256 {sha}\n", config.identity_toml()?),
+        None => config.identity_toml()?,
+    };
+    let queries = queries.map(|(scenarios, _)| scenarios);
     let output = config.output_path();
     let partial = config.partial_path();
     let total = config.scenarios;
@@ -384,7 +416,7 @@ pub fn generate_with_planner(
         let shown = output.display().to_string();
         let existing = crate::read::read_dataset(&output)?;
         let same = match &existing.metadata {
-            Some(m) => m.config()?.identity_toml()? == identity,
+            Some(m) => m.config_toml == identity || m.config()?.identity_toml()? == identity,
             None => false,
         };
         return match existing.metadata {
@@ -454,7 +486,8 @@ pub fn generate_with_planner(
                             if cancel.load(Ordering::Relaxed) {
                                 return;
                             }
-                            let result = run_one(config, planner, index).map_err(|e| (index, e));
+                            let result = run_one(config, queries.as_deref(), planner, index)
+                                .map_err(|e| (index, e));
                             // the receiver only goes away once every worker has stopped
                             let _ = sender.send(result);
                         },

@@ -548,3 +548,73 @@ fn sigkill_mid_run_then_resume() {
     assert!(summary.resumed > 0 && summary.resumed < 60, "{summary:?}");
     assert!(std::fs::read(config.output_path()).unwrap() == reference_bytes);
 }
+
+#[test]
+fn a_flight_data_set_labels_the_lines_of_its_queries_file_spread_and_tied_to_its_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let queries = dir.path().join("queries.jsonl");
+    let scenarios: Vec<Scenario> = (0..9)
+        .map(|i| {
+            cgd_scenario::DistributionConfig::default()
+                .sample(Distribution::Id, 100 + i)
+                .unwrap()
+        })
+        .collect();
+    let mut text = String::new();
+    for s in &scenarios {
+        text.push_str(
+            &serde_json::to_string(&cgd_scenario::file::ScenarioJson::from_scenario(s)).unwrap(),
+        );
+        text.push('\n');
+    }
+    std::fs::write(&queries, &text).unwrap();
+    let config = DatasetConfig {
+        distribution: Distribution::Flight,
+        queries: Some(queries.clone()),
+        ..config_in(dir.path(), 3, 0)
+    };
+    generate_with_planner(&config, false, &fake_plan).unwrap();
+    let data = read_dataset(&config.output_path()).unwrap();
+    assert_eq!(data.records.len(), 3);
+    // lines 0, 3 and 6 of 9
+    for (record, line) in data.records.iter().zip([0usize, 3, 6]) {
+        assert_eq!(record.seed, line as u64);
+        assert_eq!(record.distribution, Distribution::Flight);
+        assert_eq!(
+            record.observation,
+            cgd_scenario::observation(&scenarios[line]).to_vec()
+        );
+    }
+    // done: recognised as complete; the same config over other bytes is not that data set
+    assert!(generate_with_planner(&config, false, &fake_plan)
+        .unwrap()
+        .already_complete);
+    std::fs::write(&queries, text.replace("\n", "\n\n")).unwrap();
+    let e = generate_with_planner(&config, false, &fake_plan)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("different config"), "{e}");
+    // more scenarios than lines, a bad line, and the wrong pairings are refused by field
+    let too_many = DatasetConfig {
+        scenarios: 10,
+        output: Some(dir.path().join("b.mcap")),
+        ..config.clone()
+    };
+    let e = generate_with_planner(&too_many, false, &fake_plan)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("scenarios") && e.contains("holds 9"), "{e}");
+    std::fs::write(&queries, "{\"start\": 3}\n").unwrap();
+    let e = generate_with_planner(&too_many, false, &fake_plan)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("queries.jsonl:1"), "{e}");
+    let e = DatasetConfig::parse("distribution = \"flight\"\n", "d.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("d.toml") && e.contains("queries"), "{e}");
+    let e = DatasetConfig::parse("queries = \"q.jsonl\"\n", "d.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("queries") && e.contains("`id`"), "{e}");
+}

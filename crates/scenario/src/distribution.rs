@@ -28,6 +28,9 @@ pub enum Distribution {
     /// An `id` scene with 4 more obstacles (5 in all).
     #[serde(rename = "id-multi-5")]
     IdMulti5,
+    /// The agent-frame queries of closed-loop flights (`cgd simulate --record-queries`): read
+    /// from a file, never drawn ([`DistributionConfig::sample`] refuses it).
+    Flight,
 }
 
 impl Distribution {
@@ -42,6 +45,7 @@ impl Distribution {
             Self::OodTight => "ood-tight",
             Self::IdMulti3 => "id-multi-3",
             Self::IdMulti5 => "id-multi-5",
+            Self::Flight => "flight",
         }
     }
     /// How many obstacles a scene of this distribution has.
@@ -63,8 +67,9 @@ impl std::str::FromStr for Distribution {
             "ood-tight" => Ok(Self::OodTight),
             "id-multi-3" => Ok(Self::IdMulti3),
             "id-multi-5" => Ok(Self::IdMulti5),
+            "flight" => Ok(Self::Flight),
             other => Err(format!(
-                "unknown distribution `{other}` (expected id, ood-goal, ood-tight, id-multi-3 or id-multi-5)"
+                "unknown distribution `{other}` (expected id, ood-goal, ood-tight, id-multi-3, id-multi-5 or flight)"
             )),
         }
     }
@@ -167,6 +172,11 @@ impl DistributionConfig {
     /// kept `extra_obstacle_gap_m` clear of every other box at planning time (redrawn up to
     /// 100 times each). The first obstacle stays the `id` one.
     pub fn sample(&self, dist: Distribution, seed: u64) -> Result<Scenario, ScenarioError> {
+        if dist == Distribution::Flight {
+            return Err(ScenarioError::Sampler(
+                "the `flight` scenarios are recorded in closed-loop flights (`cgd simulate --record-queries`), not drawn: give a data set their file (`queries`)".into(),
+            ));
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ dist_salt(dist));
         let clear_of = |scenario: &Scenario, obstacle: &Obstacle| {
             let goal_clear = (0..=100).all(|k| {
@@ -356,6 +366,7 @@ fn dist_salt(dist: Distribution) -> u64 {
         Distribution::OodTight => 0x7167_7167,
         Distribution::IdMulti3 => 0x3333_1d1d,
         Distribution::IdMulti5 => 0x5555_1d1d,
+        Distribution::Flight => 0xf119_4700,
     }
 }
 

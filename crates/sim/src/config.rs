@@ -118,6 +118,10 @@ pub struct LoopConfig {
     pub path_segment_s: f64,
     /// Sampling period of the non-safety metrics (path length, FOV, limit use) (s).
     pub sample_period_s: f64,
+    /// Keep every agent-frame query of every episode (`cgd simulate --record-queries`): the
+    /// states the planner visits, for the expert to label (DAgger, `cgd generate` with
+    /// `distribution = "flight"`).
+    pub record_queries: bool,
 }
 
 impl Default for LoopConfig {
@@ -134,6 +138,7 @@ impl Default for LoopConfig {
             goal_backoff_step_m: 0.05,
             path_segment_s: 0.25,
             sample_period_s: 0.01,
+            record_queries: false,
         }
     }
 }

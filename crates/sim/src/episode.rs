@@ -60,6 +60,20 @@ use crate::world::{World, PREDICTION_HORIZON_S};
 /// Half-angle of the camera cone of the FOV metric (deg), as the cost's.
 pub const FOV_HALF_ANGLE_DEG: f64 = 38.0;
 
+/// Steps in which the agent frame is turned back toward the committed piece's frame when the
+/// state exceeds a per-axis limit in the yaw frame.
+pub const FRAME_TURN_STEPS: usize = 8;
+
+/// `a` in (−π, π].
+fn wrap_angle(a: f64) -> f64 {
+    let w = a.rem_euclid(std::f64::consts::TAU);
+    if w > std::f64::consts::PI {
+        w - std::f64::consts::TAU
+    } else {
+        w
+    }
+}
+
 /// What a planner answered to one agent-frame query.
 pub enum Proposal {
     /// A plan the planner reports feasible (agent frame).
@@ -130,6 +144,9 @@ pub struct Piece {
     pub t_start_s: f64,
     pub t_end_s: f64,
     pub trajectory: Trajectory,
+    /// Yaw of the agent frame the piece was planned in (rad): its per-axis limits hold in
+    /// that frame.
+    pub frame_yaw_rad: f64,
 }
 
 /// How an episode ended.
@@ -204,6 +221,9 @@ pub struct Episode {
     pub world: World,
     pub pieces: Vec<Piece>,
     pub record: EpisodeRecord,
+    /// The agent-frame scenarios the planner was asked, in order (kept only when the loop
+    /// config asks for it: `record_queries`).
+    pub queries: Vec<Scenario>,
 }
 
 /// The UAV's state at `tau_s` on `trajectory`; beyond its end, hovering at the end point.
@@ -284,7 +304,10 @@ fn flown_collision(piece: &Piece, world: &World, from_s: f64, until_s: f64) -> C
 
 /// What one replanning instant produced.
 enum Replan {
-    Committed(Trajectory),
+    Committed {
+        trajectory: Trajectory,
+        frame_yaw_rad: f64,
+    },
     Fallback(&'static str),
     Skipped,
     Error(String),
@@ -333,6 +356,7 @@ pub fn run_episode(
             t_start_s: 0.0,
             t_end_s: 0.0,
             trajectory,
+            frame_yaw_rad: world.start.yaw,
         }],
         Err(e) => {
             record.outcome = Outcome::Failure;
@@ -342,6 +366,7 @@ pub fn run_episode(
                 world: world.clone(),
                 pieces: Vec::new(),
                 record,
+                queries: Vec::new(),
             };
         }
     };
@@ -349,6 +374,7 @@ pub fn run_episode(
     let mut step_index: u64 = 0;
     let mut last_planning_s = 0.0;
     let mut safety = CollisionReport::CLEAR;
+    let mut queries = Vec::new();
     let end_s = loop {
         let current = pieces.len() - 1;
         let state = state_at(&pieces[current].trajectory, t - pieces[current].t_start_s);
@@ -382,6 +408,11 @@ pub fn run_episode(
             planner,
             query_seed,
             &mut record,
+            if config.record_queries {
+                Some(&mut queries)
+            } else {
+                None
+            },
         );
         let planning_s = started.elapsed().as_secs_f64();
         let (outcome, t_next) = match config.clock {
@@ -392,7 +423,7 @@ pub fn run_episode(
                 }
                 if planning_s > step {
                     let late = match outcome {
-                        Replan::Committed(_) => Replan::Fallback("late"),
+                        Replan::Committed { .. } => Replan::Fallback("late"),
                         other => other,
                     };
                     (late, t + planning_s)
@@ -413,12 +444,16 @@ pub fn run_episode(
             break t_next;
         }
         match outcome {
-            Replan::Committed(trajectory) => {
+            Replan::Committed {
+                trajectory,
+                frame_yaw_rad,
+            } => {
                 pieces[current].t_end_s = t_next;
                 pieces.push(Piece {
                     t_start_s: t_next,
                     t_end_s: t_next,
                     trajectory,
+                    frame_yaw_rad,
                 });
             }
             Replan::Fallback(why) => {
@@ -455,6 +490,7 @@ pub fn run_episode(
         world: world.clone(),
         pieces,
         record,
+        queries,
     }
 }
 
@@ -469,6 +505,7 @@ fn replan(
     planner: &mut dyn LocalPlanner,
     query_seed: u64,
     record: &mut EpisodeRecord,
+    queries: Option<&mut Vec<Scenario>>,
 ) -> Replan {
     let tau_switch_s = t_switch_s - current.t_start_s;
     let state = state_at(&current.trajectory, tau_switch_s);
@@ -500,54 +537,26 @@ fn replan(
         }
     }
     record.replans += 1;
-    let frame = AgentFrame::new(p, state.yaw);
-    let obstacles: Vec<Obstacle> = predicted_world
-        .iter()
-        .map(|o| Obstacle {
-            inflated_size: match config.agent_box {
-                AgentBox::Bounding => frame.bounding_size(&o.inflated_size),
-                AgentBox::Same => o.inflated_size,
-            },
-            path: frame.path_to_agent(&o.path),
-        })
-        .collect();
-    // local goal, moved back toward the UAV while inside a predicted box
-    let to_goal = world.goal - p;
-    let distance = to_goal.norm();
-    let local_world = if distance <= config.local_goal_m {
-        world.goal
-    } else {
-        p + to_goal * (config.local_goal_m / distance)
-    };
-    let mut goal = frame.point_to_agent(&local_world);
-    let direction = goal / goal.norm().max(1e-12);
-    let mut reach = goal.norm();
-    let blocked = |g: &Vector3<f64>| {
-        obstacles
-            .iter()
-            .any(|o| o.contains(g, 0.0) || o.contains(g, PREDICTION_HORIZON_S))
-    };
-    while blocked(&goal) {
-        reach -= config.goal_backoff_step_m;
-        if reach < config.goal_backoff_step_m {
-            return Replan::Fallback("no_clear_local_goal");
+    // The agent frame turns with the yaw, but the limits are per axis of the frame: a state at
+    // the limit on two axes of the committed piece's frame can exceed one in the yaw frame (a
+    // clamp would break the flown path). Then the frame is turned back toward the piece's own
+    // (in which the state is within the limits: the piece was planned there), in eighths, and
+    // the first valid one is used; the plan's yaw keeps starting at the UAV's yaw.
+    let turn = wrap_angle(state.yaw - current.frame_yaw_rad);
+    let mut chosen = Err("invalid_agent_scenario");
+    for k in (0..=FRAME_TURN_STEPS).rev() {
+        let frame_yaw = current.frame_yaw_rad + turn * k as f64 / FRAME_TURN_STEPS as f64;
+        chosen = agent_scenario(world, config, p, frame_yaw, &state, &predicted_world);
+        if !matches!(chosen, Err("invalid_agent_scenario")) {
+            break;
         }
-        goal = direction * reach;
     }
-    let scenario = Scenario {
-        start: InitialState {
-            position: Vector3::zeros(),
-            velocity: frame.vector_to_agent(&state.velocity),
-            acceleration: frame.vector_to_agent(&state.acceleration),
-            yaw: 0.0,
-            yaw_rate: state.yaw_rate,
-        },
-        goal,
-        obstacles,
-        limits: world.limits,
+    let (frame, scenario) = match chosen {
+        Ok(found) => found,
+        Err(why) => return Replan::Fallback(why),
     };
-    if scenario.validate("agent frame").is_err() {
-        return Replan::Fallback("invalid_agent_scenario");
+    if let Some(queries) = queries {
+        queries.push(scenario.clone());
     }
     let started = Instant::now();
     let answer = planner.propose(&scenario, query_seed);
@@ -572,7 +581,14 @@ fn replan(
             return Replan::Error(format!("planner error at t = {t_observe_s:.2} s: {reason}"))
         }
         Ok(Proposal::Infeasible(_)) => return Replan::Fallback("infeasible"),
-        Ok(Proposal::Feasible(t)) => frame.trajectory_to_world(&t),
+        Ok(Proposal::Feasible(t)) => {
+            let mut world_plan = frame.trajectory_to_world(&t);
+            let yaw_offset = state.yaw - frame.yaw_rad;
+            for y in world_plan.yaw.control_points_mut() {
+                y[0] += yaw_offset;
+            }
+            world_plan
+        }
     };
     let clear = predicted_world
         .iter()
@@ -580,7 +596,72 @@ fn replan(
     if !clear {
         return Replan::Fallback("collides_with_prediction");
     }
-    Replan::Committed(trajectory)
+    Replan::Committed {
+        trajectory,
+        frame_yaw_rad: frame.yaw_rad,
+    }
+}
+
+/// The agent-frame scenario of one query in the frame at `p` turned by `frame_yaw_rad`: the
+/// predicted boxes, the local goal (moved back toward the UAV while inside a predicted box)
+/// and the state; `Err` names the fallback (`no_clear_local_goal`, `invalid_agent_scenario`).
+fn agent_scenario(
+    world: &World,
+    config: &LoopConfig,
+    p: Vector3<f64>,
+    frame_yaw_rad: f64,
+    state: &InitialState,
+    predicted_world: &[Obstacle],
+) -> Result<(AgentFrame, Scenario), &'static str> {
+    let frame = AgentFrame::new(p, frame_yaw_rad);
+    let obstacles: Vec<Obstacle> = predicted_world
+        .iter()
+        .map(|o| Obstacle {
+            inflated_size: match config.agent_box {
+                AgentBox::Bounding => frame.bounding_size(&o.inflated_size),
+                AgentBox::Same => o.inflated_size,
+            },
+            path: frame.path_to_agent(&o.path),
+        })
+        .collect();
+    let to_goal = world.goal - p;
+    let distance = to_goal.norm();
+    let local_world = if distance <= config.local_goal_m {
+        world.goal
+    } else {
+        p + to_goal * (config.local_goal_m / distance)
+    };
+    let mut goal = frame.point_to_agent(&local_world);
+    let direction = goal / goal.norm().max(1e-12);
+    let mut reach = goal.norm();
+    let blocked = |g: &Vector3<f64>| {
+        obstacles
+            .iter()
+            .any(|o| o.contains(g, 0.0) || o.contains(g, PREDICTION_HORIZON_S))
+    };
+    while blocked(&goal) {
+        reach -= config.goal_backoff_step_m;
+        if reach < config.goal_backoff_step_m {
+            return Err("no_clear_local_goal");
+        }
+        goal = direction * reach;
+    }
+    let scenario = Scenario {
+        start: InitialState {
+            position: Vector3::zeros(),
+            velocity: frame.vector_to_agent(&state.velocity),
+            acceleration: frame.vector_to_agent(&state.acceleration),
+            yaw: 0.0,
+            yaw_rate: state.yaw_rate,
+        },
+        goal,
+        obstacles,
+        limits: world.limits,
+    };
+    if scenario.validate("agent frame").is_err() {
+        return Err("invalid_agent_scenario");
+    }
+    Ok((frame, scenario))
 }
 
 /// Path length, jerk integral, limit use and FOV over the flown pieces.
@@ -598,8 +679,8 @@ fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut E
         let a = v.derivative();
         let j = a.derivative();
         let yaw_rate = traj.yaw.derivative();
-        // limits are per axis of the agent frame the piece was planned in (its yaw at 0)
-        let frame = AgentFrame::new(Vector3::zeros(), traj.yaw.value(0.0)[0]);
+        // limits are per axis of the agent frame the piece was planned in
+        let frame = AgentFrame::new(Vector3::zeros(), piece.frame_yaw_rad);
         // exact jerk integral: jerk is constant on each segment, zero while hovering
         let h = j.segment_duration_s();
         for (k, jk) in j.control_points().iter().enumerate() {

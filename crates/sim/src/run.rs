@@ -4,7 +4,9 @@
 //! `episodes/ROW/records/NNN.json` (its [`EpisodeRecord`], which marks it finished) — and the
 //! summary `summary.md`, `summary.csv`, `summary.json`. `--resume` keeps every episode whose
 //! record is there (same seed) and runs only the others; the config it ran with is kept in
-//! `config.json` and a resumed run must match it (the episode count may change).
+//! `config.json` and a resumed run must match it (the episode count may change). With
+//! `record_queries` every episode's agent-frame queries go to `episodes/ROW/queries/NNN.jsonl`
+//! (before its record) and all of them, row by row and episode by episode, to `queries.jsonl`.
 
 use std::path::{Path, PathBuf};
 
@@ -286,12 +288,44 @@ fn flight_path(out_dir: &Path, slug: &str, index: usize) -> PathBuf {
         .join(format!("{index:03}.json"))
 }
 
-/// The finished episode's record, if `--resume` may keep it.
-fn finished(out_dir: &Path, slug: &str, index: usize, seed: u64) -> Option<EpisodeRecord> {
+/// The agent-frame queries of one episode (with `record_queries`): one scenario JSON per line.
+fn queries_path(out_dir: &Path, slug: &str, index: usize) -> PathBuf {
+    out_dir
+        .join("episodes")
+        .join(slug)
+        .join("queries")
+        .join(format!("{index:03}.jsonl"))
+}
+
+/// The finished episode's record, if `--resume` may keep it (with `record_queries`, only if
+/// its queries were recorded too).
+fn finished(
+    out_dir: &Path,
+    slug: &str,
+    index: usize,
+    seed: u64,
+    record_queries: bool,
+) -> Option<EpisodeRecord> {
     let text = std::fs::read_to_string(record_path(out_dir, slug, index)).ok()?;
     let record: EpisodeRecord = serde_json::from_str(&text).ok()?;
     let flight = flight_path(out_dir, slug, index);
-    (record.index == index && record.seed == seed && flight.exists()).then_some(record)
+    let queries = !record_queries || queries_path(out_dir, slug, index).exists();
+    (record.index == index && record.seed == seed && flight.exists() && queries).then_some(record)
+}
+
+/// Scenarios as JSON lines (the scenario file format, one per line).
+fn scenario_lines(scenarios: &[cgd_scenario::Scenario]) -> Result<String, SimError> {
+    let mut text = String::new();
+    for s in scenarios {
+        let line = serde_json::to_string(&cgd_scenario::file::ScenarioJson::from_scenario(s))
+            .map_err(|e| SimError::Serialize {
+                path: PathBuf::from("queries.jsonl"),
+                message: e.to_string(),
+            })?;
+        text.push_str(&line);
+        text.push('\n');
+    }
+    Ok(text)
 }
 
 /// The config as a resumed run compares it (the episode count and output may differ).
@@ -353,7 +387,7 @@ pub fn run_simulation(
         todo.push(
             (0..config.episodes)
                 .filter(|&i| {
-                    !(options.resume && finished(out_dir, &row.slug, i, worlds[i].0).is_some())
+                    !(options.resume && finished(out_dir, &row.slug, i, worlds[i].0, l.record_queries).is_some())
                 })
                 .collect(),
         );
@@ -384,6 +418,12 @@ pub fn run_simulation(
                 let scene = flight_path(out_dir, &row.slug, i).with_extension("mcap");
                 crate::plot::write_flight_mcap(&scene, &episode)?;
             }
+            if l.record_queries {
+                let path = queries_path(out_dir, &row.slug, i);
+                let text = scenario_lines(&episode.queries)?;
+                cgd_scenario::file::write_atomically(&path, text.as_bytes())
+                    .map_err(|source| SimError::Io { path, source })?;
+            }
             write_json(&record_path(out_dir, &row.slug, i), &episode.record)?;
             bar.inc(1);
             Ok(())
@@ -412,7 +452,7 @@ pub fn run_simulation(
         };
         let mut records = Vec::with_capacity(config.episodes);
         for (i, (seed, _)) in worlds.iter().enumerate() {
-            let record = finished(out_dir, &row.slug, i, *seed).ok_or_else(|| SimError::Io {
+            let record = finished(out_dir, &row.slug, i, *seed, l.record_queries).ok_or_else(|| SimError::Io {
                 path: record_path(out_dir, &row.slug, i),
                 source: std::io::Error::new(
                     std::io::ErrorKind::NotFound,
@@ -437,6 +477,20 @@ pub fn run_simulation(
         cgd_scenario::file::write_atomically(&path, text.as_bytes())
             .map_err(|source| SimError::Io { path, source })
     };
+    if l.record_queries {
+        // every row's queries, episode by episode: the DAgger input of `cgd generate`
+        let mut all = String::new();
+        for row in &rows {
+            for i in 0..config.episodes {
+                let path = queries_path(out_dir, &row.slug, i);
+                all.push_str(
+                    &std::fs::read_to_string(&path)
+                        .map_err(|source| SimError::Io { path, source })?,
+                );
+            }
+        }
+        write("queries.jsonl", all)?;
+    }
     write("summary.md", report.markdown())?;
     write("summary.csv", report.csv())?;
     write_json(&out_dir.join("summary.json"), &report)?;

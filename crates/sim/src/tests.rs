@@ -303,3 +303,79 @@ fn a_box_that_sweeps_through_the_hovering_uav_is_an_exact_collision() {
     let end = episode.pieces.last().unwrap().t_end_s;
     assert!(end >= r.flight_time_s && end - r.flight_time_s <= l.period_s + 1e-9);
 }
+
+#[test]
+fn recorded_queries_are_valid_agent_frame_scenarios_and_resume_needs_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = SimConfig::parse(TINY, Path::new("t.toml")).unwrap();
+    config.loop_.record_queries = true;
+    let report = run_simulation(&config, dir.path(), &RunOptions::default()).unwrap();
+    let text = std::fs::read_to_string(dir.path().join("queries.jsonl")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), report.rows[0].queries, "one line per query");
+    for (n, line) in lines.iter().enumerate() {
+        let s = cgd_scenario::file::parse_scenario(line, &format!("line {n}")).unwrap();
+        assert!(s.start.position.norm() < 1e-12 && s.start.yaw == 0.0);
+        assert!(s.goal.norm() <= config.loop_.local_goal_m + 1e-9);
+    }
+    // an episode finished without its queries is run again by a recording resume
+    std::fs::remove_file(dir.path().join("episodes/expert/queries/000.jsonl")).unwrap();
+    let resumed = run_simulation(
+        &config,
+        dir.path(),
+        &RunOptions {
+            resume: true,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(resumed.rows[0].queries, report.rows[0].queries);
+    assert!(dir.path().join("episodes/expert/queries/000.jsonl").exists());
+}
+
+/// Records the start velocity of every query it is asked, then answers as the expert.
+struct Recorder {
+    inner: ExpertPlanner,
+    velocities: Vec<nalgebra::Vector3<f64>>,
+}
+
+impl crate::episode::LocalPlanner for Recorder {
+    fn propose(
+        &mut self,
+        scenario: &cgd_scenario::Scenario,
+        seed: u64,
+    ) -> Result<(crate::episode::Proposal, Vec<String>), String> {
+        self.velocities.push(scenario.start.velocity);
+        self.inner.propose(scenario, seed)
+    }
+}
+
+#[test]
+fn a_state_beyond_the_limits_of_the_yaw_frame_is_planned_in_a_turned_back_frame() {
+    // the UAV starts at rest but facing 45° away from the flight direction, so the plan (made
+    // in the start's frame) flies at the per-axis limit on x; in the yaw frame a state at the
+    // limit on x and y is beyond it, and the loop must still query (in a frame turned back)
+    let l = quick_loop();
+    let mut w = static_world();
+    w.start_yaw_rad = std::f64::consts::FRAC_PI_4;
+    let world = draw_world(&w, 0, 7, 31.0, l.path_segment_s, "test").unwrap();
+    let mut planner = Recorder {
+        inner: ExpertPlanner {
+            config: fast_expert(),
+        },
+        velocities: Vec::new(),
+    };
+    let episode = run_episode(&world, &l, &mut planner, 0, 7);
+    let r = &episode.record;
+    assert_eq!(r.outcome, Outcome::Success, "{r:?}");
+    assert_eq!(
+        r.fallback_reasons.get("invalid_agent_scenario"),
+        None,
+        "{r:?}"
+    );
+    let limit = world.limits.velocity;
+    for v in &planner.velocities {
+        assert!(v.iter().all(|c| c.abs() <= limit * (1.0 + 1e-9)), "{v:?}");
+    }
+    assert!(r.limit_use.velocity <= 1.0 + 1e-6, "{:?}", r.limit_use);
+}
