@@ -12,18 +12,21 @@
 //!    `goal_backoff_step_m` (none left: a fallback);
 //! 3. every obstacle's predicted centre path over `[t_s, t_s + 10]` — `exact`: the true path;
 //!    `constant-velocity`: the centre and velocity observed at `t`, on a line — is fitted
-//!    with `cgd_scenario::distribution::fit_path` in world coordinates, then mapped into the
-//!    agent frame (control points, exactly); the box is the rotated box's bounding box (or the
-//!    same size, `agent_box = "same"`);
+//!    with `cgd_scenario::distribution::fit_path` in world coordinates (10 control points, the
+//!    planners' format; an exact prediction's box grows by the fit's deviation from the true
+//!    path), then mapped into the agent frame (control points, exactly); the box is the
+//!    rotated box's bounding box (or the same size, `agent_box = "same"`); the frame is turned
+//!    back toward the committed piece's own when the state exceeds a per-axis limit in it;
 //! 4. the agent-frame scenario is validated (a state whose per-axis velocity or acceleration
-//!    exceeds a limit after the rotation is refused: a fallback, never a clamp, so the flown
-//!    path stays continuous), the planner plans, and its trajectory returns to the world
-//!    (position control points rotated and translated, `ψ` added to the yaw's);
+//!    exceeds a limit in every frame tried is a fallback, never a clamp, so the flown path
+//!    stays continuous), the planner plans, and its trajectory returns to the world (position
+//!    control points rotated and translated; the yaw's shifted so it starts at the UAV's yaw);
 //! 5. the plan is committed only if the planner reports it feasible *and* the exact test finds
-//!    it clear of every predicted obstacle in the world frame (the true, axis-aligned box); else
+//!    it clear, in the world frame, of every true path (exact prediction) or predicted path
+//!    (constant velocity: what the drone knows), with the true axis-aligned box; else
 //!    the drone keeps its plan (a fallback). A planner error ends the episode as a failure
 //!    with the reason. A committed plan that ends within `goal_tolerance_m` of the goal and is
-//!    clear of every predicted obstacle over the next 10 s (exact test) is kept without a
+//!    clear of every judged obstacle (as in 5) over the next 10 s (exact test) is kept without a
 //!    query: near the goal a fresh plan only adds detours (the students, asked for goals
 //!    closer than they were trained on, otherwise circle it).
 //!
@@ -45,7 +48,7 @@ use std::time::Instant;
 
 use cgd_expert::{ExpertConfig, ExpertError};
 use cgd_metrics::{
-    exact_collision, exact_collision_window, CollisionReport, CollisionWindow, LimitUsage,
+    exact_collision_window, CollisionReport, CollisionWindow, LimitUsage,
 };
 use cgd_sampler::{PlanStatus, Planner};
 use cgd_scenario::{distribution::fit_path, Obstacle, Scenario};
@@ -261,16 +264,37 @@ pub fn hover(
     })
 }
 
+/// Samples per predicted horizon at which an exact prediction's fit is compared with the
+/// true path, to size the planner's box (only the planner's input: plans are judged exactly).
+const FIT_CHECK_SAMPLES: usize = 400;
+
 /// The predicted centre path of `obstacle` (true path in world time) over `[t_switch, t_switch
 /// + 10]`, observed at `t_observe`, fitted in world coordinates with time 0 at `t_switch`.
-fn predict(
+/// An exact prediction's box is grown on each axis by 1.25× the fit's largest sampled
+/// deviation from the true path on that axis (+ 1 mm a side), so that a plan clear of the fit
+/// is usually clear of the truth too; the commit is judged against the truth regardless.
+pub fn predict(
     obstacle: &Obstacle,
     prediction: Prediction,
     t_observe_s: f64,
     t_switch_s: f64,
 ) -> Result<Obstacle, String> {
-    let path = match prediction {
-        Prediction::Exact => fit_path(|tau| obstacle.path.value(t_switch_s + tau)),
+    let fit_error = |e| format!("prediction fit: {e}");
+    match prediction {
+        Prediction::Exact => {
+            let path = fit_path(|tau| obstacle.path.value(t_switch_s + tau)).map_err(fit_error)?;
+            let mut deviation = Vector3::<f64>::zeros();
+            for k in 0..=FIT_CHECK_SAMPLES {
+                let tau = PREDICTION_HORIZON_S * k as f64 / FIT_CHECK_SAMPLES as f64;
+                let d = (path.value(tau) - obstacle.path.value(t_switch_s + tau)).abs();
+                deviation = deviation.sup(&d);
+            }
+            Ok(Obstacle {
+                inflated_size: obstacle.inflated_size
+                    + (deviation * 1.25 + Vector3::repeat(0.001)) * 2.0,
+                path,
+            })
+        }
         Prediction::ConstantVelocity => {
             let c0 = obstacle.path.value(t_observe_s);
             let v = if t_observe_s < obstacle.path.t_final_s() {
@@ -278,14 +302,49 @@ fn predict(
             } else {
                 Vector3::zeros()
             };
-            fit_path(|tau| c0 + v * (t_switch_s + tau - t_observe_s))
+            // a line: the fit reproduces it exactly
+            let path = fit_path(|tau| c0 + v * (t_switch_s + tau - t_observe_s))
+                .map_err(fit_error)?;
+            Ok(Obstacle {
+                inflated_size: obstacle.inflated_size,
+                path,
+            })
         }
     }
-    .map_err(|e| format!("prediction fit: {e}"))?;
-    Ok(Obstacle {
-        inflated_size: obstacle.inflated_size,
-        path,
-    })
+}
+
+/// A stretch of a trajectory to judge: `position` has its time 0 at world time `start_s`; the
+/// stretch is `[from_s, until_s]` in its own time (held at its end beyond `t_final`).
+pub struct JudgedStretch<'a> {
+    pub position: &'a BSpline<3>,
+    pub start_s: f64,
+    pub from_s: f64,
+    pub until_s: f64,
+}
+
+/// Whether a stretch may be committed: clear, by the exact test, of every true path (exact
+/// prediction: the planner was given the 10-point fits, which deviate from them by up to a
+/// few cm) or of every predicted path (constant velocity: the drone knows nothing better;
+/// `predicted` has its time 0 at `t_switch_s`). Never sampled.
+pub fn judged_clear(
+    world: &World,
+    predicted: &[Obstacle],
+    prediction: Prediction,
+    t_switch_s: f64,
+    stretch: &JudgedStretch<'_>,
+) -> bool {
+    let (judged, clock_s) = match prediction {
+        Prediction::Exact => (&world.obstacles[..], stretch.start_s),
+        Prediction::ConstantVelocity => (predicted, stretch.start_s - t_switch_s),
+    };
+    let window = CollisionWindow {
+        obstacle_time_offset_s: clock_s,
+        from_s: stretch.from_s,
+        until_s: stretch.until_s,
+    };
+    judged
+        .iter()
+        .all(|o| !exact_collision_window(stretch.position, o, &window).collision)
 }
 
 /// The exact test of `piece` over world time `[from_s, until_s]` against the true paths.
@@ -517,24 +576,35 @@ fn replan(
             Err(e) => return Replan::Error(e),
         }
     }
+    let clear_of_judged = |position: &BSpline<3>, start_s: f64, from_s: f64, until_s: f64| {
+        judged_clear(
+            world,
+            &predicted_world,
+            config.prediction,
+            t_switch_s,
+            &JudgedStretch {
+                position,
+                start_s,
+                from_s,
+                until_s,
+            },
+        )
+    };
     // A committed plan that ends at the goal and stays clear of every predicted obstacle over
     // the next 10 s is kept without a query: near the goal a fresh plan only adds detours.
     let end_m = current
         .trajectory
         .position
         .value(current.trajectory.t_final_s());
-    if (end_m - world.goal).norm() <= config.goal_tolerance_m {
-        let window = CollisionWindow {
-            obstacle_time_offset_s: -tau_switch_s,
-            from_s: tau_switch_s,
-            until_s: tau_switch_s + PREDICTION_HORIZON_S,
-        };
-        let clear = predicted_world
-            .iter()
-            .all(|o| !exact_collision_window(&current.trajectory.position, o, &window).collision);
-        if clear {
-            return Replan::Skipped;
-        }
+    if (end_m - world.goal).norm() <= config.goal_tolerance_m
+        && clear_of_judged(
+            &current.trajectory.position,
+            current.t_start_s,
+            tau_switch_s,
+            tau_switch_s + PREDICTION_HORIZON_S,
+        )
+    {
+        return Replan::Skipped;
     }
     record.replans += 1;
     // The agent frame turns with the yaw, but the limits are per axis of the frame: a state at
@@ -590,10 +660,8 @@ fn replan(
             world_plan
         }
     };
-    let clear = predicted_world
-        .iter()
-        .all(|o| !exact_collision(&trajectory.position, o).collision);
-    if !clear {
+    let plan_end_s = trajectory.t_final_s();
+    if !clear_of_judged(&trajectory.position, t_switch_s, 0.0, plan_end_s) {
         return Replan::Fallback("collides_with_prediction");
     }
     Replan::Committed {

@@ -616,10 +616,10 @@ impl SimReport {
             s.push_str(&format!("## {}\n\n", self.title));
         }
         s.push_str(&format!(
-            "{} episodes per row (seeds {}..{}), Δ = {} s, prediction {:?}, clock {:?}, timeout {} s, local goal {} m.\n\n",
+            "{} episodes per row (seeds {} to {}), Δ = {} s, prediction {:?}, clock {:?}, timeout {} s, local goal {} m.\n\n",
             self.episodes,
             self.seed,
-            self.seed + self.episodes as u64,
+            (self.seed + self.episodes as u64).saturating_sub(1),
             l.period_s,
             l.prediction,
             l.clock,

@@ -379,3 +379,71 @@ fn a_state_beyond_the_limits_of_the_yaw_frame_is_planned_in_a_turned_back_frame(
     }
     assert!(r.limit_use.velocity <= 1.0 + 1e-6, "{:?}", r.limit_use);
 }
+
+#[test]
+fn exact_prediction_judges_the_true_path_and_grows_the_planners_box_by_the_fit_error() {
+    use crate::episode::{judged_clear, predict, JudgedStretch};
+    use crate::{Prediction, World};
+    use cgd_scenario::Obstacle;
+    use cgd_trajectory::{BSpline, InitialState, Limits};
+    use nalgebra::Vector3;
+    // a fast trefoil (amplitude 1 m, period 8 s), fitted over the whole episode
+    let long = crate::world::fit_long_path(
+        |t| crate::world::unit_curve(Family::Trefoil, 0.3 + t * std::f64::consts::TAU / 8.0),
+        51.0,
+        0.25,
+    )
+    .unwrap();
+    let truth = Obstacle {
+        inflated_size: Vector3::repeat(1.0),
+        path: long,
+    };
+    let t_switch = 3.0;
+    let predicted = predict(&truth, Prediction::Exact, t_switch - 0.1, t_switch).unwrap();
+    // the planner's box covers the true box at every (densely sampled) instant of the horizon
+    for k in 0..=2000 {
+        let tau = k as f64 * 0.005;
+        let gap = (predicted.path.value(tau) - truth.path.value(t_switch + tau)).abs();
+        let slack = (predicted.inflated_size - truth.inflated_size) * 0.5;
+        assert!((0..3).all(|i| gap[i] <= slack[i]), "{tau}: {gap:?} {slack:?}");
+    }
+    assert!(predicted.inflated_size.x > 1.0, "the fit is not exact here");
+    // a hover at the true centre's position at t_switch + 1 s collides with the truth; a
+    // constant-velocity prediction that has the box elsewhere does not see it, exact does
+    let at = truth.path.value(t_switch + 1.0);
+    let hover = BSpline::new(3, 2.0, vec![at; 10]).unwrap();
+    let world = World {
+        start: InitialState {
+            position: Vector3::zeros(),
+            velocity: Vector3::zeros(),
+            acceleration: Vector3::zeros(),
+            yaw: 0.0,
+            yaw_rate: 0.0,
+        },
+        goal: Vector3::new(10.0, 0.0, 0.0),
+        limits: Limits::TRAINING,
+        obstacles: vec![truth.clone()],
+        families: vec![Family::Trefoil],
+    };
+    let elsewhere = Obstacle::fixed(at + Vector3::new(5.0, 0.0, 0.0), Vector3::repeat(1.0));
+    let stretch = JudgedStretch {
+        position: &hover,
+        start_s: t_switch,
+        from_s: 0.0,
+        until_s: 2.0,
+    };
+    assert!(!judged_clear(
+        &world,
+        std::slice::from_ref(&elsewhere),
+        Prediction::Exact,
+        t_switch,
+        &stretch
+    ));
+    assert!(judged_clear(
+        &world,
+        std::slice::from_ref(&elsewhere),
+        Prediction::ConstantVelocity,
+        t_switch,
+        &stretch
+    ));
+}
