@@ -31,8 +31,18 @@ pub fn run(command: Command) -> Result<(), Failure> {
         Command::Train {
             config,
             resume,
+            overwrite,
+            out,
+            allow_truncated,
             backend,
-        } => crate::train::train(&config, resume, device(backend)?),
+        } => crate::train::train(crate::train::TrainArgs {
+            config: &config,
+            out: out.as_deref(),
+            resume,
+            overwrite,
+            allow_truncated,
+            device: device(backend)?,
+        }),
         Command::Sample {
             checkpoint,
             scenario,
@@ -84,6 +94,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
         Command::Eval { config, out, quiet } => {
             let config = cgd_eval::EvalConfig::load(&config).map_err(anyhow::Error::from)?;
             let out = out.unwrap_or_else(|| config.output.clone());
+            let _lock = cgd_io::OutputLock::for_dir(&out).map_err(anyhow::Error::from)?;
             let report = cgd_eval::run_eval(&config, &out, !quiet).map_err(anyhow::Error::from)?;
             println!("{}", report.markdown());
             println!("wrote {}", out.display());
@@ -130,6 +141,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
                 .map_err(|e: String| anyhow!("--modules: {e}"))?;
             let distribution: Distribution =
                 dist.parse().map_err(|e: String| anyhow!("--dist: {e}"))?;
+            let _lock = cgd_io::OutputLock::for_dir(&out).map_err(anyhow::Error::from)?;
             let report = cgd_eval::compare(
                 &cgd_eval::CompareConfig {
                     checkpoints,
@@ -168,10 +180,10 @@ pub fn device(backend: Backend) -> anyhow::Result<Device> {
     }
 }
 
-/// Reads a TOML file strictly (unknown keys are refused by the type's serde attributes).
+/// Reads a TOML file strictly (unknown keys are refused by the type's serde attributes); an
+/// error is one line naming the file and the field.
 pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    toml::from_str(&text).map_err(|e| anyhow!("{}: {}", path.display(), e.to_string().trim()))
+    Ok(cgd_io::read_toml(path)?)
 }
 
 fn draw(dist: &str, seed: u64) -> anyhow::Result<Scenario> {
@@ -479,6 +491,9 @@ struct SampleArgs<'a> {
 fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
     let mut planner = Planner::from_checkpoint(args.checkpoint, args.sampler.clone(), &args.device)
         .map_err(anyhow::Error::from)?;
+    for w in planner.load_warnings() {
+        eprintln!("warning: {w}");
+    }
     let modules = args.sampler.modules();
     let plan = planner
         .plan_seeded(args.scenario, args.sampler.seed)
@@ -541,7 +556,19 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
         best.certificate.clone(),
         extra_fields(extra),
     );
-    cgd_metrics::save_plan(args.out, &plan_file).map_err(anyhow::Error::from)?;
+    // Every output goes to a temporary first; they replace the targets together, only when
+    // all three were written.
+    let mut staged = cgd_io::StagedOutputs::new();
+    let stage = |staged: &mut cgd_io::StagedOutputs, target: &Path| {
+        staged
+            .stage(target)
+            .with_context(|| format!("{}: cannot write beside it", target.display()))
+    };
+    let out_tmp = stage(&mut staged, args.out)?;
+    let plot_tmp = stage(&mut staged, args.plot)?;
+    let mcap_tmp = stage(&mut staged, args.mcap)?;
+    cgd_metrics::save_plan(&out_tmp, &plan_file)
+        .map_err(|e| anyhow!("{}: {}", args.out.display(), e))?;
     let trajectories: Vec<Trajectory> = plan
         .rollouts
         .iter()
@@ -554,7 +581,7 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
         .filter(|r| r.trajectory.is_some())
         .count();
     cgd_viz::plot_trajectories(
-        args.plot,
+        &plot_tmp,
         args.scenario,
         &trajectories,
         Some(highlight),
@@ -564,9 +591,10 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
             modules.label()
         ),
     )
-    .map_err(anyhow::Error::from)?;
-    cgd_viz::write_plan_mcap(args.mcap, &plan_file, &trajectories, Some(highlight))
-        .map_err(anyhow::Error::from)?;
+    .map_err(|e| anyhow!("{}: {}", args.plot.display(), e))?;
+    cgd_viz::write_plan_mcap(&mcap_tmp, &plan_file, &trajectories, Some(highlight))
+        .map_err(|e| anyhow!("{}: {}", args.mcap.display(), e))?;
+    staged.commit().map_err(anyhow::Error::from)?;
     if args.json {
         println!(
             "{}",
@@ -667,6 +695,7 @@ fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
         eprintln!("warning: {w}");
     }
     let out = args.out.unwrap_or_else(|| config.output.clone());
+    let _lock = cgd_io::OutputLock::for_dir(&out).map_err(anyhow::Error::from)?;
     let report = cgd_sim::run_simulation(
         &config,
         &out,

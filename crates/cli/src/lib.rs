@@ -110,9 +110,21 @@ pub enum Command {
         /// Run config, e.g. configs/ddpm.toml or configs/mlp.toml.
         #[arg(long)]
         config: PathBuf,
-        /// Continue a killed run from its last complete checkpoint.
-        #[arg(long)]
+        /// Continue the checkpoint in the output folder (a killed run, or more epochs) from its
+        /// last complete epoch; refused when its student, data set or configuration differ.
+        #[arg(long, conflicts_with = "overwrite")]
         resume: bool,
+        /// Replace the checkpoint the output folder holds (without --resume or --overwrite, a
+        /// folder that holds a checkpoint is refused and nothing is written).
+        #[arg(long)]
+        overwrite: bool,
+        /// Output (checkpoint) folder instead of the config's `output`.
+        #[arg(long, visible_alias = "output")]
+        out: Option<PathBuf>,
+        /// Train on a data set whose writer was interrupted (truncated or unfinished), using
+        /// its whole records; refused otherwise.
+        #[arg(long)]
+        allow_truncated: bool,
         /// Backend that runs the training.
         #[arg(long, value_enum, default_value = "flex")]
         backend: Backend,
@@ -288,8 +300,26 @@ pub fn main() -> ExitCode {
             ExitCode::from(1)
         }
         Err(Failure::Input(e)) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_line(&e));
             ExitCode::from(2)
         }
     }
+}
+
+/// An error and its causes on one line, each cause once: a cause whose text the message
+/// already holds (an error type that prints its source and also returns it) is skipped;
+/// 300-digit numbers are shortened.
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut message = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if text.is_empty() || message.contains(&text) {
+            continue;
+        }
+        if !message.is_empty() {
+            message.push_str(": ");
+        }
+        message.push_str(&text);
+    }
+    cgd_io::one_line(&message)
 }

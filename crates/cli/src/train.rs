@@ -1,6 +1,11 @@
 //! `cgd train`: reads a run config (data sets, output folder, the student's training config),
 //! turns expert demonstrations into training examples, trains, and keeps a loss CSV (written
 //! by the trainer), a PNG loss curve and the training envelope beside each checkpoint.
+//!
+//! Nothing is written before everything was checked: the config, every data set (present,
+//! whole unless `--allow-truncated`), the trainer's own checks, and the output folder (a
+//! checkpoint there is continued only with `--resume` and replaced only with `--overwrite`).
+//! The folder is locked for the whole run, so a second `train` into it is refused at once.
 
 use std::path::{Path, PathBuf};
 
@@ -21,7 +26,7 @@ pub struct TrainRunConfig {
     pub datasets: Vec<PathBuf>,
     /// Checkpoint folder.
     pub output: PathBuf,
-    /// Use at most this many scenarios (all when absent).
+    /// Use at most this many scenarios (all when absent); at least 1.
     #[serde(default)]
     pub max_scenarios: Option<usize>,
     /// Everything the trainer needs (model sizes, schedule, optimiser, epochs, seed, split).
@@ -29,19 +34,55 @@ pub struct TrainRunConfig {
     pub train: TrainConfig,
 }
 
+/// What `cgd train` was asked on the command line.
+pub struct TrainArgs<'a> {
+    pub config: &'a Path,
+    pub out: Option<&'a Path>,
+    pub resume: bool,
+    pub overwrite: bool,
+    pub allow_truncated: bool,
+    pub device: Device,
+}
+
 /// Converts data-set records into examples (skipping scenarios the expert could not solve).
+/// A data set that is missing is refused with the hint to generate it; one that is truncated
+/// or unfinished (no `cgd.dataset` record: its writer was interrupted) is refused unless
+/// `allow_truncated`, and then used with a warning.
 pub fn examples_from_datasets(
     paths: &[PathBuf],
     max_scenarios: Option<usize>,
+    allow_truncated: bool,
 ) -> anyhow::Result<(Vec<Example>, Vec<Vec<f64>>, String)> {
     let mut examples = Vec::new();
     let mut observations = Vec::new();
     let mut hashes = Vec::new();
     for path in paths {
+        if !path.exists() {
+            return Err(anyhow!(
+                "field `datasets`: {} does not exist; run `cgd generate --config CONFIG` first \
+                 with the data-set config whose `output` it is (e.g. configs/dataset.toml)",
+                path.display()
+            ));
+        }
         let dataset = cgd_dataset::read_dataset(path)?;
-        if dataset.truncated {
+        let incomplete = if dataset.truncated {
+            Some("truncated (the file ends inside a record: its writer was killed)")
+        } else if dataset.metadata.is_none() {
+            Some("unfinished (no `cgd.dataset` record: its writer did not finish)")
+        } else {
+            None
+        };
+        if let Some(what) = incomplete {
+            if !allow_truncated {
+                return Err(anyhow!(
+                    "{}: {what}, {} whole records; rerun `cgd generate` with its config to \
+                     finish it, or pass --allow-truncated to train on them",
+                    path.display(),
+                    dataset.records.len()
+                ));
+            }
             eprintln!(
-                "warning: {} is truncated; using its {} whole records",
+                "warning: {} is {what}; using its {} whole records (--allow-truncated)",
                 path.display(),
                 dataset.records.len()
             );
@@ -73,7 +114,25 @@ pub fn examples_from_datasets(
     Ok((examples, observations, hashes.join("+")))
 }
 
-pub fn train(config_path: &Path, resume: bool, device: Device) -> Result<(), Failure> {
+/// Refuses an output folder that holds a checkpoint unless the run continues it (`resume`)
+/// or was told to replace it (`overwrite`).
+fn check_output_folder(out: &Path, resume: bool, overwrite: bool) -> anyhow::Result<()> {
+    let json = out.join(cgd_models::checkpoint::CHECKPOINT_FILE);
+    if json.exists() && !resume && !overwrite {
+        let epoch = cgd_models::read_checkpoint_meta(&json)
+            .map(|m| format!(" (epoch {})", m.epoch))
+            .unwrap_or_default();
+        return Err(anyhow!(
+            "{}: already holds a checkpoint{epoch}; use --resume to continue it, --overwrite \
+             to replace it, or --out for another folder",
+            out.display()
+        ));
+    }
+    Ok(())
+}
+
+pub fn train(args: TrainArgs<'_>) -> Result<(), Failure> {
+    let config_path = args.config;
     let run: TrainRunConfig = crate::commands::read_toml(config_path)?;
     if run.datasets.is_empty() {
         return Err(anyhow!(
@@ -82,19 +141,43 @@ pub fn train(config_path: &Path, resume: bool, device: Device) -> Result<(), Fai
         )
         .into());
     }
+    if run.max_scenarios == Some(0) {
+        return Err(anyhow!(
+            "{}: field `max_scenarios`: must be at least 1 (leave it out to use every scenario)",
+            config_path.display()
+        )
+        .into());
+    }
+    let output = args.out.map_or_else(|| run.output.clone(), Path::to_path_buf);
+    check_output_folder(&output, args.resume, args.overwrite)?;
     let (examples, observations, dataset_hash) =
-        examples_from_datasets(&run.datasets, run.max_scenarios)
-            .with_context(|| config_path.display().to_string())?;
-    std::fs::create_dir_all(&run.output).with_context(|| run.output.display().to_string())?;
+        examples_from_datasets(&run.datasets, run.max_scenarios, args.allow_truncated)
+            .map_err(|e| anyhow!("{}: {e}", config_path.display()))?;
+    cgd_models::check_training(
+        run.student,
+        &run.train,
+        &examples,
+        &dataset_hash,
+        &output,
+        args.resume,
+    )
+    .map_err(|e| anyhow!("{}: {e}", config_path.display()))?;
     let envelope = ObservationEnvelope::from_observations(observations.iter().map(|o| &o[..]))
         .ok_or_else(|| anyhow!("empty training set"))?;
-    cgd_scenario::file::write_atomically(
-        &run.output.join(ENVELOPE_FILE),
-        serde_json::to_string_pretty(&envelope)
-            .map_err(anyhow::Error::from)?
-            .as_bytes(),
-    )
-    .with_context(|| run.output.display().to_string())?;
+    let envelope_json = serde_json::to_string_pretty(&envelope).map_err(anyhow::Error::from)?;
+
+    // Everything checked: from here on the folder is ours alone.
+    let _lock = cgd_io::OutputLock::for_dir(&output).map_err(anyhow::Error::from)?;
+    check_output_folder(&output, args.resume, args.overwrite)?;
+    if args.overwrite && !args.resume {
+        // the commit marker goes first: the folder holds no checkpoint until epoch 1 is in
+        let json = output.join(cgd_models::checkpoint::CHECKPOINT_FILE);
+        if json.exists() {
+            std::fs::remove_file(&json).with_context(|| json.display().to_string())?;
+        }
+    }
+    cgd_scenario::file::write_atomically(&output.join(ENVELOPE_FILE), envelope_json.as_bytes())
+        .with_context(|| output.display().to_string())?;
     eprintln!(
         "training {:?} on {} scenarios ({} demonstrations) from {:?} into {}",
         run.student,
@@ -104,10 +187,10 @@ pub fn train(config_path: &Path, resume: bool, device: Device) -> Result<(), Fai
             .map(|e| e.demonstrations.len())
             .sum::<usize>(),
         run.datasets,
-        run.output.display()
+        output.display()
     );
-    let training_device = cgd_models::training_device(&device);
-    let loss_png = run.output.join("losses.png");
+    let training_device = cgd_models::training_device(&args.device);
+    let loss_png = output.join("losses.png");
     let mut rows: Vec<cgd_viz::LossRow> = Vec::new();
     let started = std::time::Instant::now();
     let mut on_epoch = |report: &cgd_models::EpochReport| {
@@ -125,8 +208,8 @@ pub fn train(config_path: &Path, resume: bool, device: Device) -> Result<(), Fai
         &run.train,
         &examples,
         &dataset_hash,
-        &run.output,
-        resume,
+        &output,
+        args.resume,
         &training_device,
         &mut on_epoch,
     )

@@ -61,10 +61,8 @@ impl DatasetConfig {
 
     /// Parses and validates TOML text; `source` names it in errors.
     pub fn parse(text: &str, source: &str) -> Result<Self, DatasetError> {
-        let config: Self = toml::from_str(text).map_err(|e| DatasetError::Config {
-            path: source.to_string(),
-            message: e.to_string(),
-        })?;
+        let config: Self =
+            cgd_io::parse_toml(text, source).map_err(|e| DatasetError::Toml(e.to_string()))?;
         config.validate(source)?;
         Ok(config)
     }

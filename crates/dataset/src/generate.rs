@@ -379,6 +379,9 @@ pub fn generate_with_planner(
     let output = config.output_path();
     let partial = config.partial_path();
     let total = config.scenarios;
+    // one writer at a time: held until this call returns, released by the OS if it is killed
+    let _lock = cgd_io::OutputLock::for_file(&output)
+        .map_err(|e| DatasetError::Locked(e.to_string()))?;
 
     if output.exists() {
         let shown = output.display().to_string();
@@ -403,7 +406,13 @@ pub fn generate_with_planner(
             }
             _ => Err(DatasetError::OutputExists {
                 path: shown,
-                reason: if same {
+                reason: if existing.truncated || existing.metadata.is_none() {
+                    format!(
+                        "it is truncated ({} whole records, no `{METADATA_NAME}` record: an \
+                         interrupted writer left it)",
+                        existing.records.len()
+                    )
+                } else if same {
                     "it is incomplete".to_string()
                 } else {
                     "it was made with a different config".to_string()

@@ -35,6 +35,12 @@ pub enum DatasetError {
     },
     #[error("{path}: {message}")]
     Config { path: String, message: String },
+    /// A TOML config that does not parse or fit, already one line naming file and field.
+    #[error("{0}")]
+    Toml(String),
+    /// Another process is writing the same output (the message names it and its lock file).
+    #[error("{0}")]
+    Locked(String),
     #[error("{path}: field `{field}`: {reason}")]
     InvalidConfig {
         path: String,

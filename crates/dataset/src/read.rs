@@ -2,11 +2,9 @@
 //! last whole message), the `cgd.dataset` metadata record, and the file's SHA-256.
 
 use std::collections::BTreeMap;
-use std::io::Read;
 use std::path::Path;
 
 use cgd_scenario::Distribution;
-use sha2::{Digest, Sha256};
 
 use crate::config::DatasetConfig;
 use crate::record::{
@@ -251,24 +249,8 @@ pub fn read_dataset(path: &Path) -> Result<Dataset, DatasetError> {
 
 /// SHA-256 of a file, lower-case hex (checkpoints record which data set trained them).
 pub fn file_hash(path: &Path) -> Result<String, DatasetError> {
-    let source = path.display().to_string();
-    let io = |e| DatasetError::Io {
-        path: source.clone(),
+    cgd_io::sha256_file(path).map_err(|e| DatasetError::Io {
+        path: path.display().to_string(),
         source: e,
-    };
-    let mut file = std::fs::File::open(path).map_err(io)?;
-    let mut hasher = Sha256::new();
-    let mut buffer = vec![0u8; 1 << 16];
-    loop {
-        let n = file.read(&mut buffer).map_err(io)?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buffer[..n]);
-    }
-    Ok(hasher
-        .finalize()
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
+    })
 }

@@ -135,13 +135,10 @@ impl EvalConfig {
 
     /// Parses and validates config text; `path` names the source in errors.
     pub fn parse(text: &str, path: &Path) -> Result<EvalConfig, EvalError> {
-        let config: EvalConfig = match toml::from_str(text) {
+        let config: EvalConfig = match cgd_io::parse_toml(text, &path.display().to_string()) {
             Ok(config) => config,
             Err(e) => {
-                return Err(row_error(text, path).unwrap_or_else(|| EvalError::Parse {
-                    path: path.to_path_buf(),
-                    message: e.to_string().trim_end().to_string(),
-                }))
+                return Err(row_error(text, path).unwrap_or_else(|| EvalError::Toml(e.to_string())))
             }
         };
         config.validate(path)?;

@@ -43,6 +43,10 @@ pub enum EvalError {
     /// type, missing key); the message is the TOML parser's, with line and key.
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
+    /// A config file that is not valid TOML or does not fit its schema, already one line
+    /// naming the file and the field.
+    #[error("{0}")]
+    Toml(String),
     /// A config value that parses but cannot be used.
     #[error("{path}: field `{field}`: {reason}")]
     Config {

@@ -3,8 +3,11 @@
 //! A checkpoint directory holds, per completed epoch `E` (older ones are removed):
 //! `model-eEEEE.bpk` (training weights), `inference-eEEEE.bpk` (what inference loads: the EMA
 //! weights for the DDPM, the trained weights for the MLP), `optimizer-eEEEE.bpk` (AdamW state)
-//! and `checkpoint.json`, written last (temp file + rename) as the commit marker naming them.
+//! and `checkpoint.json`, written last (temp file + rename) as the commit marker naming them
+//! and recording each one's SHA-256: a weight file whose bytes differ is refused on load
+//! (checkpoints written before the hashes were recorded load without the check).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
@@ -34,6 +37,65 @@ pub struct CheckpointFiles {
     pub inference_weights: String,
     /// Optimiser state.
     pub optimizer_state: String,
+    /// SHA-256 (64 lowercase hex digits) of each file above, keyed by its name; empty in
+    /// checkpoints written before hashes were recorded (those load without the check).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sha256: BTreeMap<String, String>,
+}
+
+impl CheckpointFiles {
+    /// The three weight files, without hashes yet.
+    pub fn new(model_weights: String, inference_weights: String, optimizer_state: String) -> Self {
+        Self {
+            model_weights,
+            inference_weights,
+            optimizer_state,
+            sha256: BTreeMap::new(),
+        }
+    }
+
+    /// Records the SHA-256 of every file, read from `dir`.
+    pub fn record_hashes(&mut self, dir: &Path) -> Result<(), ModelError> {
+        for name in [
+            &self.model_weights,
+            &self.inference_weights,
+            &self.optimizer_state,
+        ] {
+            let path = dir.join(name);
+            let hash = cgd_io::sha256_file(&path).map_err(|e| ModelError::io(&path, e))?;
+            self.sha256.insert(name.clone(), hash);
+        }
+        Ok(())
+    }
+
+    /// Refuses `dir/name` when checkpoint.json records a hash for it that its bytes do not
+    /// have; a file without a recorded hash passes.
+    pub fn verify(&self, dir: &Path, name: &str) -> Result<(), ModelError> {
+        let Some(expected) = self.sha256.get(name) else {
+            return Ok(());
+        };
+        let path = dir.join(name);
+        if !path.exists() {
+            return Err(ModelError::io(
+                &path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "weights file missing"),
+            ));
+        }
+        let found = cgd_io::sha256_file(&path).map_err(|e| ModelError::io(&path, e))?;
+        if &found != expected {
+            return Err(ModelError::Corrupted {
+                path,
+                expected: expected.clone(),
+                found,
+            });
+        }
+        Ok(())
+    }
+
+    /// Whether checkpoint.json records no hashes (an older checkpoint).
+    pub fn unhashed(&self) -> bool {
+        self.sha256.is_empty()
+    }
 }
 
 /// Everything `checkpoint.json` records.
@@ -108,7 +170,13 @@ pub fn checkpoint_json_path(path: &Path) -> PathBuf {
 pub fn read_checkpoint_meta(path: &Path) -> Result<CheckpointMeta, ModelError> {
     let json_path = checkpoint_json_path(path);
     let text = std::fs::read_to_string(&json_path).map_err(|e| ModelError::io(&json_path, e))?;
-    let meta: CheckpointMeta = serde_json::from_str(&text).map_err(|source| ModelError::Json {
+    parse_checkpoint_meta(&text, &json_path)
+}
+
+/// Parses and checks the text of a `checkpoint.json`; `json_path` names it in errors.
+pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointMeta, ModelError> {
+    let json_path = json_path.to_path_buf();
+    let meta: CheckpointMeta = serde_json::from_str(text).map_err(|source| ModelError::Json {
         path: json_path.clone(),
         source,
     })?;
@@ -129,6 +197,17 @@ pub fn read_checkpoint_meta(path: &Path) -> Result<CheckpointMeta, ModelError> {
         return Err(ModelError::Checkpoint {
             path: json_path,
             reason: format!("field `{field}` is missing"),
+        });
+    }
+    let hashes_ok = meta
+        .files
+        .sha256
+        .values()
+        .all(|h| h.len() == 64 && h.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)));
+    if !hashes_ok {
+        return Err(ModelError::Checkpoint {
+            path: json_path,
+            reason: "field `files.sha256`: every hash must be 64 lowercase hex digits".into(),
         });
     }
     Ok(meta)
@@ -172,6 +251,7 @@ pub fn load_student_with_meta(
         .map(Path::to_path_buf)
         .unwrap_or_default();
     let weights = dir.join(&meta.files.inference_weights);
+    meta.files.verify(&dir, &meta.files.inference_weights)?;
     let student = match meta.student_kind {
         StudentKind::Ddpm => {
             let cfg = meta.unet.clone().unwrap_or_default_unet();
@@ -211,9 +291,7 @@ impl UnwrapUnet for Option<UnetConfig> {
     }
 }
 
-/// Writes `bytes` to `path` atomically (temp file in the same directory, then rename).
+/// Writes `bytes` to `path` atomically, with the workspace's one atomic writer.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| ModelError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| ModelError::io(path, e))
+    cgd_io::write_atomically(path, bytes).map_err(|e| ModelError::io(path, e))
 }

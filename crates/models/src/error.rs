@@ -55,6 +55,19 @@ pub enum ModelError {
         /// What did not fit (parameter names and shapes).
         reason: String,
     },
+    /// A weight file's bytes differ from the SHA-256 its checkpoint.json records.
+    #[error(
+        "{path}: corrupted: its SHA-256 begins {found:.12}, checkpoint.json records \
+         {expected:.12}…; restore the file or retrain"
+    )]
+    Corrupted {
+        /// The weight file.
+        path: PathBuf,
+        /// The recorded hash.
+        expected: String,
+        /// The file's hash.
+        found: String,
+    },
     /// A checkpoint is incomplete or inconsistent.
     #[error("bad checkpoint {path}: {reason}")]
     Checkpoint {

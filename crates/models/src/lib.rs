@@ -20,7 +20,8 @@ mod backend_tests;
 
 pub use burn::tensor::Device;
 pub use checkpoint::{
-    load_student, load_student_with_meta, read_checkpoint_meta, CheckpointMeta, Student,
+    load_student, load_student_with_meta, parse_checkpoint_meta, read_checkpoint_meta,
+    CheckpointFiles, CheckpointMeta, Student,
 };
 pub use ddpm::{DdpmPolicy, DenoiseState, Engine};
 pub use device::{default_device, training_device, BackendChoice};
@@ -33,7 +34,7 @@ pub use scheduler::{
     BetaSchedule, DdpmSchedulerConfig, DiffusionScheduler, PredictionType, Scheduler, SchedulerKind,
 };
 pub use train::{
-    locked_init, seeded_init, train, EpochReport, Example, MlpLossWeights, OptimizerConfig,
+    check_training, locked_init, seeded_init, train, EpochReport, Example, MlpLossWeights, OptimizerConfig,
     StudentKind, TrainConfig, TrainSummary,
 };
 pub use unet::{FilmUnet, UnetConfig};

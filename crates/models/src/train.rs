@@ -649,6 +649,76 @@ fn save_module<M: Module>(module: M, path: &Path) -> Result<(), ModelError> {
         .map_err(|e| ModelError::io(path, std::io::Error::other(e.to_string())))
 }
 
+/// The checkpoint in `out_dir` a resumed run continues (none when there is none): refused
+/// unless it holds the same student, data set and configuration (only `epochs` may change)
+/// and its training weights and optimiser state are intact.
+fn resume_meta(
+    kind: StudentKind,
+    config: &TrainConfig,
+    dataset_hash: &str,
+    out_dir: &Path,
+) -> Result<Option<CheckpointMeta>, ModelError> {
+    let json_path = out_dir.join(CHECKPOINT_FILE);
+    if !json_path.exists() {
+        return Ok(None);
+    }
+    let meta = read_checkpoint_meta(&json_path)?;
+    let bad = |reason: String| ModelError::Checkpoint {
+        path: json_path.clone(),
+        reason,
+    };
+    if meta.student_kind != kind {
+        return Err(bad(format!(
+            "holds a {:?} student, asked to train {kind:?}",
+            meta.student_kind
+        )));
+    }
+    if meta.dataset_hash != dataset_hash {
+        return Err(bad(format!(
+            "data set hash {} differs from {dataset_hash}",
+            meta.dataset_hash
+        )));
+    }
+    if meta.train_config.without_epochs() != config.without_epochs() {
+        return Err(bad(
+            "training configuration differs (only `epochs` may change on resume)".into(),
+        ));
+    }
+    for name in [
+        &meta.files.model_weights,
+        &meta.files.inference_weights,
+        &meta.files.optimizer_state,
+    ] {
+        meta.files.verify(out_dir, name)?;
+    }
+    Ok(Some(meta))
+}
+
+/// Everything [`train`] checks before it writes anything: the configuration, the examples,
+/// the DDPM's clipping coverage and, with `resume`, that the checkpoint in `out_dir` (if any)
+/// is one this run can continue. A caller that writes files of its own beside the
+/// checkpoint calls this first, so that a refused run changes nothing.
+pub fn check_training(
+    kind: StudentKind,
+    config: &TrainConfig,
+    examples: &[Example],
+    dataset_hash: &str,
+    out_dir: &Path,
+    resume: bool,
+) -> Result<(), ModelError> {
+    config.validate()?;
+    let data = prepare(
+        examples,
+        &config.normalizer,
+        config.max_demonstration_cost_ratio,
+    )?;
+    check_clip_coverage(kind, config, &data)?;
+    if resume {
+        resume_meta(kind, config, dataset_hash, out_dir)?;
+    }
+    Ok(())
+}
+
 /// Trains a student on `examples`, writing checkpoints to `out_dir`; with `resume`, continues
 /// from the last complete checkpoint there (a fresh start when there is none).
 #[allow(clippy::too_many_arguments)]
@@ -701,29 +771,12 @@ pub fn train(
     let mut reports: Vec<EpochReport> = Vec::new();
     let mut resumed_from_epoch = None;
     let json_path = out_dir.join(CHECKPOINT_FILE);
-    if resume && json_path.exists() {
-        let meta = read_checkpoint_meta(&json_path)?;
-        let bad = |reason: String| ModelError::Checkpoint {
-            path: json_path.clone(),
-            reason,
-        };
-        if meta.student_kind != kind {
-            return Err(bad(format!(
-                "holds a {:?} student, asked to train {kind:?}",
-                meta.student_kind
-            )));
-        }
-        if meta.dataset_hash != dataset_hash {
-            return Err(bad(format!(
-                "data set hash {} differs from {dataset_hash}",
-                meta.dataset_hash
-            )));
-        }
-        if meta.train_config.without_epochs() != config.without_epochs() {
-            return Err(bad(
-                "training configuration differs (only `epochs` may change on resume)".into(),
-            ));
-        }
+    let resumable = if resume {
+        resume_meta(kind, config, dataset_hash, out_dir)?
+    } else {
+        None
+    };
+    if let Some(meta) = resumable {
         let model_path = out_dir.join(&meta.files.model_weights);
         net = match net {
             Net::Ddpm(m) => Net::Ddpm(load_weights(m, &model_path)?),
@@ -902,11 +955,11 @@ pub fn train(
         };
 
         let done = epoch + 1;
-        let files = CheckpointFiles {
-            model_weights: weight_name("model", done),
-            inference_weights: weight_name("inference", done),
-            optimizer_state: weight_name("optimizer", done),
-        };
+        let mut files = CheckpointFiles::new(
+            weight_name("model", done),
+            weight_name("inference", done),
+            weight_name("optimizer", done),
+        );
         match &net {
             Net::Ddpm(m) => save_module(m.clone(), &out_dir.join(&files.model_weights))?,
             Net::Mlp(m) => save_module(m.clone(), &out_dir.join(&files.model_weights))?,
@@ -916,6 +969,7 @@ pub fn train(
         optim
             .save(&optim_path)
             .map_err(|e| ModelError::io(&optim_path, std::io::Error::other(e.to_string())))?;
+        files.record_hashes(out_dir)?;
 
         let report = EpochReport {
             epoch,

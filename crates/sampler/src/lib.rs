@@ -171,6 +171,13 @@ impl Default for SafeConfig {
     }
 }
 
+/// Most rollouts per query (each holds a trajectory, its metrics and QP work: a cap keeps a
+/// mistyped count from eating the machine's memory).
+pub const MAX_ROLLOUTS: usize = 1024;
+
+/// Most denoising steps per query a config may ask for.
+pub const MAX_INFERENCE_STEPS: usize = 1000;
+
 /// Everything the sampler does, defaults in one place.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -248,11 +255,19 @@ impl SamplerConfig {
                 reason: reason.into(),
             })
         };
-        if self.rollouts == 0 {
-            return bad("rollouts", "must be at least 1");
+        if self.rollouts == 0 || self.rollouts > MAX_ROLLOUTS {
+            return Err(SamplerError::Config {
+                field: "rollouts".into(),
+                reason: format!("must be in 1..={MAX_ROLLOUTS}, got {}", self.rollouts),
+            });
         }
-        if self.inference_steps == Some(0) {
-            return bad("inference_steps", "must be at least 1");
+        if let Some(steps) = self.inference_steps {
+            if steps == 0 || steps > MAX_INFERENCE_STEPS {
+                return Err(SamplerError::Config {
+                    field: "inference_steps".into(),
+                    reason: format!("must be in 1..={MAX_INFERENCE_STEPS}, got {steps}"),
+                });
+            }
         }
         if !(self.tf.step_size_s.is_finite() && self.tf.step_size_s >= 0.0) {
             return bad("tf.step_size_s", "must be finite and non-negative");
@@ -276,8 +291,8 @@ impl SamplerConfig {
                 "the safe QP adds rows to the QP: enable qp too",
             );
         }
-        if !(self.qp.t_final_raise_factor > 1.0) {
-            return bad("qp.t_final_raise_factor", "must be greater than 1");
+        if !(self.qp.t_final_raise_factor > 1.0 && self.qp.t_final_raise_factor <= 10.0) {
+            return bad("qp.t_final_raise_factor", "must be in (1, 10]");
         }
         let weights = [
             ("qp.position_weight", self.qp.position_weight),
@@ -390,6 +405,8 @@ pub struct Planner {
     actions: Vec<Action>,
     /// The DDPM checkpoint's own scheduler, which `inference_*` overrides start from.
     trained_scheduler: Option<DdpmSchedulerConfig>,
+    /// What loading the checkpoint found lacking (no envelope, no weight hashes).
+    load_warnings: Vec<String>,
 }
 
 impl Planner {
@@ -410,9 +427,58 @@ impl Planner {
             physical: Vec::new(),
             actions: Vec::new(),
             trained_scheduler,
+            load_warnings: Vec::new(),
         };
         planner.apply_inference_schedule()?;
+        planner.check_against_student()?;
         Ok(planner)
+    }
+
+    /// Refuses what the student cannot do: DDPM-only settings (inference steps or scheduler,
+    /// a guide's start step) for an MLP, and a start step beyond the DDPM's denoising steps.
+    fn check_against_student(&self) -> Result<(), SamplerError> {
+        let switches = [
+            ("goal_conditioning.start_step", self.config.goal_conditioning),
+            ("tf_guide.start_step", self.config.tf_guide),
+            ("collision_guide.start_step", self.config.collision_guide),
+        ];
+        match &self.student {
+            Student::Mlp(_) => {
+                let ddpm_only = [
+                    ("inference_steps", self.config.inference_steps.is_some()),
+                    (
+                        "inference_scheduler",
+                        self.config.inference_scheduler.is_some(),
+                    ),
+                ]
+                .into_iter()
+                .chain(switches.iter().map(|(f, s)| (*f, s.start_step.is_some())));
+                for (field, given) in ddpm_only {
+                    if given {
+                        return Err(SamplerError::Config {
+                            field: field.into(),
+                            reason: "applies to a DDPM student only; this checkpoint is an MLP \
+                                     (one network pass, no denoising steps)"
+                                .into(),
+                        });
+                    }
+                }
+            }
+            Student::Ddpm(policy) => {
+                let n = policy.inference_steps();
+                for (field, switch) in switches {
+                    if let Some(k) = switch.start_step.filter(|&k| k > n) {
+                        return Err(SamplerError::Config {
+                            field: field.into(),
+                            reason: format!(
+                                "{k} is beyond the student's {n} denoising steps (t = {n}..1)"
+                            ),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Gives a DDPM student the inference schedule the config asks for (the checkpoint's
@@ -450,9 +516,31 @@ impl Planner {
         config: SamplerConfig,
         device: &cgd_models::Device,
     ) -> Result<Self, SamplerError> {
-        let student = cgd_models::load_student(checkpoint, device)?;
+        let (student, meta) = cgd_models::load_student_with_meta(checkpoint, device)?;
         let envelope = envelope::read_envelope(checkpoint).map_err(SamplerError::Envelope)?;
-        Ok(Self::new(student, config)?.with_envelope(envelope))
+        let mut load_warnings = Vec::new();
+        if envelope.is_none() {
+            load_warnings.push(format!(
+                "{}: missing: out-of-distribution warnings are off for this checkpoint",
+                envelope::envelope_path(checkpoint).display()
+            ));
+        }
+        if meta.files.unhashed() {
+            load_warnings.push(format!(
+                "{}: records no SHA-256 of its weight files (an older checkpoint): their \
+                 integrity is not checked",
+                cgd_models::checkpoint::checkpoint_json_path(checkpoint).display()
+            ));
+        }
+        let mut planner = Self::new(student, config)?.with_envelope(envelope);
+        planner.load_warnings = load_warnings;
+        Ok(planner)
+    }
+
+    /// What loading the checkpoint found lacking: no training envelope (out-of-distribution
+    /// warnings are off), no recorded weight hashes (integrity unchecked).
+    pub fn load_warnings(&self) -> &[String] {
+        &self.load_warnings
     }
 
     /// Attaches the checkpoint's training envelope (for out-of-range warnings).
@@ -479,7 +567,8 @@ impl Planner {
             self.tf_guide = None;
         }
         self.config = config;
-        self.apply_inference_schedule()
+        self.apply_inference_schedule()?;
+        self.check_against_student()
     }
 
     /// Plans with the noise stream reset to `seed` (reproducible per query).

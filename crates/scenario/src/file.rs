@@ -13,6 +13,20 @@ use crate::{
     OBSTACLE_PATH_HORIZON_S,
 };
 
+/// Nearest a file's goal may be to the start (m).
+pub const MIN_GOAL_DISTANCE_M: f64 = 0.01;
+/// Farthest a file's goal may be from the start (m).
+pub const MAX_GOAL_DISTANCE_M: f64 = 1000.0;
+/// Largest obstacle side or path coordinate a file may give (m).
+pub const MAX_COORDINATE_M: f64 = 10_000.0;
+/// Largest limits a file may give (m/s, m/s², m/s³, rad/s).
+pub const MAX_LIMITS: Limits = Limits {
+    velocity: 100.0,
+    acceleration: 1000.0,
+    jerk: 100_000.0,
+    yaw_rate: 100.0,
+};
+
 /// A B-spline as written in files: degree, full knot vector and control points.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -236,8 +250,76 @@ impl ScenarioJson {
             limits: self.limits,
         };
         scenario.validate(source)?;
+        check_file_bounds(&scenario, source)?;
         Ok(scenario)
     }
+}
+
+/// Valid ranges of a scenario read from a file, beyond [`Scenario::validate`]'s: a goal at
+/// least [`MIN_GOAL_DISTANCE_M`] from the start (else there is nothing to plan) and at most
+/// [`MAX_GOAL_DISTANCE_M`]; obstacle sizes and path points within [`MAX_COORDINATE_M`]; each
+/// limit at most its entry of [`MAX_LIMITS`]. Values such as 1e308 are refused here, by
+/// name, instead of failing later with a misleading message.
+fn check_file_bounds(scenario: &Scenario, source: &str) -> Result<(), ScenarioError> {
+    let invalid = |field: String, reason: String| ScenarioError::Invalid {
+        path: source.to_string(),
+        field,
+        reason,
+    };
+    let goal = scenario.goal.norm();
+    if goal < MIN_GOAL_DISTANCE_M {
+        return Err(invalid(
+            "goal".into(),
+            format!(
+                "{goal:.3e} m from the start: must be at least {MIN_GOAL_DISTANCE_M} m away (nothing to plan)"
+            ),
+        ));
+    }
+    if goal > MAX_GOAL_DISTANCE_M {
+        return Err(invalid(
+            "goal".into(),
+            format!("{goal:.3e} m from the start: must be at most {MAX_GOAL_DISTANCE_M} m"),
+        ));
+    }
+    let l = &scenario.limits;
+    for (field, v, max) in [
+        ("limits.velocity", l.velocity, MAX_LIMITS.velocity),
+        ("limits.acceleration", l.acceleration, MAX_LIMITS.acceleration),
+        ("limits.jerk", l.jerk, MAX_LIMITS.jerk),
+        ("limits.yaw_rate", l.yaw_rate, MAX_LIMITS.yaw_rate),
+    ] {
+        if v > max {
+            return Err(invalid(
+                field.into(),
+                format!("{v:.3e}: must be at most {max}"),
+            ));
+        }
+    }
+    let several = scenario.obstacles.len() > 1;
+    for (i, o) in scenario.obstacles.iter().enumerate() {
+        let name = if several {
+            format!("obstacles[{i}]")
+        } else {
+            "obstacle".to_string()
+        };
+        if o.inflated_size.iter().any(|s| s.abs() > MAX_COORDINATE_M) {
+            return Err(invalid(
+                format!("{name}.inflated_size"),
+                format!("every side must be at most {MAX_COORDINATE_M} m"),
+            ));
+        }
+        if o.path
+            .control_points()
+            .iter()
+            .any(|p| p.iter().any(|x| x.abs() > MAX_COORDINATE_M))
+        {
+            return Err(invalid(
+                format!("{name}.path.control_points"),
+                format!("every coordinate must be within ±{MAX_COORDINATE_M} m"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Deserialises JSON text; an error names the field where it happened (`obstacles[2].path`)
@@ -277,19 +359,9 @@ pub fn load_scenario(path: &Path) -> Result<Scenario, ScenarioError> {
     parse_scenario(&text, &source)
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = path.with_file_name(format!(".{file_name}.{}.tmp", std::process::id()));
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)?;
-    }
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
-}
+/// The workspace's one atomic writer (a temporary beside the target, synced, then renamed),
+/// re-exported here for the crates that already call it through this module.
+pub use cgd_io::write_atomically;
 
 /// Writes a scenario file (pretty JSON) atomically.
 pub fn save_scenario(path: &Path, scenario: &Scenario) -> Result<(), ScenarioError> {

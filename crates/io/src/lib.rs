@@ -1,0 +1,454 @@
+//! Writing outputs safely, for every crate that writes files: one atomic writer (a temporary
+//! beside the target, synced, then renamed), an advisory lock per output so that a second
+//! writer is refused at once with the holder named, the SHA-256 of a file, and strict TOML
+//! parsing whose errors are one line naming the file and the field.
+
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use sha2::{Digest, Sha256};
+
+/// Errors of this crate; each names the file it concerns, on one line.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    /// A file could not be read, written, renamed or locked.
+    #[error("{path}: {error}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The operating system's error (in the message, so not also a `source`).
+        error: std::io::Error,
+    },
+    /// Another process holds the output's lock.
+    #[error(
+        "{target}: another process ({holder}) is writing it (lock file {lock}); wait for it to \
+         finish or stop it"
+    )]
+    Locked {
+        /// The output being written.
+        target: String,
+        /// Who holds it: `pid N`, or `unknown pid`.
+        holder: String,
+        /// The lock file.
+        lock: String,
+    },
+    /// A TOML file is malformed or does not fit its type.
+    #[error("{0}")]
+    Toml(String),
+}
+
+impl IoError {
+    fn io(path: &Path, error: std::io::Error) -> Self {
+        IoError::Io {
+            path: path.display().to_string(),
+            error,
+        }
+    }
+}
+
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// A fresh temporary path beside `path` (same folder, so a rename is atomic), hidden, unique in
+/// this process, and ending with `path`'s own extension (writers that pick a format by
+/// extension, such as the plotters, write it as they would the target).
+pub fn temp_path_beside(path: &Path) -> PathBuf {
+    let name = path
+        .file_stem()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    let mut file = format!(".{name}.{}-{n}.tmp", std::process::id());
+    if let Some(ext) = path.extension() {
+        file.push('.');
+        file.push_str(&ext.to_string_lossy());
+    }
+    path.with_file_name(file)
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it (its folder created when
+/// missing), synced, then renamed over `path`. A failure leaves `path` as it was.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)?;
+    }
+    let tmp = temp_path_beside(path);
+    let result = (|| {
+        let mut file = File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// Outputs staged as temporaries and renamed over their targets only when every one was
+/// written: a command with several outputs either replaces them all or none.
+#[derive(Debug, Default)]
+pub struct StagedOutputs {
+    staged: Vec<(PathBuf, PathBuf)>,
+}
+
+impl StagedOutputs {
+    /// No output staged yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The temporary to write `target` to (its folder is created); renamed by [`Self::commit`].
+    pub fn stage(&mut self, target: &Path) -> std::io::Result<PathBuf> {
+        if let Some(parent) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)?;
+        }
+        let tmp = temp_path_beside(target);
+        self.staged.push((tmp.clone(), target.to_path_buf()));
+        Ok(tmp)
+    }
+
+    /// Renames every temporary over its target.
+    pub fn commit(mut self) -> Result<(), IoError> {
+        for (tmp, target) in std::mem::take(&mut self.staged) {
+            std::fs::rename(&tmp, &target).map_err(|e| IoError::io(&target, e))?;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for StagedOutputs {
+    /// Whatever was not committed is removed.
+    fn drop(&mut self) {
+        for (tmp, _) in &self.staged {
+            let _ = std::fs::remove_file(tmp);
+        }
+    }
+}
+
+/// The lock file of an output file: `NAME.lock` beside it.
+pub fn lock_path_for_file(path: &Path) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_else(|| "out".into());
+    name.push(".lock");
+    path.with_file_name(name)
+}
+
+/// The lock file of an output folder: `DIR/.cgd.lock`.
+pub fn lock_path_for_dir(dir: &Path) -> PathBuf {
+    dir.join(".cgd.lock")
+}
+
+/// An advisory, exclusive lock on one output, held until dropped. The lock file holds the
+/// holder's process id (decimal text and a newline); the operating system releases the lock
+/// when the process ends, however it ends, and the file is removed when the lock is dropped.
+#[derive(Debug)]
+pub struct OutputLock {
+    file: File,
+    path: PathBuf,
+}
+
+impl OutputLock {
+    /// Locks `target` (a file or a folder) through the lock file `lock`: refused at once,
+    /// naming the holder, when another process holds it.
+    pub fn acquire(target: &Path, lock: &Path) -> Result<Self, IoError> {
+        if let Some(parent) = lock.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| IoError::io(parent, e))?;
+        }
+        // A holder removes the file just before it unlocks; a file we locked after that
+        // removal is no longer the lock file, so try again on the new one.
+        for _ in 0..8 {
+            let mut file = OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .open(lock)
+                .map_err(|e| IoError::io(lock, e))?;
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let mut text = String::new();
+                    let _ = file.read_to_string(&mut text);
+                    let holder = match text.trim().parse::<u32>() {
+                        Ok(pid) => format!("pid {pid}"),
+                        Err(_) => "unknown pid".to_string(),
+                    };
+                    return Err(IoError::Locked {
+                        target: target.display().to_string(),
+                        holder,
+                        lock: lock.display().to_string(),
+                    });
+                }
+                Err(std::fs::TryLockError::Error(e)) => return Err(IoError::io(lock, e)),
+            }
+            if !same_file(&file, lock) {
+                continue;
+            }
+            let written = (|| {
+                file.set_len(0)?;
+                file.write_all(format!("{}\n", std::process::id()).as_bytes())?;
+                file.flush()
+            })();
+            written.map_err(|e| IoError::io(lock, e))?;
+            return Ok(Self {
+                file,
+                path: lock.to_path_buf(),
+            });
+        }
+        Err(IoError::io(
+            lock,
+            std::io::Error::other("the lock file keeps being replaced"),
+        ))
+    }
+
+    /// Locks an output file through `NAME.lock` beside it.
+    pub fn for_file(path: &Path) -> Result<Self, IoError> {
+        Self::acquire(path, &lock_path_for_file(path))
+    }
+
+    /// Locks an output folder (created when missing) through `DIR/.cgd.lock`.
+    pub fn for_dir(dir: &Path) -> Result<Self, IoError> {
+        Self::acquire(dir, &lock_path_for_dir(dir))
+    }
+
+    /// The lock file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for OutputLock {
+    fn drop(&mut self) {
+        // removed while still held, so nobody can lock the old file in between
+        let _ = std::fs::remove_file(&self.path);
+        let _ = self.file.unlock();
+    }
+}
+
+#[cfg(unix)]
+fn same_file(file: &File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (file.metadata(), std::fs::metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+#[cfg(not(unix))]
+fn same_file(_file: &File, path: &Path) -> bool {
+    path.exists()
+}
+
+/// The SHA-256 of a file's bytes, as 64 lowercase hex digits.
+pub fn sha256_file(path: &Path) -> std::io::Result<String> {
+    let mut file = File::open(path)?;
+    let mut hasher = Sha256::new();
+    let mut buffer = vec![0u8; 1 << 16];
+    loop {
+        let n = file.read(&mut buffer)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buffer[..n]);
+    }
+    Ok(hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
+/// Parses TOML text strictly into `T` (unknown keys are refused by `T`'s serde attributes);
+/// an error is one line: `SOURCE: field `a.b`: message (line N)`, or `SOURCE: line N: message`
+/// for a syntax error.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, source: &str) -> Result<T, IoError> {
+    let deserializer = toml::Deserializer::new(text);
+    serde_path_to_error::deserialize(deserializer).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.inner();
+        let message = one_line(inner.message());
+        let line = inner
+            .span()
+            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
+        IoError::Toml(if path.is_empty() || path == "." {
+            match line {
+                Some(l) => format!("{source}: line {l}: {message}"),
+                None => format!("{source}: {message}"),
+            }
+        } else {
+            format!("{source}: field `{path}`: {message}{at}")
+        })
+    })
+}
+
+/// Reads and parses a TOML file with [`parse_toml`].
+pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, IoError> {
+    let text = std::fs::read_to_string(path).map_err(|e| IoError::io(path, e))?;
+    parse_toml(&text, &path.display().to_string())
+}
+
+/// A message on one line: its lines joined with `; `, and every number written with more than
+/// 17 digits (what `{}` makes of 1e308) shortened to scientific notation.
+pub fn one_line(message: &str) -> String {
+    let joined = message
+        .split('\n')
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ");
+    short_numbers(&joined)
+}
+
+/// `text` with every decimal number of more than 17 digits written as `{:e}` (`1e308`).
+pub fn short_numbers(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let bytes = text.as_bytes();
+    let mut i = 0;
+    while i < bytes.len() {
+        if bytes[i].is_ascii_digit() && (i == 0 || !bytes[i - 1].is_ascii_alphanumeric()) {
+            let start = i;
+            let mut digits = 0;
+            let mut seen_dot = false;
+            while i < bytes.len() {
+                if bytes[i].is_ascii_digit() {
+                    digits += 1;
+                } else if bytes[i] == b'.'
+                    && !seen_dot
+                    && i + 1 < bytes.len()
+                    && bytes[i + 1].is_ascii_digit()
+                {
+                    seen_dot = true;
+                } else {
+                    break;
+                }
+                i += 1;
+            }
+            let number = &text[start..i];
+            match number.parse::<f64>() {
+                Ok(v) if digits > 17 => out.push_str(&format!("{v:e}")),
+                _ => out.push_str(number),
+            }
+        } else {
+            let c = text[i..].chars().next().unwrap_or(' ');
+            out.push(c);
+            i += c.len_utf8();
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_write_replaces_and_leaves_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("sub/a.json");
+        write_atomically(&target, b"one").unwrap();
+        write_atomically(&target, b"two").unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"two");
+        let names: Vec<_> = std::fs::read_dir(dir.path().join("sub"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+    }
+
+    #[test]
+    fn staged_outputs_replace_all_or_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = dir.path().join("a.json");
+        std::fs::write(&a, "old").unwrap();
+        {
+            let mut staged = StagedOutputs::new();
+            let tmp = staged.stage(&a).unwrap();
+            assert_eq!(tmp.extension().unwrap(), "json");
+            std::fs::write(&tmp, "new").unwrap();
+            // dropped without commit: the old file stays, the temporary goes
+        }
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "old");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        let mut staged = StagedOutputs::new();
+        let tmp = staged.stage(&a).unwrap();
+        std::fs::write(&tmp, "new").unwrap();
+        staged.commit().unwrap();
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "new");
+    }
+
+    #[test]
+    fn a_second_lock_is_refused_naming_the_holder_then_granted_after_release() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("d.mcap");
+        let first = OutputLock::for_file(&target).unwrap();
+        let text = std::fs::read_to_string(first.path()).unwrap();
+        assert_eq!(text.trim(), std::process::id().to_string());
+        let e = OutputLock::for_file(&target).unwrap_err().to_string();
+        assert!(e.contains(&format!("pid {}", std::process::id())), "{e}");
+        assert!(e.contains("d.mcap"), "{e}");
+        drop(first);
+        assert!(!lock_path_for_file(&target).exists());
+        let again = OutputLock::for_dir(&dir.path().join("ckpt")).unwrap();
+        drop(again);
+        OutputLock::for_file(&target).unwrap();
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Outer {
+        name: String,
+        inner: Inner,
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Inner {
+        count: usize,
+    }
+
+    #[test]
+    fn toml_errors_are_one_line_naming_the_field() {
+        let e = parse_toml::<Outer>("name = \"a\"\n[inner]\ncount = \"x\"\n", "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("f.toml: field `inner.count`: "), "{e}");
+        assert!(e.contains("line 3"), "{e}");
+        assert_eq!(e.lines().count(), 1, "{e}");
+        let e = parse_toml::<Outer>("name = \"a\"\n[inner]\ncount = 1\nextra = 2\n", "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("extra") && e.contains("inner"), "{e}");
+        assert_eq!(e.lines().count(), 1, "{e}");
+        let e = parse_toml::<Outer>("name = \n", "f.toml").unwrap_err().to_string();
+        assert!(e.starts_with("f.toml: line 1: "), "{e}");
+        assert_eq!(e.lines().count(), 1, "{e}");
+    }
+
+    #[test]
+    fn long_numbers_are_shortened() {
+        let huge = format!("got {} m, limit 2.5", 1e308);
+        assert_eq!(one_line(&huge), "got 1e308 m, limit 2.5");
+        assert_eq!(short_numbers("x 0.000000000000000000123 y"), "x 1.23e-19 y");
+        assert_eq!(short_numbers("épsilon 12 ab123456789012345678901"), "épsilon 12 ab123456789012345678901");
+        assert_eq!(one_line("a\n  b\n"), "a; b");
+    }
+
+    #[test]
+    fn sha256_of_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x");
+        std::fs::write(&p, b"abc").unwrap();
+        assert_eq!(
+            sha256_file(&p).unwrap(),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+}
