@@ -110,8 +110,15 @@ impl StagedOutputs {
         Ok(tmp)
     }
 
-    /// Renames every temporary over its target.
+    /// Renames every temporary over its target (a target that is a folder is refused before
+    /// any rename).
     pub fn commit(mut self) -> Result<(), IoError> {
+        if let Some((_, target)) = self.staged.iter().find(|(_, t)| t.is_dir()) {
+            return Err(IoError::io(
+                target,
+                std::io::Error::other("is a folder, not a file"),
+            ));
+        }
         for (tmp, target) in std::mem::take(&mut self.staged) {
             std::fs::rename(&tmp, &target).map_err(|e| IoError::io(&target, e))?;
         }
