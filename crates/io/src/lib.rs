@@ -350,6 +350,54 @@ pub fn short_numbers(text: &str) -> String {
     out
 }
 
+/// Mutations of a valid input's text, for the property tests of every input format (scenario,
+/// plan, TOML configs, checkpoint metadata): each `(position, kind, byte)` operation replaces,
+/// deletes or inserts a character, cuts the text, swaps a number for a hostile one or
+/// duplicates a slice. The result is always valid UTF-8.
+pub fn mutate(text: &str, operations: &[(usize, u8, u8)]) -> String {
+    const HOSTILE: [&str; 12] = [
+        "1e308", "-1e308", "0", "-0.0", "1e-320", "NaN", "inf", "18446744073709551616", "-1",
+        "\"x\"", "[]", "null",
+    ];
+    let mut chars: Vec<char> = text.chars().collect();
+    for &(position, kind, byte) in operations {
+        if chars.is_empty() {
+            chars.push(byte as char);
+            continue;
+        }
+        let at = position % chars.len();
+        let c = char::from(byte.clamp(b' ', b'~'));
+        match kind % 6 {
+            0 => chars[at] = c,
+            1 => {
+                chars.remove(at);
+            }
+            2 => chars.insert(at, c),
+            3 => chars.truncate(at),
+            4 => {
+                // the number (or word) around `at`, replaced by a hostile value
+                let is_token = |c: &char| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '+');
+                let mut start = at;
+                while start > 0 && is_token(&chars[start - 1]) {
+                    start -= 1;
+                }
+                let mut end = at;
+                while end < chars.len() && is_token(&chars[end]) {
+                    end += 1;
+                }
+                let value = HOSTILE[byte as usize % HOSTILE.len()];
+                chars.splice(start..end, value.chars());
+            }
+            _ => {
+                let end = (at + 1 + byte as usize).min(chars.len());
+                let slice: Vec<char> = chars[at..end].to_vec();
+                chars.splice(at..at, slice);
+            }
+        }
+    }
+    chars.into_iter().collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
