@@ -168,6 +168,43 @@ impl DatasetConfig {
 mod tests {
     use super::*;
 
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(256))]
+        /// Random mutations of the shipped data-set config never panic: each is accepted
+        /// (and then valid) or refused with one line naming the file.
+        #[test]
+        fn mutated_dataset_configs_are_accepted_or_refused(
+            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
+        ) {
+            let text = include_str!("../../../configs/dataset.toml");
+            let mutated = cgd_io::mutate(text, &operations);
+            match DatasetConfig::parse(&mutated, "m.toml") {
+                Ok(config) => proptest::prop_assert!(config.validate("m.toml").is_ok()),
+                Err(e) => {
+                    let e = e.to_string();
+                    proptest::prop_assert!(e.starts_with("m.toml"), "{}", e);
+                    proptest::prop_assert_eq!(e.lines().count(), 1, "{}", e);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn reversed_ranges_and_absurd_numbers_are_refused_by_name() {
+        let base = "name = \"r\"\nscenarios = 2\n[scenario]\n";
+        for (line, field) in [
+            ("goal_distance_m = [4.0, 2.0]", "scenario.goal_distance_m"),
+            ("obstacle_side_m = 1e308", "scenario.obstacle_side_m"),
+            ("trefoil_period_s = inf", "scenario.trefoil_period_s"),
+            ("obstacle_fraction = [0.5, nan]", "scenario.obstacle_fraction"),
+        ] {
+            let e = DatasetConfig::parse(&format!("{base}{line}\n"), "r.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{line}: {e}");
+        }
+    }
+
     #[test]
     fn defaults_round_trip_through_toml() {
         let config = DatasetConfig::default();
@@ -203,9 +240,10 @@ mod tests {
             ("[expert]\nmax_mode = 3\n", "max_mode"),
         ] {
             match DatasetConfig::parse(text, "conf/data.toml") {
-                Err(e @ DatasetError::Config { .. }) => {
+                Err(e @ DatasetError::Toml(_)) => {
                     let message = e.to_string();
                     assert!(message.starts_with("conf/data.toml"), "{message}");
+                    assert_eq!(message.lines().count(), 1, "{message}");
                     assert!(message.contains(field), "{message}");
                 }
                 other => panic!("expected a config error for {field}, got {other:?}"),

@@ -511,6 +511,10 @@ fn child_generates_slowly() {
     }
 }
 
+/// SIGKILLs the generating child at random points (a fresh seed each run, printed on
+/// failure), up to three times, each kill resumed by the next child, then finishes in this
+/// process: the result equals an uninterrupted run byte for byte. The lock a killed child held
+/// is released by the OS, and its stale lock file does not stop the next run.
 #[test]
 fn sigkill_mid_run_then_resume() {
     let reference_dir = tempfile::tempdir().unwrap();
@@ -520,31 +524,90 @@ fn sigkill_mid_run_then_resume() {
 
     let dir = tempfile::tempdir().unwrap();
     let config = config_in(dir.path(), 60, 13);
-    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "tests::child_generates_slowly",
-            "--test-threads=1",
-        ])
-        .env(CHILD_DIR_VAR, dir.path())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    // wait until a few scenarios are in the partial file, then SIGKILL
-    let started = std::time::Instant::now();
-    while std::fs::metadata(config.partial_path())
-        .map(|m| m.len() < 20_000)
-        .unwrap_or(true)
-    {
-        assert!(started.elapsed().as_secs() < 60, "the child wrote nothing");
-        std::thread::sleep(std::time::Duration::from_millis(5));
+    let seed = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos() as u64)
+        .unwrap_or(1);
+    let mut state = seed;
+    let mut next = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        state >> 33
+    };
+    let mut kills = 0;
+    for _ in 0..3 {
+        let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "tests::child_generates_slowly",
+                "--test-threads=1",
+            ])
+            .env(CHILD_DIR_VAR, dir.path())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        // a random point: the partial's size passing a random threshold, or a random delay
+        let threshold = next() % 60_000;
+        let delay = std::time::Duration::from_millis(next() % 300);
+        let started = std::time::Instant::now();
+        while started.elapsed() < delay
+            || std::fs::metadata(config.partial_path())
+                .map(|m| m.len() < threshold)
+                .unwrap_or(true)
+        {
+            if config.output_path().exists() || started.elapsed().as_secs() > 30 {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        child.kill().unwrap();
+        child.wait().unwrap();
+        if config.output_path().exists() {
+            break;
+        }
+        kills += 1;
     }
-    child.kill().unwrap();
-    child.wait().unwrap();
-    assert!(!config.output_path().exists(), "killed before the end");
-
     let summary = generate_with_planner(&config, false, &fake_plan).unwrap();
-    assert!(summary.resumed > 0 && summary.resumed < 60, "{summary:?}");
-    assert!(std::fs::read(config.output_path()).unwrap() == reference_bytes);
+    assert!(
+        summary.already_complete || summary.resumed < 60,
+        "seed {seed}: {summary:?}"
+    );
+    assert!(
+        std::fs::read(config.output_path()).unwrap() == reference_bytes,
+        "seed {seed}, {kills} kills: the resumed data set differs from an uninterrupted one"
+    );
+    assert!(!cgd_io::lock_path_for_file(&config.output_path()).exists());
+}
+
+/// A second writer on the same output is refused at once, naming the holder's pid.
+#[test]
+fn a_second_writer_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config_in(dir.path(), 3, 1);
+    let held = cgd_io::OutputLock::for_file(&config.output_path()).unwrap();
+    let e = generate_with_planner(&config, false, &fake_plan)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains(&format!("pid {}", std::process::id())), "{e}");
+    assert!(!config.partial_path().exists());
+    drop(held);
+    generate_with_planner(&config, false, &fake_plan).unwrap();
+}
+
+/// A truncated output (its writer was killed after the rename, or it was cut) is named as
+/// truncated, not as made with another config.
+#[test]
+fn a_truncated_output_is_named_as_truncated() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config_in(dir.path(), 6, 2);
+    generate_with_planner(&config, false, &fake_plan).unwrap();
+    let bytes = std::fs::read(config.output_path()).unwrap();
+    std::fs::write(config.output_path(), &bytes[..bytes.len() / 2]).unwrap();
+    let e = generate_with_planner(&config, false, &fake_plan)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("truncated"), "{e}");
+    assert!(!e.contains("different config"), "{e}");
 }

@@ -325,4 +325,25 @@ mod tests {
             Err(ScenarioError::Parse { .. })
         ));
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(128))]
+        /// Random mutations of a valid plan file never panic, and what `check` would then run
+        /// on an accepted one (the exact evaluation) finishes within a second.
+        #[test]
+        fn mutated_plan_files_are_accepted_or_refused_quickly(
+            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
+        ) {
+            let text = serde_json::to_string_pretty(&plan()).unwrap();
+            let mutated = cgd_io::mutate(&text, &operations);
+            match parse_plan(&mutated, "m.json") {
+                Ok((_, scenario, trajectory)) => {
+                    let started = std::time::Instant::now();
+                    let _ = evaluate(&trajectory, &scenario, &CostConfig::default());
+                    proptest::prop_assert!(started.elapsed().as_secs_f64() < 1.0);
+                }
+                Err(e) => proptest::prop_assert!(e.to_string().starts_with("m.json"), "{}", e),
+            }
+        }
+    }
 }

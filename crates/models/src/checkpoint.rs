@@ -295,3 +295,84 @@ impl UnwrapUnet for Option<UnetConfig> {
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
     cgd_io::write_atomically(path, bytes).map_err(|e| ModelError::io(path, e))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(128))]
+        /// Random mutations of a shipped checkpoint.json never panic: each is accepted or
+        /// refused naming the file.
+        #[test]
+        fn mutated_checkpoint_metadata_is_accepted_or_refused(
+            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
+        ) {
+            let text = include_str!("../../../checkpoints/ddpm/checkpoint.json");
+            let mutated = cgd_io::mutate(text, &operations);
+            if let Err(e) = parse_checkpoint_meta(&mutated, Path::new("m/checkpoint.json")) {
+                let e = e.to_string();
+                proptest::prop_assert!(e.contains("m/checkpoint.json"), "{}", e);
+            }
+        }
+
+        /// Random mutations of the shipped training config (its `[train]` table) never panic.
+        #[test]
+        fn mutated_train_configs_are_accepted_or_refused(
+            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
+        ) {
+            #[derive(Deserialize)]
+            #[allow(dead_code)]
+            struct Run {
+                #[serde(default)]
+                train: TrainConfig,
+            }
+            let text = include_str!("../../../configs/ddpm.toml");
+            let mutated = cgd_io::mutate(text, &operations);
+            match cgd_io::parse_toml::<Run>(&mutated, "m.toml") {
+                Ok(run) => {
+                    let _ = run.train.validate();
+                }
+                Err(e) => {
+                    let e = e.to_string();
+                    proptest::prop_assert!(e.starts_with("m.toml"), "{}", e);
+                    proptest::prop_assert_eq!(e.lines().count(), 1, "{}", e);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn shipped_checkpoints_record_their_weight_hashes_and_match_them() {
+        for dir in ["ddpm", "mlp"] {
+            let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../checkpoints")
+                .join(dir);
+            let meta = read_checkpoint_meta(&dir).unwrap();
+            assert_eq!(meta.files.sha256.len(), 3);
+            for name in [
+                &meta.files.model_weights,
+                &meta.files.inference_weights,
+                &meta.files.optimizer_state,
+            ] {
+                meta.files.verify(&dir, name).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn a_changed_weight_file_is_refused_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("w.bpk"), b"weights").unwrap();
+        let mut files = CheckpointFiles::new("w.bpk".into(), "w.bpk".into(), "w.bpk".into());
+        files.record_hashes(dir.path()).unwrap();
+        files.verify(dir.path(), "w.bpk").unwrap();
+        std::fs::write(dir.path().join("w.bpk"), b"weighty").unwrap();
+        let e = files.verify(dir.path(), "w.bpk").unwrap_err().to_string();
+        assert!(e.contains("w.bpk") && e.contains("corrupted"), "{e}");
+        // no recorded hash: no check
+        CheckpointFiles::new("w.bpk".into(), "w.bpk".into(), "w.bpk".into())
+            .verify(dir.path(), "w.bpk")
+            .unwrap();
+    }
+}

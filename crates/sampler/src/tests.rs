@@ -282,8 +282,21 @@ fn inference_schedule_can_be_overridden_and_restored() {
         Planner::new(ddpm(), config.clone()),
         Err(SamplerError::Config { ref field, .. }) if field == "inference_steps"
     ));
-    // an MLP ignores it
-    assert!(Planner::new(mlp(), config).is_ok());
+    // DDPM-only settings given for an MLP are refused (issue #16), as is a start step beyond
+    // the DDPM's denoising steps
+    config.inference_steps = Some(3);
+    assert!(matches!(
+        Planner::new(mlp(), config),
+        Err(SamplerError::Config { ref field, .. }) if field == "inference_steps"
+    ));
+    let beyond = SamplerConfig::default().with_modules("all".parse::<ModuleSet>().unwrap(), Some(6));
+    assert!(matches!(
+        Planner::new(ddpm(), beyond.clone()),
+        Err(SamplerError::Config { ref field, .. }) if field.ends_with("start_step")
+    ));
+    assert!(Planner::new(mlp(), beyond).is_err());
+    let at_most = SamplerConfig::default().with_modules("all".parse::<ModuleSet>().unwrap(), Some(5));
+    assert!(Planner::new(ddpm(), at_most).is_ok());
 }
 
 #[test]
@@ -330,4 +343,43 @@ fn safe_module_needs_the_qp() {
     assert!("all".parse::<ModuleSet>().unwrap().safe);
     let config = SamplerConfig::default().with_modules("goal".parse().unwrap(), None);
     assert!(config.validate().is_ok());
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::test_runner::Config::with_cases(256))]
+    /// Random mutations of the shipped sampler config never panic: each is refused with one
+    /// line naming the file, or accepted and then either valid or refused by `validate`.
+    #[test]
+    fn mutated_sampler_configs_are_accepted_or_refused(
+        operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
+    ) {
+        let text = include_str!("../../../configs/sampler.toml");
+        let mutated = cgd_io::mutate(text, &operations);
+        match cgd_io::parse_toml::<SamplerConfig>(&mutated, "m.toml") {
+            Ok(config) => {
+                let _ = config.validate();
+            }
+            Err(e) => {
+                let e = e.to_string();
+                proptest::prop_assert!(e.starts_with("m.toml"), "{}", e);
+                proptest::prop_assert_eq!(e.lines().count(), 1, "{}", e);
+            }
+        }
+    }
+}
+
+#[test]
+fn absurd_counts_and_factors_are_refused() {
+    let mut config = SamplerConfig {
+        rollouts: 100_000,
+        ..SamplerConfig::default()
+    };
+    assert!(config.validate().is_err());
+    config.rollouts = MAX_ROLLOUTS;
+    assert!(config.validate().is_ok());
+    config.qp.t_final_raise_factor = f64::INFINITY;
+    assert!(config.validate().is_err());
+    config.qp.t_final_raise_factor = 1.5;
+    config.inference_steps = Some(MAX_INFERENCE_STEPS + 1);
+    assert!(config.validate().is_err());
 }

@@ -558,4 +558,32 @@ mod tests {
             }
         }
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(256))]
+        /// Random mutations of a valid scenario file never panic: each is accepted (and then
+        /// within every documented range) or refused naming the file.
+        #[test]
+        fn mutated_scenario_files_are_accepted_or_refused(
+            seed in 0u64..50,
+            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
+        ) {
+            let s = DistributionConfig::default().sample(Distribution::IdMulti3, seed).unwrap();
+            let text = serde_json::to_string_pretty(&ScenarioJson::from_scenario(&s)).unwrap();
+            let mutated = cgd_io::mutate(&text, &operations);
+            match parse_scenario(&mutated, "m.json") {
+                Ok(back) => {
+                    let goal = back.goal.norm();
+                    proptest::prop_assert!((MIN_GOAL_DISTANCE_M..=MAX_GOAL_DISTANCE_M).contains(&goal));
+                }
+                Err(e) => proptest::prop_assert!(e.to_string().starts_with("m.json"), "{}", e),
+            }
+        }
+
+        /// Random text (not JSON at all) is refused, never a panic.
+        #[test]
+        fn random_text_is_refused(text in "\\PC{0,200}") {
+            proptest::prop_assert!(parse_scenario(&text, "r.json").is_err());
+        }
+    }
 }
