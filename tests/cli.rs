@@ -739,3 +739,53 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
     }
     assert!(!out.exists());
 }
+
+/// `cgd train` SIGKILLed at a random point (the delay printed on failure), then resumed with
+/// `--resume`: the finished run's losses, step count and epochs equal an uninterrupted run's.
+#[test]
+fn train_killed_at_a_random_point_then_resumed_equals_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = tiny_dataset(dir.path(), "tiny", 12);
+    let whole = dir.path().join("whole");
+    let config = mlp_config(dir.path(), "whole", &dataset, &whole, 12);
+    let started = std::time::Instant::now();
+    let o = cgd(&["train", "--config", &config]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let full_ms = started.elapsed().as_millis() as u64;
+    let killed = dir.path().join("killed");
+    let delay_ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos() as u64)
+        .unwrap_or(0)
+        % full_ms.max(1);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cgd"))
+        .args(["train", "--config", &config, "--out", path(&killed)])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let o = cgd(&["train", "--config", &config, "--out", path(&killed), "--resume"]);
+    assert!(o.status.success(), "killed after {delay_ms} ms: {}", stderr(&o));
+    let meta = |dir: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint.json")).unwrap())
+            .unwrap()
+    };
+    let (a, b) = (meta(&whole), meta(&killed));
+    assert_eq!(a["epoch"], b["epoch"], "killed after {delay_ms} ms");
+    assert_eq!(a["global_step"], b["global_step"], "killed after {delay_ms} ms");
+    let (la, lb) = (a["losses"].as_array().unwrap(), b["losses"].as_array().unwrap());
+    assert_eq!(la.len(), lb.len());
+    for (x, y) in la.iter().zip(lb) {
+        for key in ["train_loss", "valid_loss", "lr"] {
+            let (x, y) = (x[key].as_f64().unwrap(), y[key].as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= 1e-6 * x.abs().max(1e-3),
+                "killed after {delay_ms} ms: {key} {x} vs {y}"
+            );
+        }
+    }
+    assert!(!killed.join(".cgd.lock").exists());
+}
