@@ -164,6 +164,50 @@ impl DatasetConfig {
     }
 }
 
+/// Largest magnitude any number of the `[scenario]` table may have.
+pub const MAX_DISTRIBUTION_NUMBER: f64 = 1e6;
+
+/// The `[scenario]` table's numbers, whatever its fields: each finite and within
+/// ±[`MAX_DISTRIBUTION_NUMBER`], and every two-number range `[lo, hi]` with `lo <= hi`.
+fn check_distribution_numbers(
+    scenario: &cgd_scenario::DistributionConfig,
+) -> Result<(), (String, String)> {
+    let value = serde_json::to_value(scenario).map_err(|e| (String::new(), e.to_string()))?;
+    let Some(fields) = value.as_object() else {
+        return Ok(());
+    };
+    for (field, v) in fields {
+        let numbers: Vec<Option<f64>> = match v {
+            serde_json::Value::Array(items) => items.iter().map(|x| x.as_f64()).collect(),
+            serde_json::Value::Number(n) => vec![n.as_f64()],
+            // a non-finite number serialises as null
+            serde_json::Value::Null => vec![None],
+            _ => continue,
+        };
+        for x in &numbers {
+            match x {
+                Some(x) if x.abs() <= MAX_DISTRIBUTION_NUMBER => {}
+                Some(x) => {
+                    return Err((
+                        field.clone(),
+                        format!("{x:e} is out of range (at most {MAX_DISTRIBUTION_NUMBER:e} in magnitude)"),
+                    ))
+                }
+                None => return Err((field.clone(), "must be finite".into())),
+            }
+        }
+        if let [Some(lo), Some(hi)] = numbers[..] {
+            if lo > hi {
+                return Err((
+                    field.clone(),
+                    format!("the range [{lo}, {hi}] is reversed: write [low, high]"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -286,48 +330,4 @@ mod tests {
         };
         assert_ne!(c.identity_toml().unwrap(), b.identity_toml().unwrap());
     }
-}
-
-/// Largest magnitude any number of the `[scenario]` table may have.
-pub const MAX_DISTRIBUTION_NUMBER: f64 = 1e6;
-
-/// The `[scenario]` table's numbers, whatever its fields: each finite and within
-/// ±[`MAX_DISTRIBUTION_NUMBER`], and every two-number range `[lo, hi]` with `lo <= hi`.
-fn check_distribution_numbers(
-    scenario: &cgd_scenario::DistributionConfig,
-) -> Result<(), (String, String)> {
-    let value = serde_json::to_value(scenario).map_err(|e| (String::new(), e.to_string()))?;
-    let Some(fields) = value.as_object() else {
-        return Ok(());
-    };
-    for (field, v) in fields {
-        let numbers: Vec<Option<f64>> = match v {
-            serde_json::Value::Array(items) => items.iter().map(|x| x.as_f64()).collect(),
-            serde_json::Value::Number(n) => vec![n.as_f64()],
-            // a non-finite number serialises as null
-            serde_json::Value::Null => vec![None],
-            _ => continue,
-        };
-        for x in &numbers {
-            match x {
-                Some(x) if x.abs() <= MAX_DISTRIBUTION_NUMBER => {}
-                Some(x) => {
-                    return Err((
-                        field.clone(),
-                        format!("{x:e} is out of range (at most {MAX_DISTRIBUTION_NUMBER:e} in magnitude)"),
-                    ))
-                }
-                None => return Err((field.clone(), "must be finite".into())),
-            }
-        }
-        if let [Some(lo), Some(hi)] = numbers[..] {
-            if lo > hi {
-                return Err((
-                    field.clone(),
-                    format!("the range [{lo}, {hi}] is reversed: write [low, high]"),
-                ));
-            }
-        }
-    }
-    Ok(())
 }
