@@ -433,22 +433,33 @@ fn expert(
         certificate,
         extra_fields(extra),
     );
-    cgd_metrics::save_plan(out, &plan).map_err(anyhow::Error::from)?;
-    println!("wrote {}", out.display());
+    // the plan and its plot replace their targets together, or neither does
+    let mut staged = cgd_io::StagedOutputs::new();
+    let out_tmp = staged
+        .stage(out)
+        .with_context(|| format!("{}: cannot write beside it", out.display()))?;
+    cgd_metrics::save_plan(&out_tmp, &plan).map_err(|e| anyhow!("{}: {e}", out.display()))?;
     if let Some(plot) = plot {
+        let plot_tmp = staged
+            .stage(plot)
+            .with_context(|| format!("{}: cannot write beside it", plot.display()))?;
         let trajectories: Vec<Trajectory> = outcome
             .demonstrations
             .iter()
             .map(|d| d.trajectory.clone())
             .collect();
         cgd_viz::plot_trajectories(
-            plot,
+            &plot_tmp,
             &scenario,
             &trajectories,
             Some(0),
             "expert: every mode",
         )
-        .map_err(anyhow::Error::from)?;
+        .map_err(|e| anyhow!("{}: {e}", plot.display()))?;
+    }
+    staged.commit().map_err(anyhow::Error::from)?;
+    println!("wrote {}", out.display());
+    if let Some(plot) = plot {
         println!("wrote {}", plot.display());
     }
     Ok(())

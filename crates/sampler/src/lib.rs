@@ -269,14 +269,44 @@ impl SamplerConfig {
                 });
             }
         }
-        if !(self.tf.step_size_s.is_finite() && self.tf.step_size_s >= 0.0) {
-            return bad("tf.step_size_s", "must be finite and non-negative");
+        if !(self.tf.step_size_s >= 0.0 && self.tf.step_size_s <= 1e3) {
+            return bad("tf.step_size_s", "must be in [0, 1000] s");
         }
-        if !(self.tf.min_t_final_s > 0.0 && self.tf.max_t_final_s > self.tf.min_t_final_s) {
-            return bad("tf.min_t_final_s", "need 0 < min_t_final_s < max_t_final_s");
+        if self.tf.iterations > 1000 {
+            return bad("tf.iterations", "must be at most 1000");
         }
-        if !(self.collision.alpha_obst.is_finite() && self.collision.alpha_obst >= 0.0) {
-            return bad("collision.alpha_obst", "must be finite and non-negative");
+        if !(self.tf.min_t_final_s > 0.0
+            && self.tf.max_t_final_s > self.tf.min_t_final_s
+            && self.tf.max_t_final_s <= cgd_metrics::plan::MAX_T_FINAL_S)
+        {
+            return bad(
+                "tf.min_t_final_s",
+                "need 0 < min_t_final_s < max_t_final_s <= 600 s",
+            );
+        }
+        if !(self.collision.alpha_obst >= 0.0 && self.collision.alpha_obst <= 1e3) {
+            return bad("collision.alpha_obst", "must be in [0, 1000] m²");
+        }
+        if !(self.collision.max_push_m > 0.0 && self.collision.max_push_m <= 100.0) {
+            return bad("collision.max_push_m", "must be in (0, 100] m");
+        }
+        if !(self.collision.influence_radius_m > 0.0) {
+            return bad(
+                "collision.influence_radius_m",
+                "must be positive (inf pushes every point)",
+            );
+        }
+        if !(self.qp.limit_margin >= 0.0 && self.qp.limit_margin < 1.0) {
+            return bad("qp.limit_margin", "must be in [0, 1)");
+        }
+        if self.qp.max_t_final_raises > 100 || self.qp.safe_t_final_lowerings > 100 {
+            return bad(
+                "qp.max_t_final_raises",
+                "max_t_final_raises and safe_t_final_lowerings must be at most 100",
+            );
+        }
+        if self.safe.sweep_samples_per_segment > 10_000 {
+            return bad("safe.sweep_samples_per_segment", "must be at most 10000");
         }
         if !(self.safe.margin_m.is_finite() && self.safe.margin_m > 0.0 && self.safe.margin_m < 1.0)
         {
@@ -299,10 +329,10 @@ impl SamplerConfig {
             ("qp.final_position_weight", self.qp.final_position_weight),
             ("qp.yaw_weight", self.qp.yaw_weight),
         ];
-        if let Some((field, _)) = weights.iter().find(|(_, w)| !(w.is_finite() && *w > 0.0)) {
+        if let Some((field, _)) = weights.iter().find(|(_, w)| !(*w > 0.0 && *w <= 1e12)) {
             return bad(
                 field,
-                "Q must be positive definite: every weight finite and > 0",
+                "Q must be positive definite: every weight in (0, 1e12]",
             );
         }
         for (field, switch) in [
