@@ -716,8 +716,8 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
     let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
         (vec!["expert", "--scenario", path(&at_start), "--out", q], vec!["goal", "0.01"]),
         (vec!["expert", "--scenario", path(&far), "--out", q], vec!["goal", "1000"]),
-        (vec!["sample", "--scenario", s, "--rollouts", "100000", "--out", q], vec!["rollouts", "1024"]),
-        (vec!["sample", "--scenario", s, "--start-step", "99", "--out", q], vec!["start_step", "99"]),
+        (vec!["sample", "--scenario", s, "--rollouts", "100000", "--out", q], vec!["--rollouts", "1024"]),
+        (vec!["sample", "--scenario", s, "--start-step", "99", "--out", q], vec!["--start-step", "99", "5 denoising steps"]),
         (
             vec!["sample", "--checkpoint", "checkpoints/mlp", "--scenario", s, "--inference-steps", "10", "--out", q],
             vec!["inference_steps", "MLP"],
@@ -726,7 +726,7 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
         (vec!["sample", "--scenario", s, "--config", path(&syntax), "--out", q], vec!["syntax.toml", "line 1"]),
         (vec!["generate", "--config", path(&reversed)], vec!["range.toml", "scenario.goal_distance_m", "[4, 2]"]),
         (vec!["generate", "--config", path(&absent)], vec!["absent.toml"]),
-        (vec!["eval", "--config", path(&eval), "--out", path(&eval_out), "--quiet"], vec!["start_step", "99"]),
+        (vec!["eval", "--config", path(&eval), "--out", path(&eval_out), "--quiet"], vec!["eval.toml", "rows[2].start_step", "99"]),
     ];
     for (args, wanted) in cases {
         let started = std::time::Instant::now();
@@ -738,6 +738,7 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
         assert!(e.matches("os error").count() <= 1, "{e}");
     }
     assert!(!out.exists());
+    assert!(!eval_out.exists());
 }
 
 /// `cgd train` SIGKILLed at a random point (the delay printed on failure), then resumed with

@@ -141,6 +141,13 @@ pub fn run(command: Command) -> Result<(), Failure> {
                 .map_err(|e: String| anyhow!("--modules: {e}"))?;
             let distribution: Distribution =
                 dist.parse().map_err(|e: String| anyhow!("--dist: {e}"))?;
+            if scenarios == 0 || scenarios > cgd_eval::config::MAX_SCENARIOS {
+                return Err(anyhow!(
+                    "--scenarios: must be in 1..={}, got {scenarios}",
+                    cgd_eval::config::MAX_SCENARIOS
+                )
+                .into());
+            }
             let _lock = cgd_io::OutputLock::for_dir(&out).map_err(anyhow::Error::from)?;
             let report = cgd_eval::compare(
                 &cgd_eval::CompareConfig {
@@ -501,7 +508,16 @@ struct SampleArgs<'a> {
 
 fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
     let mut planner = Planner::from_checkpoint(args.checkpoint, args.sampler.clone(), &args.device)
-        .map_err(anyhow::Error::from)?;
+        .map_err(|e| match e {
+            // these two always come from the command line (they override the config's)
+            cgd_sampler::SamplerError::Config { field, reason } if field.ends_with("start_step") => {
+                anyhow!("--start-step: {reason}")
+            }
+            cgd_sampler::SamplerError::Config { field, reason } if field == "rollouts" => {
+                anyhow!("--rollouts: {reason}")
+            }
+            e => anyhow::Error::from(e),
+        })?;
     for w in planner.load_warnings() {
         eprintln!("warning: {w}");
     }
@@ -673,8 +689,8 @@ struct SimulateArgs<'a> {
 fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
     let mut config = cgd_sim::SimConfig::load(args.config).map_err(anyhow::Error::from)?;
     if let Some(n) = args.episodes {
-        if n == 0 {
-            return Err(anyhow!("--episodes: must be at least 1").into());
+        if n == 0 || n > 100_000 {
+            return Err(anyhow!("--episodes: must be in 1..=100000, got {n}").into());
         }
         config.episodes = n;
     }

@@ -143,17 +143,19 @@ pub enum Command {
         /// Seed of the drawn scenario (and of the sampler's noise).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Trajectories per query (N).
+        /// Trajectories per query (N), 1 to 1024.
         #[arg(long, default_value_t = 8)]
         rollouts: usize,
         /// Modules to run, comma-separated: goal,tf,collision,qp,safe (or all, none). `safe` (the
         /// safe QP: separating planes from every obstacle, a certificate) needs `qp`.
         #[arg(long, default_value = "all")]
         modules: String,
-        /// Denoising step (paper numbering t = N..1) at which the guides start; all steps when absent.
+        /// DDPM only: denoising step (paper numbering t = N..1, so at most the N inference
+        /// steps) at which the guides start; all steps when absent.
         #[arg(long)]
         start_step: Option<usize>,
-        /// DDPM only: denoising steps per query instead of the checkpoint's.
+        /// DDPM only: denoising steps per query instead of the checkpoint's (1 to 1000, at most
+        /// its train timesteps).
         #[arg(long)]
         inference_steps: Option<usize>,
         /// DDPM only: sample with this scheduler instead of the checkpoint's.
@@ -201,10 +203,10 @@ pub enum Command {
         /// Modules, comma-separated: goal,tf,collision,qp,safe (or all, none); `safe` needs `qp`.
         #[arg(long, default_value = "all")]
         modules: String,
-        /// Number of scenarios (seeds 0..N).
+        /// Number of scenarios (seeds 0..N), 1 to 100000.
         #[arg(long, default_value_t = 100)]
         scenarios: usize,
-        /// Trajectories per query.
+        /// Trajectories per query, 1 to 1024.
         #[arg(long, default_value_t = 8)]
         rollouts: usize,
         /// Output folder (table, CSV, cost-distribution plot).
@@ -225,7 +227,7 @@ pub enum Command {
         /// Run only these rows: indices, slugs or labels, comma-separated.
         #[arg(long, value_delimiter = ',')]
         rows: Vec<String>,
-        /// Episodes per row instead of the config's.
+        /// Episodes per row instead of the config's (1 to 100000).
         #[arg(long)]
         episodes: Option<usize>,
         /// Seed of episode 0 instead of the config's (episode i uses seed + i).

@@ -47,6 +47,9 @@ fn default_true() -> bool {
     true
 }
 
+/// Most scenarios an evaluation or a comparison may run.
+pub const MAX_SCENARIOS: usize = 100_000;
+
 /// One evaluation (one table).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -152,8 +155,11 @@ impl EvalConfig {
             field,
             reason,
         };
-        if self.scenarios == 0 {
-            return Err(bad("scenarios".into(), "must be at least 1".into()));
+        if self.scenarios == 0 || self.scenarios > MAX_SCENARIOS {
+            return Err(bad(
+                "scenarios".into(),
+                format!("must be in 1..={MAX_SCENARIOS}, got {}", self.scenarios),
+            ));
         }
         if self.rollouts == 0 {
             return Err(bad("rollouts".into(), "must be at least 1".into()));
@@ -234,6 +240,8 @@ impl EvalConfig {
                         };
                         bad(field, sampler_reason(&e))
                     })?;
+                    check_row_against_checkpoint(&json, &sampler)
+                        .map_err(|(field, reason)| bad(format!("{prefix}.{field}"), reason))?;
                 }
             }
         }
@@ -297,6 +305,49 @@ fn row_error(text: &str, path: &Path) -> Option<EvalError> {
                 reason: e.message().trim_end().to_string(),
             })
     })
+}
+
+/// What a row asks of its student that the checkpoint (read from its `checkpoint.json`, the
+/// weights are not loaded here) cannot do: DDPM-only settings for an MLP, a start step
+/// beyond the DDPM's denoising steps. The error is the row's field and the reason.
+fn check_row_against_checkpoint(json: &Path, sampler: &SamplerConfig) -> Result<(), (String, String)> {
+    let meta = cgd_models::read_checkpoint_meta(json)
+        .map_err(|e| ("checkpoint".to_string(), e.to_string()))?;
+    let start = [
+        sampler.goal_conditioning.start_step,
+        sampler.tf_guide.start_step,
+        sampler.collision_guide.start_step,
+    ]
+    .into_iter()
+    .flatten()
+    .max();
+    match meta.student_kind {
+        cgd_models::StudentKind::Mlp => {
+            let given = [
+                ("start_step", start.is_some()),
+                ("sampler.inference_steps", sampler.inference_steps.is_some()),
+                ("sampler.inference_scheduler", sampler.inference_scheduler.is_some()),
+            ];
+            if let Some((field, _)) = given.iter().find(|(_, g)| *g) {
+                return Err((
+                    field.to_string(),
+                    "applies to a DDPM student only; this checkpoint is an MLP".into(),
+                ));
+            }
+        }
+        cgd_models::StudentKind::Ddpm => {
+            let steps = sampler
+                .inference_steps
+                .unwrap_or(meta.scheduler.num_inference_steps);
+            if let Some(k) = start.filter(|&k| k > steps) {
+                return Err((
+                    "start_step".into(),
+                    format!("{k} is beyond the student's {steps} denoising steps (t = {steps}..1)"),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn row_has_sampler(row: &RowConfig) -> bool {

@@ -218,10 +218,16 @@ fn rollouts_match_their_nearest_demonstration_and_its_mode() {
 }
 
 /// A folder with an (empty) `checkpoint.json`: enough for config validation.
+/// A checkpoint folder holding only the shipped `checkpoints/NAME/checkpoint.json` (`ddpm`
+/// or `mlp`): config validation reads the student kind and steps, never the weights.
 fn fake_checkpoint(dir: &Path, name: &str) -> PathBuf {
     let path = dir.join(name);
     std::fs::create_dir_all(&path).unwrap();
-    std::fs::write(path.join("checkpoint.json"), "{}").unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../checkpoints")
+        .join(name)
+        .join("checkpoint.json");
+    std::fs::copy(shipped, path.join("checkpoint.json")).unwrap();
     path
 }
 
