@@ -687,3 +687,37 @@ fn tiny_eval_and_compare_end_to_end() {
         matches!(missing, Err(EvalError::Config { ref field, .. }) if field == "checkpoints[0]")
     );
 }
+
+#[test]
+fn rows_asking_what_their_checkpoint_cannot_do_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let ddpm = fake_checkpoint(dir.path(), "ddpm");
+    let mlp = fake_checkpoint(dir.path(), "mlp");
+    let config = |checkpoint: &Path, extra: &str| {
+        format!(
+            "distribution = \"id\"\noutput = \"out\"\n[[rows]]\nkind = \"student\"\ncheckpoint = \"{}\"\nmodules = \"all\"\n{extra}\n",
+            checkpoint.display()
+        )
+    };
+    assert!(EvalConfig::parse(&config(&ddpm, "start_step = 5"), Path::new("x.toml")).is_ok());
+    for (checkpoint, extra, field) in [
+        (&ddpm, "start_step = 99", "rows[0].start_step"),
+        (&mlp, "start_step = 2", "rows[0].start_step"),
+        (
+            &mlp,
+            "[rows.sampler]\ninference_steps = 10",
+            "rows[0].sampler.inference_steps",
+        ),
+    ] {
+        let e = EvalConfig::parse(&config(checkpoint, extra), Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("x.toml") && e.contains(field), "{extra}: {e}");
+    }
+    // more denoising steps make a later start step valid
+    assert!(EvalConfig::parse(
+        &config(&ddpm, "start_step = 8\n[rows.sampler]\ninference_steps = 10"),
+        Path::new("x.toml")
+    )
+    .is_ok());
+}
