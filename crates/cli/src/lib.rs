@@ -325,3 +325,33 @@ pub fn error_line(e: &anyhow::Error) -> String {
     }
     cgd_io::one_line(&message)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::error_line;
+
+    #[derive(Debug)]
+    struct Wrapper(std::io::Error);
+
+    impl std::fmt::Display for Wrapper {
+        // prints its source, as `#[error("{path}: {source}")]` does
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "d.mcap: {}", self.0)
+        }
+    }
+
+    impl std::error::Error for Wrapper {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn each_cause_is_printed_once_on_one_line() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "gone");
+        let e = anyhow::Error::new(Wrapper(io)).context("c.toml");
+        assert_eq!(error_line(&e), "c.toml: d.mcap: gone");
+        let e = anyhow::anyhow!("x\n  y {}", 1e308);
+        assert_eq!(error_line(&e), "x; y 1e308");
+    }
+}

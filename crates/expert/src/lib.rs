@@ -60,6 +60,9 @@ pub enum ExpertError {
     Config { field: String, reason: String },
 }
 
+/// Most modes the expert may return (what a training example holds at most).
+pub const MAX_MODES: usize = 6;
+
 /// Every number of the expert, defaults in one place.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -173,8 +176,11 @@ impl ExpertConfig {
                 format!("must be in (0, 180), got {}", c.fov_half_angle_deg),
             );
         }
-        if self.max_modes == 0 {
-            return bad("max_modes", "must be at least 1".into());
+        if self.max_modes == 0 || self.max_modes > MAX_MODES {
+            return bad(
+                "max_modes",
+                format!("must be in 1..={MAX_MODES}, got {}", self.max_modes),
+            );
         }
         if !(self.limit_margin >= 0.0 && self.limit_margin < 0.5) {
             return bad(
@@ -182,22 +188,40 @@ impl ExpertConfig {
                 format!("must be in [0, 0.5), got {}", self.limit_margin),
             );
         }
+        // counts and factors that set how much work one plan is: bounded, so a typo cannot
+        // make the expert run for hours
+        for (field, value, max) in [
+            ("max_scp_iterations", self.max_scp_iterations, 100),
+            ("sweep_samples_per_segment", self.sweep_samples_per_segment, 10_000),
+            ("t_final_golden_iterations", self.t_final_golden_iterations, 100),
+            ("yaw_samples", self.yaw_samples, 10_000),
+        ] {
+            if value > max {
+                return bad(field, format!("must be at most {max}, got {value}"));
+            }
+        }
         if self.max_scp_iterations == 0 {
             return bad("max_scp_iterations", "must be at least 1".into());
         }
         if self.sweep_samples_per_segment == 0 {
             return bad("sweep_samples_per_segment", "must be at least 1".into());
         }
-        if !(self.t_final_max_s.is_finite() && self.t_final_max_s > 0.0) {
+        if !(self.t_final_max_s > 0.0 && self.t_final_max_s <= 600.0) {
             return bad(
                 "t_final_max_s",
-                format!("must be positive and finite, got {}", self.t_final_max_s),
+                format!("must be in (0, 600] s, got {:e}", self.t_final_max_s),
             );
         }
-        if !(self.t_final_scan_factor > 0.0 && self.t_final_scan_factor < 1.0) {
+        if !(self.t_final_scan_factor >= 0.01 && self.t_final_scan_factor <= 0.99) {
             return bad(
                 "t_final_scan_factor",
-                format!("must be in (0, 1), got {}", self.t_final_scan_factor),
+                format!("must be in [0.01, 0.99], got {}", self.t_final_scan_factor),
+            );
+        }
+        if self.cost.sample_period_s < 1e-4 {
+            return bad(
+                "cost.sample_period_s",
+                format!("must be at least 1e-4 s, got {:e}", self.cost.sample_period_s),
             );
         }
         if self.yaw_samples < 2 {

@@ -250,6 +250,45 @@ fn invalid_configs_are_refused() {
         ..Default::default()
     };
     assert!(factor.validate().is_err());
+    // work-setting counts and times are bounded (issue #16)
+    for (config, field) in [
+        (
+            ExpertConfig {
+                max_scp_iterations: 1_000_000,
+                ..Default::default()
+            },
+            "max_scp_iterations",
+        ),
+        (
+            ExpertConfig {
+                t_final_max_s: 1e308,
+                ..Default::default()
+            },
+            "t_final_max_s",
+        ),
+        (
+            ExpertConfig {
+                max_modes: 7,
+                ..Default::default()
+            },
+            "max_modes",
+        ),
+        (
+            ExpertConfig {
+                t_final_scan_factor: 0.999_999,
+                ..Default::default()
+            },
+            "t_final_scan_factor",
+        ),
+    ] {
+        match config.validate() {
+            Err(ExpertError::Config { field: f, reason }) => {
+                assert_eq!(f, field);
+                assert!(reason.len() < 100, "{reason}");
+            }
+            other => panic!("{field}: {other:?}"),
+        }
+    }
 }
 
 #[test]
