@@ -461,10 +461,9 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
     let o = cgd(&["train", "--config", &config]);
     assert!(o.status.success(), "{}", stderr(&o));
     let before = snapshot(&checkpoint);
-    let meta: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(checkpoint.join("checkpoint.json")).unwrap(),
-    )
-    .unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(checkpoint.join("checkpoint.json")).unwrap())
+            .unwrap();
     // every weight file's SHA-256 is recorded
     let hashes = meta["files"]["sha256"].as_object().unwrap();
     assert_eq!(hashes.len(), 3, "{meta}");
@@ -472,7 +471,10 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
 
     // a second run into the same folder, without --resume or --overwrite: refused, nothing changed
     let o = cgd(&["train", "--config", &config]);
-    assert_refused(&o, &["already holds a checkpoint", "--resume", "--overwrite"]);
+    assert_refused(
+        &o,
+        &["already holds a checkpoint", "--resume", "--overwrite"],
+    );
     assert!(snapshot(&checkpoint) == before);
     // epochs = 0, and a DDPM config resumed on this MLP folder: refused before any write
     let zero = std::fs::read_to_string(&config)
@@ -537,10 +539,9 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
         "--allow-truncated",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let meta: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(checkpoint.join("checkpoint.json")).unwrap(),
-    )
-    .unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(checkpoint.join("checkpoint.json")).unwrap())
+            .unwrap();
     assert_eq!(meta["epoch"], 1);
 
     // a flipped byte in the inference weights is refused, naming the file, on one line
@@ -564,7 +565,13 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
         ])
     };
     let o = sample(&checkpoint);
-    assert_refused(&o, &[meta["files"]["inference_weights"].as_str().unwrap(), "corrupted"]);
+    assert_refused(
+        &o,
+        &[
+            meta["files"]["inference_weights"].as_str().unwrap(),
+            "corrupted",
+        ],
+    );
     weights[middle] ^= 0xff;
     std::fs::write(&inference, &weights).unwrap();
     // without hashes (an older checkpoint) and without envelope.json: it loads, with warnings
@@ -573,8 +580,16 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
     std::fs::write(checkpoint.join("checkpoint.json"), old.to_string()).unwrap();
     std::fs::remove_file(checkpoint.join("envelope.json")).unwrap();
     let o = sample(&checkpoint);
-    assert!(matches!(o.status.code(), Some(0) | Some(1)), "{}", stderr(&o));
-    assert!(stderr(&o).contains("envelope.json: missing"), "{}", stderr(&o));
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(1)),
+        "{}",
+        stderr(&o)
+    );
+    assert!(
+        stderr(&o).contains("envelope.json: missing"),
+        "{}",
+        stderr(&o)
+    );
     assert!(stderr(&o).contains("no SHA-256"), "{}", stderr(&o));
 }
 
@@ -585,7 +600,10 @@ fn a_second_writer_is_refused_at_once_naming_the_holder() {
     let dataset = dir.path().join("d.mcap");
     std::fs::write(
         &dataset_config,
-        format!("name = \"d\"\noutput = \"{}\"\nscenarios = 2\n", path(&dataset)),
+        format!(
+            "name = \"d\"\noutput = \"{}\"\nscenarios = 2\n",
+            path(&dataset)
+        ),
     )
     .unwrap();
     let pid = format!("pid {}", std::process::id());
@@ -666,7 +684,13 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
     assert!(cgd(&["scenario", "--seed", "3", "--out", path(&scenario)])
         .status
         .success());
-    let o = cgd(&["expert", "--scenario", path(&scenario), "--out", path(&plan)]);
+    let o = cgd(&[
+        "expert",
+        "--scenario",
+        path(&scenario),
+        "--out",
+        path(&plan),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let write = |name: &str, text: String| {
         let p = dir.path().join(name);
@@ -709,24 +733,96 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
         "eval.toml",
         std::fs::read_to_string("configs/eval/table1_id.toml")
             .unwrap()
-            .replacen("checkpoint = \"checkpoints/ddpm\"", "checkpoint = \"checkpoints/ddpm\"\nstart_step = 99", 1),
+            .replacen(
+                "checkpoint = \"checkpoints/ddpm\"",
+                "checkpoint = \"checkpoints/ddpm\"\nstart_step = 99",
+                1,
+            ),
     );
     let absent = dir.path().join("absent.toml");
     let eval_out = dir.path().join("ev");
     let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
-        (vec!["expert", "--scenario", path(&at_start), "--out", q], vec!["goal", "0.01"]),
-        (vec!["expert", "--scenario", path(&far), "--out", q], vec!["goal", "1000"]),
-        (vec!["sample", "--scenario", s, "--rollouts", "100000", "--out", q], vec!["--rollouts", "1024"]),
-        (vec!["sample", "--scenario", s, "--start-step", "99", "--out", q], vec!["--start-step", "99", "5 denoising steps"]),
         (
-            vec!["sample", "--checkpoint", "checkpoints/mlp", "--scenario", s, "--inference-steps", "10", "--out", q],
+            vec!["expert", "--scenario", path(&at_start), "--out", q],
+            vec!["goal", "0.01"],
+        ),
+        (
+            vec!["expert", "--scenario", path(&far), "--out", q],
+            vec!["goal", "1000"],
+        ),
+        (
+            vec![
+                "sample",
+                "--scenario",
+                s,
+                "--rollouts",
+                "100000",
+                "--out",
+                q,
+            ],
+            vec!["--rollouts", "1024"],
+        ),
+        (
+            vec!["sample", "--scenario", s, "--start-step", "99", "--out", q],
+            vec!["--start-step", "99", "5 denoising steps"],
+        ),
+        (
+            vec![
+                "sample",
+                "--checkpoint",
+                "checkpoints/mlp",
+                "--scenario",
+                s,
+                "--inference-steps",
+                "10",
+                "--out",
+                q,
+            ],
             vec!["inference_steps", "MLP"],
         ),
-        (vec!["sample", "--scenario", s, "--config", path(&sampler_inf), "--out", q], vec!["t_final_raise_factor"]),
-        (vec!["sample", "--scenario", s, "--config", path(&syntax), "--out", q], vec!["syntax.toml", "line 1"]),
-        (vec!["generate", "--config", path(&reversed)], vec!["range.toml", "scenario.goal_distance_m", "[4, 2]"]),
-        (vec!["generate", "--config", path(&absent)], vec!["absent.toml"]),
-        (vec!["eval", "--config", path(&eval), "--out", path(&eval_out), "--quiet"], vec!["eval.toml", "rows[2].start_step", "99"]),
+        (
+            vec![
+                "sample",
+                "--scenario",
+                s,
+                "--config",
+                path(&sampler_inf),
+                "--out",
+                q,
+            ],
+            vec!["t_final_raise_factor"],
+        ),
+        (
+            vec![
+                "sample",
+                "--scenario",
+                s,
+                "--config",
+                path(&syntax),
+                "--out",
+                q,
+            ],
+            vec!["syntax.toml", "line 1"],
+        ),
+        (
+            vec!["generate", "--config", path(&reversed)],
+            vec!["range.toml", "scenario.goal_distance_m", "[4, 2]"],
+        ),
+        (
+            vec!["generate", "--config", path(&absent)],
+            vec!["absent.toml"],
+        ),
+        (
+            vec![
+                "eval",
+                "--config",
+                path(&eval),
+                "--out",
+                path(&eval_out),
+                "--quiet",
+            ],
+            vec!["eval.toml", "rows[2].start_step", "99"],
+        ),
     ];
     for (args, wanted) in cases {
         let started = std::time::Instant::now();
@@ -768,16 +864,33 @@ fn train_killed_at_a_random_point_then_resumed_equals_an_uninterrupted_run() {
     std::thread::sleep(std::time::Duration::from_millis(delay_ms));
     child.kill().unwrap();
     child.wait().unwrap();
-    let o = cgd(&["train", "--config", &config, "--out", path(&killed), "--resume"]);
-    assert!(o.status.success(), "killed after {delay_ms} ms: {}", stderr(&o));
+    let o = cgd(&[
+        "train",
+        "--config",
+        &config,
+        "--out",
+        path(&killed),
+        "--resume",
+    ]);
+    assert!(
+        o.status.success(),
+        "killed after {delay_ms} ms: {}",
+        stderr(&o)
+    );
     let meta = |dir: &Path| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint.json")).unwrap())
             .unwrap()
     };
     let (a, b) = (meta(&whole), meta(&killed));
     assert_eq!(a["epoch"], b["epoch"], "killed after {delay_ms} ms");
-    assert_eq!(a["global_step"], b["global_step"], "killed after {delay_ms} ms");
-    let (la, lb) = (a["losses"].as_array().unwrap(), b["losses"].as_array().unwrap());
+    assert_eq!(
+        a["global_step"], b["global_step"],
+        "killed after {delay_ms} ms"
+    );
+    let (la, lb) = (
+        a["losses"].as_array().unwrap(),
+        b["losses"].as_array().unwrap(),
+    );
     assert_eq!(la.len(), lb.len());
     for (x, y) in la.iter().zip(lb) {
         for key in ["train_loss", "valid_loss", "lr"] {

@@ -510,7 +510,9 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
     let mut planner = Planner::from_checkpoint(args.checkpoint, args.sampler.clone(), &args.device)
         .map_err(|e| match e {
             // these two always come from the command line (they override the config's)
-            cgd_sampler::SamplerError::Config { field, reason } if field.ends_with("start_step") => {
+            cgd_sampler::SamplerError::Config { field, reason }
+                if field.ends_with("start_step") =>
+            {
                 anyhow!("--start-step: {reason}")
             }
             cgd_sampler::SamplerError::Config { field, reason } if field == "rollouts" => {

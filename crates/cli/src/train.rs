@@ -148,7 +148,9 @@ pub fn train(args: TrainArgs<'_>) -> Result<(), Failure> {
         )
         .into());
     }
-    let output = args.out.map_or_else(|| run.output.clone(), Path::to_path_buf);
+    let output = args
+        .out
+        .map_or_else(|| run.output.clone(), Path::to_path_buf);
     check_output_folder(&output, args.resume, args.overwrite)?;
     let (examples, observations, dataset_hash) =
         examples_from_datasets(&run.datasets, run.max_scenarios, args.allow_truncated)

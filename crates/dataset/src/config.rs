@@ -115,9 +115,8 @@ impl DatasetConfig {
         if let Err(cgd_expert::ExpertError::Config { field, reason }) = self.expert.validate() {
             return Err(invalid(&format!("expert.{field}"), reason));
         }
-        check_distribution_numbers(&self.scenario).map_err(|(field, reason)| {
-            invalid(&format!("scenario.{field}"), reason)
-        })?;
+        check_distribution_numbers(&self.scenario)
+            .map_err(|(field, reason)| invalid(&format!("scenario.{field}"), reason))?;
         if let Some(output) = &self.output {
             if output.as_os_str().is_empty() {
                 return Err(invalid("output", "must not be empty".into()));
@@ -190,7 +189,7 @@ fn check_distribution_numbers(
                 Some(x) => {
                     return Err((
                         field.clone(),
-                        format!("{x:e} is out of range (at most {MAX_DISTRIBUTION_NUMBER:e} in magnitude)"),
+                        format!("{x:e}: out of range (at most {MAX_DISTRIBUTION_NUMBER:e})"),
                     ))
                 }
                 None => return Err((field.clone(), "must be finite".into())),
@@ -240,7 +239,10 @@ mod tests {
             ("goal_distance_m = [4.0, 2.0]", "scenario.goal_distance_m"),
             ("obstacle_side_m = 1e308", "scenario.obstacle_side_m"),
             ("trefoil_period_s = inf", "scenario.trefoil_period_s"),
-            ("obstacle_fraction = [0.5, nan]", "scenario.obstacle_fraction"),
+            (
+                "obstacle_fraction = [0.5, nan]",
+                "scenario.obstacle_fraction",
+            ),
         ] {
             let e = DatasetConfig::parse(&format!("{base}{line}\n"), "r.toml")
                 .unwrap_err()

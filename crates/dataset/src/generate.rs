@@ -380,8 +380,8 @@ pub fn generate_with_planner(
     let partial = config.partial_path();
     let total = config.scenarios;
     // one writer at a time: held until this call returns, released by the OS if it is killed
-    let _lock = cgd_io::OutputLock::for_file(&output)
-        .map_err(|e| DatasetError::Locked(e.to_string()))?;
+    let _lock =
+        cgd_io::OutputLock::for_file(&output).map_err(|e| DatasetError::Locked(e.to_string()))?;
 
     if output.exists() {
         let shown = output.display().to_string();

@@ -310,7 +310,10 @@ fn row_error(text: &str, path: &Path) -> Option<EvalError> {
 /// What a row asks of its student that the checkpoint (read from its `checkpoint.json`, the
 /// weights are not loaded here) cannot do: DDPM-only settings for an MLP, a start step
 /// beyond the DDPM's denoising steps. The error is the row's field and the reason.
-fn check_row_against_checkpoint(json: &Path, sampler: &SamplerConfig) -> Result<(), (String, String)> {
+fn check_row_against_checkpoint(
+    json: &Path,
+    sampler: &SamplerConfig,
+) -> Result<(), (String, String)> {
     let meta = cgd_models::read_checkpoint_meta(json)
         .map_err(|e| ("checkpoint".to_string(), e.to_string()))?;
     let start = [
@@ -326,7 +329,10 @@ fn check_row_against_checkpoint(json: &Path, sampler: &SamplerConfig) -> Result<
             let given = [
                 ("start_step", start.is_some()),
                 ("sampler.inference_steps", sampler.inference_steps.is_some()),
-                ("sampler.inference_scheduler", sampler.inference_scheduler.is_some()),
+                (
+                    "sampler.inference_scheduler",
+                    sampler.inference_scheduler.is_some(),
+                ),
             ];
             if let Some((field, _)) = given.iter().find(|(_, g)| *g) {
                 return Err((

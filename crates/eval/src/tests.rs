@@ -716,7 +716,10 @@ fn rows_asking_what_their_checkpoint_cannot_do_are_refused_by_name() {
     }
     // more denoising steps make a later start step valid
     assert!(EvalConfig::parse(
-        &config(&ddpm, "start_step = 8\n[rows.sampler]\ninference_steps = 10"),
+        &config(
+            &ddpm,
+            "start_step = 8\n[rows.sampler]\ninference_steps = 10"
+        ),
         Path::new("x.toml")
     )
     .is_ok());

@@ -192,8 +192,16 @@ impl ExpertConfig {
         // make the expert run for hours
         for (field, value, max) in [
             ("max_scp_iterations", self.max_scp_iterations, 100),
-            ("sweep_samples_per_segment", self.sweep_samples_per_segment, 10_000),
-            ("t_final_golden_iterations", self.t_final_golden_iterations, 100),
+            (
+                "sweep_samples_per_segment",
+                self.sweep_samples_per_segment,
+                10_000,
+            ),
+            (
+                "t_final_golden_iterations",
+                self.t_final_golden_iterations,
+                100,
+            ),
             ("yaw_samples", self.yaw_samples, 10_000),
         ] {
             if value > max {
@@ -221,7 +229,10 @@ impl ExpertConfig {
         if self.cost.sample_period_s < 1e-4 {
             return bad(
                 "cost.sample_period_s",
-                format!("must be at least 1e-4 s, got {:e}", self.cost.sample_period_s),
+                format!(
+                    "must be at least 1e-4 s, got {:e}",
+                    self.cost.sample_period_s
+                ),
             );
         }
         if self.yaw_samples < 2 {

@@ -356,8 +356,18 @@ pub fn short_numbers(text: &str) -> String {
 /// duplicates a slice. The result is always valid UTF-8.
 pub fn mutate(text: &str, operations: &[(usize, u8, u8)]) -> String {
     const HOSTILE: [&str; 12] = [
-        "1e308", "-1e308", "0", "-0.0", "1e-320", "NaN", "inf", "18446744073709551616", "-1",
-        "\"x\"", "[]", "null",
+        "1e308",
+        "-1e308",
+        "0",
+        "-0.0",
+        "1e-320",
+        "NaN",
+        "inf",
+        "18446744073709551616",
+        "-1",
+        "\"x\"",
+        "[]",
+        "null",
     ];
     let mut chars: Vec<char> = text.chars().collect();
     for &(position, kind, byte) in operations {
@@ -482,7 +492,9 @@ mod tests {
             .to_string();
         assert!(e.contains("extra") && e.contains("inner"), "{e}");
         assert_eq!(e.lines().count(), 1, "{e}");
-        let e = parse_toml::<Outer>("name = \n", "f.toml").unwrap_err().to_string();
+        let e = parse_toml::<Outer>("name = \n", "f.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("f.toml: line 1: "), "{e}");
         assert_eq!(e.lines().count(), 1, "{e}");
     }
@@ -492,7 +504,10 @@ mod tests {
         let huge = format!("got {} m, limit 2.5", 1e308);
         assert_eq!(one_line(&huge), "got 1e308 m, limit 2.5");
         assert_eq!(short_numbers("x 0.000000000000000000123 y"), "x 1.23e-19 y");
-        assert_eq!(short_numbers("épsilon 12 ab123456789012345678901"), "épsilon 12 ab123456789012345678901");
+        assert_eq!(
+            short_numbers("épsilon 12 ab123456789012345678901"),
+            "épsilon 12 ab123456789012345678901"
+        );
         assert_eq!(one_line("a\n  b\n"), "a; b");
     }
 

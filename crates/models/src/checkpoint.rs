@@ -199,11 +199,11 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
             reason: format!("field `{field}` is missing"),
         });
     }
-    let hashes_ok = meta
-        .files
-        .sha256
-        .values()
-        .all(|h| h.len() == 64 && h.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)));
+    let hashes_ok = meta.files.sha256.values().all(|h| {
+        h.len() == 64
+            && h.bytes()
+                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+    });
     if !hashes_ok {
         return Err(ModelError::Checkpoint {
             path: json_path,

@@ -34,7 +34,7 @@ pub use scheduler::{
     BetaSchedule, DdpmSchedulerConfig, DiffusionScheduler, PredictionType, Scheduler, SchedulerKind,
 };
 pub use train::{
-    check_training, locked_init, seeded_init, train, EpochReport, Example, MlpLossWeights, OptimizerConfig,
-    StudentKind, TrainConfig, TrainSummary,
+    check_training, locked_init, seeded_init, train, EpochReport, Example, MlpLossWeights,
+    OptimizerConfig, StudentKind, TrainConfig, TrainSummary,
 };
 pub use unet::{FilmUnet, UnetConfig};

@@ -290,7 +290,8 @@ impl SamplerConfig {
         if !(self.collision.max_push_m > 0.0 && self.collision.max_push_m <= 100.0) {
             return bad("collision.max_push_m", "must be in (0, 100] m");
         }
-        if !(self.collision.influence_radius_m > 0.0) {
+        let radius = self.collision.influence_radius_m;
+        if radius.is_nan() || radius <= 0.0 {
             return bad(
                 "collision.influence_radius_m",
                 "must be positive (inf pushes every point)",
@@ -468,7 +469,10 @@ impl Planner {
     /// a guide's start step) for an MLP, and a start step beyond the DDPM's denoising steps.
     fn check_against_student(&self) -> Result<(), SamplerError> {
         let switches = [
-            ("goal_conditioning.start_step", self.config.goal_conditioning),
+            (
+                "goal_conditioning.start_step",
+                self.config.goal_conditioning,
+            ),
             ("tf_guide.start_step", self.config.tf_guide),
             ("collision_guide.start_step", self.config.collision_guide),
         ];

@@ -289,13 +289,15 @@ fn inference_schedule_can_be_overridden_and_restored() {
         Planner::new(mlp(), config),
         Err(SamplerError::Config { ref field, .. }) if field == "inference_steps"
     ));
-    let beyond = SamplerConfig::default().with_modules("all".parse::<ModuleSet>().unwrap(), Some(6));
+    let beyond =
+        SamplerConfig::default().with_modules("all".parse::<ModuleSet>().unwrap(), Some(6));
     assert!(matches!(
         Planner::new(ddpm(), beyond.clone()),
         Err(SamplerError::Config { ref field, .. }) if field.ends_with("start_step")
     ));
     assert!(Planner::new(mlp(), beyond).is_err());
-    let at_most = SamplerConfig::default().with_modules("all".parse::<ModuleSet>().unwrap(), Some(5));
+    let at_most =
+        SamplerConfig::default().with_modules("all".parse::<ModuleSet>().unwrap(), Some(5));
     assert!(Planner::new(ddpm(), at_most).is_ok());
 }
 

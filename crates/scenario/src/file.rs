@@ -284,7 +284,11 @@ fn check_file_bounds(scenario: &Scenario, source: &str) -> Result<(), ScenarioEr
     let l = &scenario.limits;
     for (field, v, max) in [
         ("limits.velocity", l.velocity, MAX_LIMITS.velocity),
-        ("limits.acceleration", l.acceleration, MAX_LIMITS.acceleration),
+        (
+            "limits.acceleration",
+            l.acceleration,
+            MAX_LIMITS.acceleration,
+        ),
         ("limits.jerk", l.jerk, MAX_LIMITS.jerk),
         ("limits.yaw_rate", l.yaw_rate, MAX_LIMITS.yaw_rate),
     ] {
