@@ -110,9 +110,21 @@ pub enum Command {
         /// Run config, e.g. configs/ddpm.toml or configs/mlp.toml.
         #[arg(long)]
         config: PathBuf,
-        /// Continue a killed run from its last complete checkpoint.
-        #[arg(long)]
+        /// Continue the checkpoint in the output folder (a killed run, or more epochs) from its
+        /// last complete epoch; refused when its student, data set or configuration differ.
+        #[arg(long, conflicts_with = "overwrite")]
         resume: bool,
+        /// Replace the checkpoint the output folder holds (without --resume or --overwrite, a
+        /// folder that holds a checkpoint is refused and nothing is written).
+        #[arg(long)]
+        overwrite: bool,
+        /// Output (checkpoint) folder instead of the config's `output`.
+        #[arg(long, visible_alias = "output")]
+        out: Option<PathBuf>,
+        /// Train on a data set whose writer was interrupted (truncated or unfinished), using
+        /// its whole records; refused otherwise.
+        #[arg(long)]
+        allow_truncated: bool,
         /// Backend that runs the training.
         #[arg(long, value_enum, default_value = "flex")]
         backend: Backend,
@@ -131,17 +143,19 @@ pub enum Command {
         /// Seed of the drawn scenario (and of the sampler's noise).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Trajectories per query (N).
+        /// Trajectories per query (N), 1 to 1024.
         #[arg(long, default_value_t = 8)]
         rollouts: usize,
         /// Modules to run, comma-separated: goal,tf,collision,qp,safe (or all, none). `safe` (the
         /// safe QP: separating planes from every obstacle, a certificate) needs `qp`.
         #[arg(long, default_value = "all")]
         modules: String,
-        /// Denoising step (paper numbering t = N..1) at which the guides start; all steps when absent.
+        /// DDPM only: denoising step (paper numbering t = N..1, so at most the N inference
+        /// steps) at which the guides start; all steps when absent.
         #[arg(long)]
         start_step: Option<usize>,
-        /// DDPM only: denoising steps per query instead of the checkpoint's.
+        /// DDPM only: denoising steps per query instead of the checkpoint's (1 to 1000, at most
+        /// its train timesteps).
         #[arg(long)]
         inference_steps: Option<usize>,
         /// DDPM only: sample with this scheduler instead of the checkpoint's.
@@ -189,10 +203,10 @@ pub enum Command {
         /// Modules, comma-separated: goal,tf,collision,qp,safe (or all, none); `safe` needs `qp`.
         #[arg(long, default_value = "all")]
         modules: String,
-        /// Number of scenarios (seeds 0..N).
+        /// Number of scenarios (seeds 0..N), 1 to 100000.
         #[arg(long, default_value_t = 100)]
         scenarios: usize,
-        /// Trajectories per query.
+        /// Trajectories per query, 1 to 1024.
         #[arg(long, default_value_t = 8)]
         rollouts: usize,
         /// Output folder (table, CSV, cost-distribution plot).
@@ -213,7 +227,7 @@ pub enum Command {
         /// Run only these rows: indices, slugs or labels, comma-separated.
         #[arg(long, value_delimiter = ',')]
         rows: Vec<String>,
-        /// Episodes per row instead of the config's.
+        /// Episodes per row instead of the config's (1 to 100000).
         #[arg(long)]
         episodes: Option<usize>,
         /// Seed of episode 0 instead of the config's (episode i uses seed + i).
@@ -293,8 +307,56 @@ pub fn main() -> ExitCode {
             ExitCode::from(1)
         }
         Err(Failure::Input(e)) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_line(&e));
             ExitCode::from(2)
         }
+    }
+}
+
+/// An error and its causes on one line, each cause once: a cause whose text the message
+/// already holds (an error type that prints its source and also returns it) is skipped;
+/// 300-digit numbers are shortened.
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut message = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if text.is_empty() || message.contains(&text) {
+            continue;
+        }
+        if !message.is_empty() {
+            message.push_str(": ");
+        }
+        message.push_str(&text);
+    }
+    cgd_io::one_line(&message)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_line;
+
+    #[derive(Debug)]
+    struct Wrapper(std::io::Error);
+
+    impl std::fmt::Display for Wrapper {
+        // prints its source, as `#[error("{path}: {source}")]` does
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "d.mcap: {}", self.0)
+        }
+    }
+
+    impl std::error::Error for Wrapper {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn each_cause_is_printed_once_on_one_line() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "gone");
+        let e = anyhow::Error::new(Wrapper(io)).context("c.toml");
+        assert_eq!(error_line(&e), "c.toml: d.mcap: gone");
+        let e = anyhow::anyhow!("x\n  y {}", 1e308);
+        assert_eq!(error_line(&e), "x; y 1e308");
     }
 }

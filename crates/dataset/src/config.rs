@@ -67,10 +67,8 @@ impl DatasetConfig {
 
     /// Parses and validates TOML text; `source` names it in errors.
     pub fn parse(text: &str, source: &str) -> Result<Self, DatasetError> {
-        let config: Self = toml::from_str(text).map_err(|e| DatasetError::Config {
-            path: source.to_string(),
-            message: e.to_string(),
-        })?;
+        let config: Self =
+            cgd_io::parse_toml(text, source).map_err(|e| DatasetError::Toml(e.to_string()))?;
         config.validate(source)?;
         Ok(config)
     }
@@ -138,6 +136,11 @@ impl DatasetConfig {
         if self.expert.max_modes == 0 {
             return Err(invalid("expert.max_modes", "must be at least 1".into()));
         }
+        if let Err(cgd_expert::ExpertError::Config { field, reason }) = self.expert.validate() {
+            return Err(invalid(&format!("expert.{field}"), reason));
+        }
+        check_distribution_numbers(&self.scenario)
+            .map_err(|(field, reason)| invalid(&format!("scenario.{field}"), reason))?;
         if let Some(output) = &self.output {
             if output.as_os_str().is_empty() {
                 return Err(invalid("output", "must not be empty".into()));
@@ -233,9 +236,93 @@ impl DatasetConfig {
     }
 }
 
+/// Largest magnitude any number of the `[scenario]` table may have.
+pub const MAX_DISTRIBUTION_NUMBER: f64 = 1e6;
+
+/// The `[scenario]` table's numbers, whatever its fields: each finite and within
+/// ±[`MAX_DISTRIBUTION_NUMBER`], and every two-number range `[lo, hi]` with `lo <= hi`.
+fn check_distribution_numbers(
+    scenario: &cgd_scenario::DistributionConfig,
+) -> Result<(), (String, String)> {
+    let value = serde_json::to_value(scenario).map_err(|e| (String::new(), e.to_string()))?;
+    let Some(fields) = value.as_object() else {
+        return Ok(());
+    };
+    for (field, v) in fields {
+        let numbers: Vec<Option<f64>> = match v {
+            serde_json::Value::Array(items) => items.iter().map(|x| x.as_f64()).collect(),
+            serde_json::Value::Number(n) => vec![n.as_f64()],
+            // a non-finite number serialises as null
+            serde_json::Value::Null => vec![None],
+            _ => continue,
+        };
+        for x in &numbers {
+            match x {
+                Some(x) if x.abs() <= MAX_DISTRIBUTION_NUMBER => {}
+                Some(x) => {
+                    return Err((
+                        field.clone(),
+                        format!("{x:e}: out of range (at most {MAX_DISTRIBUTION_NUMBER:e})"),
+                    ))
+                }
+                None => return Err((field.clone(), "must be finite".into())),
+            }
+        }
+        if let [Some(lo), Some(hi)] = numbers[..] {
+            if lo > hi {
+                return Err((
+                    field.clone(),
+                    format!("the range [{lo}, {hi}] is reversed: write [low, high]"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(256))]
+        /// Random mutations of the shipped data-set config never panic: each is accepted
+        /// (and then valid) or refused with one line naming the file.
+        #[test]
+        fn mutated_dataset_configs_are_accepted_or_refused(
+            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
+        ) {
+            let text = include_str!("../../../configs/dataset.toml");
+            let mutated = cgd_io::mutate(text, &operations);
+            match DatasetConfig::parse(&mutated, "m.toml") {
+                Ok(config) => proptest::prop_assert!(config.validate("m.toml").is_ok()),
+                Err(e) => {
+                    let e = e.to_string();
+                    proptest::prop_assert!(e.starts_with("m.toml"), "{}", e);
+                    proptest::prop_assert_eq!(e.lines().count(), 1, "{}", e);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn reversed_ranges_and_absurd_numbers_are_refused_by_name() {
+        let base = "name = \"r\"\nscenarios = 2\n[scenario]\n";
+        for (line, field) in [
+            ("goal_distance_m = [4.0, 2.0]", "scenario.goal_distance_m"),
+            ("obstacle_side_m = 1e308", "scenario.obstacle_side_m"),
+            ("trefoil_period_s = inf", "scenario.trefoil_period_s"),
+            (
+                "obstacle_fraction = [0.5, nan]",
+                "scenario.obstacle_fraction",
+            ),
+        ] {
+            let e = DatasetConfig::parse(&format!("{base}{line}\n"), "r.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{line}: {e}");
+        }
+    }
 
     #[test]
     fn defaults_round_trip_through_toml() {
@@ -272,9 +359,10 @@ mod tests {
             ("[expert]\nmax_mode = 3\n", "max_mode"),
         ] {
             match DatasetConfig::parse(text, "conf/data.toml") {
-                Err(e @ DatasetError::Config { .. }) => {
+                Err(e @ DatasetError::Toml(_)) => {
                     let message = e.to_string();
                     assert!(message.starts_with("conf/data.toml"), "{message}");
+                    assert_eq!(message.lines().count(), 1, "{message}");
                     assert!(message.contains(field), "{message}");
                 }
                 other => panic!("expected a config error for {field}, got {other:?}"),

@@ -218,10 +218,16 @@ fn rollouts_match_their_nearest_demonstration_and_its_mode() {
 }
 
 /// A folder with an (empty) `checkpoint.json`: enough for config validation.
+/// A checkpoint folder holding only the shipped `checkpoints/NAME/checkpoint.json` (`ddpm`
+/// or `mlp`): config validation reads the student kind and steps, never the weights.
 fn fake_checkpoint(dir: &Path, name: &str) -> PathBuf {
     let path = dir.join(name);
     std::fs::create_dir_all(&path).unwrap();
-    std::fs::write(path.join("checkpoint.json"), "{}").unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../checkpoints")
+        .join(name)
+        .join("checkpoint.json");
+    std::fs::copy(shipped, path.join("checkpoint.json")).unwrap();
     path
 }
 
@@ -680,4 +686,41 @@ fn tiny_eval_and_compare_end_to_end() {
     assert!(
         matches!(missing, Err(EvalError::Config { ref field, .. }) if field == "checkpoints[0]")
     );
+}
+
+#[test]
+fn rows_asking_what_their_checkpoint_cannot_do_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let ddpm = fake_checkpoint(dir.path(), "ddpm");
+    let mlp = fake_checkpoint(dir.path(), "mlp");
+    let config = |checkpoint: &Path, extra: &str| {
+        format!(
+            "distribution = \"id\"\noutput = \"out\"\n[[rows]]\nkind = \"student\"\ncheckpoint = \"{}\"\nmodules = \"all\"\n{extra}\n",
+            checkpoint.display()
+        )
+    };
+    assert!(EvalConfig::parse(&config(&ddpm, "start_step = 5"), Path::new("x.toml")).is_ok());
+    for (checkpoint, extra, field) in [
+        (&ddpm, "start_step = 99", "rows[0].start_step"),
+        (&mlp, "start_step = 2", "rows[0].start_step"),
+        (
+            &mlp,
+            "[rows.sampler]\ninference_steps = 10",
+            "rows[0].sampler.inference_steps",
+        ),
+    ] {
+        let e = EvalConfig::parse(&config(checkpoint, extra), Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("x.toml") && e.contains(field), "{extra}: {e}");
+    }
+    // more denoising steps make a later start step valid
+    assert!(EvalConfig::parse(
+        &config(
+            &ddpm,
+            "start_step = 8\n[rows.sampler]\ninference_steps = 10"
+        ),
+        Path::new("x.toml")
+    )
+    .is_ok());
 }

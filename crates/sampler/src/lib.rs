@@ -171,6 +171,13 @@ impl Default for SafeConfig {
     }
 }
 
+/// Most rollouts per query (each holds a trajectory, its metrics and QP work: a cap keeps a
+/// mistyped count from eating the machine's memory).
+pub const MAX_ROLLOUTS: usize = 1024;
+
+/// Most denoising steps per query a config may ask for.
+pub const MAX_INFERENCE_STEPS: usize = 1000;
+
 /// Everything the sampler does, defaults in one place.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -248,20 +255,59 @@ impl SamplerConfig {
                 reason: reason.into(),
             })
         };
-        if self.rollouts == 0 {
-            return bad("rollouts", "must be at least 1");
+        if self.rollouts == 0 || self.rollouts > MAX_ROLLOUTS {
+            return Err(SamplerError::Config {
+                field: "rollouts".into(),
+                reason: format!("must be in 1..={MAX_ROLLOUTS}, got {}", self.rollouts),
+            });
         }
-        if self.inference_steps == Some(0) {
-            return bad("inference_steps", "must be at least 1");
+        if let Some(steps) = self.inference_steps {
+            if steps == 0 || steps > MAX_INFERENCE_STEPS {
+                return Err(SamplerError::Config {
+                    field: "inference_steps".into(),
+                    reason: format!("must be in 1..={MAX_INFERENCE_STEPS}, got {steps}"),
+                });
+            }
         }
-        if !(self.tf.step_size_s.is_finite() && self.tf.step_size_s >= 0.0) {
-            return bad("tf.step_size_s", "must be finite and non-negative");
+        if !(self.tf.step_size_s >= 0.0 && self.tf.step_size_s <= 1e3) {
+            return bad("tf.step_size_s", "must be in [0, 1000] s");
         }
-        if !(self.tf.min_t_final_s > 0.0 && self.tf.max_t_final_s > self.tf.min_t_final_s) {
-            return bad("tf.min_t_final_s", "need 0 < min_t_final_s < max_t_final_s");
+        if self.tf.iterations > 1000 {
+            return bad("tf.iterations", "must be at most 1000");
         }
-        if !(self.collision.alpha_obst.is_finite() && self.collision.alpha_obst >= 0.0) {
-            return bad("collision.alpha_obst", "must be finite and non-negative");
+        if !(self.tf.min_t_final_s > 0.0
+            && self.tf.max_t_final_s > self.tf.min_t_final_s
+            && self.tf.max_t_final_s <= cgd_metrics::plan::MAX_T_FINAL_S)
+        {
+            return bad(
+                "tf.min_t_final_s",
+                "need 0 < min_t_final_s < max_t_final_s <= 600 s",
+            );
+        }
+        if !(self.collision.alpha_obst >= 0.0 && self.collision.alpha_obst <= 1e3) {
+            return bad("collision.alpha_obst", "must be in [0, 1000] m²");
+        }
+        if !(self.collision.max_push_m > 0.0 && self.collision.max_push_m <= 100.0) {
+            return bad("collision.max_push_m", "must be in (0, 100] m");
+        }
+        let radius = self.collision.influence_radius_m;
+        if radius.is_nan() || radius <= 0.0 {
+            return bad(
+                "collision.influence_radius_m",
+                "must be positive (inf pushes every point)",
+            );
+        }
+        if !(self.qp.limit_margin >= 0.0 && self.qp.limit_margin < 1.0) {
+            return bad("qp.limit_margin", "must be in [0, 1)");
+        }
+        if self.qp.max_t_final_raises > 100 || self.qp.safe_t_final_lowerings > 100 {
+            return bad(
+                "qp.max_t_final_raises",
+                "max_t_final_raises and safe_t_final_lowerings must be at most 100",
+            );
+        }
+        if self.safe.sweep_samples_per_segment > 10_000 {
+            return bad("safe.sweep_samples_per_segment", "must be at most 10000");
         }
         if !(self.safe.margin_m.is_finite() && self.safe.margin_m > 0.0 && self.safe.margin_m < 1.0)
         {
@@ -276,18 +322,18 @@ impl SamplerConfig {
                 "the safe QP adds rows to the QP: enable qp too",
             );
         }
-        if !(self.qp.t_final_raise_factor > 1.0) {
-            return bad("qp.t_final_raise_factor", "must be greater than 1");
+        if !(self.qp.t_final_raise_factor > 1.0 && self.qp.t_final_raise_factor <= 10.0) {
+            return bad("qp.t_final_raise_factor", "must be in (1, 10]");
         }
         let weights = [
             ("qp.position_weight", self.qp.position_weight),
             ("qp.final_position_weight", self.qp.final_position_weight),
             ("qp.yaw_weight", self.qp.yaw_weight),
         ];
-        if let Some((field, _)) = weights.iter().find(|(_, w)| !(w.is_finite() && *w > 0.0)) {
+        if let Some((field, _)) = weights.iter().find(|(_, w)| !(*w > 0.0 && *w <= 1e12)) {
             return bad(
                 field,
-                "Q must be positive definite: every weight finite and > 0",
+                "Q must be positive definite: every weight in (0, 1e12]",
             );
         }
         for (field, switch) in [
@@ -390,6 +436,8 @@ pub struct Planner {
     actions: Vec<Action>,
     /// The DDPM checkpoint's own scheduler, which `inference_*` overrides start from.
     trained_scheduler: Option<DdpmSchedulerConfig>,
+    /// What loading the checkpoint found lacking (no envelope, no weight hashes).
+    load_warnings: Vec<String>,
 }
 
 impl Planner {
@@ -410,9 +458,61 @@ impl Planner {
             physical: Vec::new(),
             actions: Vec::new(),
             trained_scheduler,
+            load_warnings: Vec::new(),
         };
         planner.apply_inference_schedule()?;
+        planner.check_against_student()?;
         Ok(planner)
+    }
+
+    /// Refuses what the student cannot do: DDPM-only settings (inference steps or scheduler,
+    /// a guide's start step) for an MLP, and a start step beyond the DDPM's denoising steps.
+    fn check_against_student(&self) -> Result<(), SamplerError> {
+        let switches = [
+            (
+                "goal_conditioning.start_step",
+                self.config.goal_conditioning,
+            ),
+            ("tf_guide.start_step", self.config.tf_guide),
+            ("collision_guide.start_step", self.config.collision_guide),
+        ];
+        match &self.student {
+            Student::Mlp(_) => {
+                let ddpm_only = [
+                    ("inference_steps", self.config.inference_steps.is_some()),
+                    (
+                        "inference_scheduler",
+                        self.config.inference_scheduler.is_some(),
+                    ),
+                ]
+                .into_iter()
+                .chain(switches.iter().map(|(f, s)| (*f, s.start_step.is_some())));
+                for (field, given) in ddpm_only {
+                    if given {
+                        return Err(SamplerError::Config {
+                            field: field.into(),
+                            reason: "applies to a DDPM student only; this checkpoint is an MLP \
+                                     (one network pass, no denoising steps)"
+                                .into(),
+                        });
+                    }
+                }
+            }
+            Student::Ddpm(policy) => {
+                let n = policy.inference_steps();
+                for (field, switch) in switches {
+                    if let Some(k) = switch.start_step.filter(|&k| k > n) {
+                        return Err(SamplerError::Config {
+                            field: field.into(),
+                            reason: format!(
+                                "{k} is beyond the student's {n} denoising steps (t = {n}..1)"
+                            ),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Gives a DDPM student the inference schedule the config asks for (the checkpoint's
@@ -450,9 +550,31 @@ impl Planner {
         config: SamplerConfig,
         device: &cgd_models::Device,
     ) -> Result<Self, SamplerError> {
-        let student = cgd_models::load_student(checkpoint, device)?;
+        let (student, meta) = cgd_models::load_student_with_meta(checkpoint, device)?;
         let envelope = envelope::read_envelope(checkpoint).map_err(SamplerError::Envelope)?;
-        Ok(Self::new(student, config)?.with_envelope(envelope))
+        let mut load_warnings = Vec::new();
+        if envelope.is_none() {
+            load_warnings.push(format!(
+                "{}: missing: out-of-distribution warnings are off for this checkpoint",
+                envelope::envelope_path(checkpoint).display()
+            ));
+        }
+        if meta.files.unhashed() {
+            load_warnings.push(format!(
+                "{}: records no SHA-256 of its weight files (an older checkpoint): their \
+                 integrity is not checked",
+                cgd_models::checkpoint::checkpoint_json_path(checkpoint).display()
+            ));
+        }
+        let mut planner = Self::new(student, config)?.with_envelope(envelope);
+        planner.load_warnings = load_warnings;
+        Ok(planner)
+    }
+
+    /// What loading the checkpoint found lacking: no training envelope (out-of-distribution
+    /// warnings are off), no recorded weight hashes (integrity unchecked).
+    pub fn load_warnings(&self) -> &[String] {
+        &self.load_warnings
     }
 
     /// Attaches the checkpoint's training envelope (for out-of-range warnings).
@@ -479,7 +601,8 @@ impl Planner {
             self.tf_guide = None;
         }
         self.config = config;
-        self.apply_inference_schedule()
+        self.apply_inference_schedule()?;
+        self.check_against_student()
     }
 
     /// Plans with the noise stream reset to `seed` (reproducible per query).
