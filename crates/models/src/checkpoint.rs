@@ -344,7 +344,7 @@ mod tests {
 
     #[test]
     fn shipped_checkpoints_record_their_weight_hashes_and_match_them() {
-        for dir in ["ddpm", "mlp"] {
+        for dir in ["ddpm", "mlp", "ddpm-flight", "mlp-flight"] {
             let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("../../checkpoints")
                 .join(dir);
