@@ -903,3 +903,111 @@ fn train_killed_at_a_random_point_then_resumed_equals_an_uninterrupted_run() {
     }
     assert!(!killed.join(".cgd.lock").exists());
 }
+
+#[test]
+fn sample_defaults_to_the_best_start_step_and_writes_beside_its_plan() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sub/plan-a.json");
+    std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+    let o = cgd(&[
+        "sample",
+        "--checkpoint",
+        "checkpoints/ddpm",
+        "--out",
+        path(&out),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(printed["start_step"], 1, "{printed}");
+    for derived in ["sub/plan-a.png", "sub/plan-a.mcap"] {
+        assert!(
+            dir.path().join(derived).exists(),
+            "{derived} beside the plan"
+        );
+    }
+    // the paper's configuration is one flag away; an MLP has no steps to choose
+    let paper = dir.path().join("paper.json");
+    let o = cgd(&[
+        "sample",
+        "--checkpoint",
+        "checkpoints/ddpm",
+        "--all-steps",
+        "--out",
+        path(&paper),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(printed["start_step"].is_null(), "{printed}");
+    let o = cgd(&[
+        "sample",
+        "--checkpoint",
+        "checkpoints/mlp",
+        "--all-steps",
+        "--out",
+        path(&paper),
+    ]);
+    assert_refused(&o, &["--all-steps", "MLP"]);
+}
+
+#[test]
+fn check_takes_plans_without_metrics_or_as_two_files_and_never_trusts_the_claims() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("s.json");
+    let plan = dir.path().join("p.json");
+    assert!(cgd(&["scenario", "--seed", "4", "--out", path(&scenario)])
+        .status
+        .success());
+    let o = cgd(&[
+        "expert",
+        "--scenario",
+        path(&scenario),
+        "--out",
+        path(&plan),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    // without metrics: recomputed
+    let bare = dir.path().join("bare.json");
+    let mut without = value.clone();
+    without.as_object_mut().unwrap().remove("metrics");
+    std::fs::write(&bare, without.to_string()).unwrap();
+    let o = cgd(&["check", path(&bare), "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(metrics["collision"], false);
+    // as a scenario file and a trajectory file
+    let trajectory = dir.path().join("t.json");
+    std::fs::write(&trajectory, value["trajectory"].to_string()).unwrap();
+    let o = cgd(&[
+        "check",
+        "--scenario",
+        path(&scenario),
+        "--trajectory",
+        path(&trajectory),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // a claim the recomputation contradicts fails the check
+    value["metrics"]["collision"] = serde_json::json!(true);
+    let lie = dir.path().join("lie.json");
+    std::fs::write(&lie, value.to_string()).unwrap();
+    let o = cgd(&["check", path(&lie)]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("claim collision = true"),
+        "{}",
+        stderr(&o)
+    );
+    // a plan and the two files together are refused
+    let o = cgd(&[
+        "check",
+        path(&plan),
+        "--scenario",
+        path(&scenario),
+        "--trajectory",
+        path(&trajectory),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}

@@ -19,7 +19,16 @@ use crate::{Backend, ClockArg, Command, Failure, PredictionArg};
 pub fn run(command: Command) -> Result<(), Failure> {
     match command {
         Command::Scenario { dist, seed, out } => scenario(&dist, seed, out.as_deref()),
-        Command::Check { plan, json } => check(&plan, json),
+        Command::Check {
+            plan,
+            scenario,
+            trajectory,
+            json,
+        } => match (plan, scenario, trajectory) {
+            (Some(plan), _, _) => check(&plan, json),
+            (None, Some(scenario), Some(trajectory)) => check_pair(&scenario, &trajectory, json),
+            _ => Err(anyhow!("check: give a plan file, or --scenario and --trajectory").into()),
+        },
         Command::Expert {
             scenario,
             all,
@@ -51,6 +60,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             rollouts,
             modules,
             start_step,
+            all_steps,
             inference_steps,
             scheduler,
             config,
@@ -60,6 +70,29 @@ pub fn run(command: Command) -> Result<(), Failure> {
             backend,
             json,
         } => {
+            // files derived from the plan go beside it unless named
+            let plot = plot.unwrap_or_else(|| out.with_extension("png"));
+            let mcap = mcap.unwrap_or_else(|| out.with_extension("mcap"));
+            let start_step = match (start_step, all_steps) {
+                (Some(step), _) => Some(step),
+                (None, true) => None,
+                (None, false) => cgd_models::read_checkpoint_meta(&checkpoint)
+                    .ok()
+                    .filter(|m| m.student_kind == cgd_models::StudentKind::Ddpm)
+                    .map(|_| RECOMMENDED_START_STEP),
+            };
+            if all_steps {
+                let meta = cgd_models::read_checkpoint_meta(&checkpoint);
+                if let Ok(m) = meta {
+                    if m.student_kind != cgd_models::StudentKind::Ddpm {
+                        return Err(anyhow!(
+                            "--all-steps: {} is an MLP, which has no denoising steps",
+                            checkpoint.display()
+                        )
+                        .into());
+                    }
+                }
+            }
             let scenario = match scenario {
                 Some(path) => load_scenario(&path)?,
                 None => draw(&dist, seed)?,
@@ -200,6 +233,10 @@ fn draw(dist: &str, seed: u64) -> anyhow::Result<Scenario> {
     Ok(DistributionConfig::default().sample(distribution, seed)?)
 }
 
+/// The start step `cgd sample` guides a DDPM from when none is given: the last step, the
+/// evaluation's best (EVALUATION.md: Table III's best start step, the one it recommends).
+pub const RECOMMENDED_START_STEP: usize = 1;
+
 fn load_scenario(path: &Path) -> anyhow::Result<Scenario> {
     Ok(cgd_scenario::load_scenario(path)?)
 }
@@ -229,6 +266,25 @@ fn check(path: &Path, as_json: bool) -> Result<(), Failure> {
     let parsed =
         cgd_metrics::parse_plan(&text, &path.display().to_string()).map_err(anyhow::Error::from)?;
     check_one(path, parsed, as_json)
+}
+
+/// A plan given as a scenario file and a trajectory file (no metrics, no certificate).
+fn check_pair(scenario_path: &Path, trajectory_path: &Path, as_json: bool) -> Result<(), Failure> {
+    let scenario = load_scenario(scenario_path)?;
+    let source = trajectory_path.display().to_string();
+    let text = std::fs::read_to_string(trajectory_path)
+        .with_context(|| format!("{source}: cannot read"))?;
+    let json: TrajectoryJson =
+        cgd_scenario::file::parse_json(&text, &source).map_err(anyhow::Error::from)?;
+    let trajectory = json.to_trajectory(&source).map_err(anyhow::Error::from)?;
+    let plan = PlanJson {
+        scenario: cgd_scenario::file::ScenarioJson::from_scenario(&scenario),
+        trajectory: json,
+        metrics: None,
+        certificate: None,
+        extra: serde_json::Map::new(),
+    };
+    check_one(trajectory_path, (plan, scenario, trajectory), as_json)
 }
 
 /// Every plan of a JSON array (a table's plans file): each checked as one plan, then a tally.
@@ -300,6 +356,31 @@ fn check_one(
     }
     if let Some(Err(reason)) = &certificate {
         failures.push(reason.clone());
+    }
+    // What the file claims is never trusted, only compared: a claim of safety or feasibility
+    // the recomputation contradicts fails the check; a different cost is a warning.
+    if let Some(claimed) = &plan.metrics {
+        if claimed.collision != e.collision {
+            failures.push(format!(
+                "its metrics claim collision = {}, the exact test finds {}",
+                claimed.collision, e.collision
+            ));
+        }
+        if claimed.dynamic_violation != e.dynamic_violation {
+            failures.push(format!(
+                "its metrics claim dynamic_violation = {}, the recomputation finds {}",
+                claimed.dynamic_violation, e.dynamic_violation
+            ));
+        }
+        let scale = e.cost.total.abs().max(1.0);
+        if (claimed.cost - e.cost.total).abs() > 1e-6 * scale {
+            eprintln!(
+                "warning: {}: its metrics claim cost {:.6}, recomputed {:.6}",
+                path.display(),
+                claimed.cost,
+                e.cost.total
+            );
+        }
     }
     if failures.is_empty() {
         Ok(())

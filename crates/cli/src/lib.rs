@@ -71,8 +71,18 @@ pub enum Command {
     /// a limit or carries a certificate that does not hold. Also takes a file holding a JSON
     /// array of plans (a table's `plans/ROW.json` from `cgd eval`) and checks every one.
     Check {
-        /// The plan file (JSON, see FORMATS.md), or a JSON array of plans.
-        plan: PathBuf,
+        /// The plan file (JSON, see FORMATS.md), or a JSON array of plans. Its `metrics` are
+        /// optional: they are recomputed, and compared when present. Leave it out to give the
+        /// scenario and the trajectory as two files instead.
+        #[arg(required_unless_present_all = ["scenario", "trajectory"], conflicts_with_all = ["scenario", "trajectory"])]
+        plan: Option<PathBuf>,
+        /// Scenario file of a plan given as two files (with --trajectory).
+        #[arg(long, requires = "trajectory")]
+        scenario: Option<PathBuf>,
+        /// Trajectory file (the `trajectory` object of a plan: t_final, position, yaw) of a
+        /// plan given as two files (with --scenario).
+        #[arg(long, requires = "scenario")]
+        trajectory: Option<PathBuf>,
         /// Print one JSON object per plan (the metrics plus min_clearance_m, max_penetration_m,
         /// first_collision_s and certificate: valid, invalid or absent).
         #[arg(long)]
@@ -151,9 +161,14 @@ pub enum Command {
         #[arg(long, default_value = "all")]
         modules: String,
         /// DDPM only: denoising step (paper numbering t = N..1, so at most the N inference
-        /// steps) at which the guides start; all steps when absent.
-        #[arg(long)]
+        /// steps) at which the guides start. Default for a DDPM: 1, the last step, which the
+        /// evaluation found best (EVALUATION.md); --all-steps guides every step, as the paper.
+        #[arg(long, conflicts_with = "all_steps")]
         start_step: Option<usize>,
+        /// DDPM only: guide every denoising step (the paper's configuration) instead of the
+        /// default start step 1.
+        #[arg(long)]
+        all_steps: bool,
         /// DDPM only: denoising steps per query instead of the checkpoint's (1 to 1000, at most
         /// its train timesteps).
         #[arg(long)]
@@ -167,12 +182,13 @@ pub enum Command {
         /// Output plan file.
         #[arg(long, default_value = "plan.json")]
         out: PathBuf,
-        /// Plot of all rollouts, the chosen one highlighted (PNG or SVG).
-        #[arg(long, default_value = "plan.png")]
-        plot: PathBuf,
-        /// MCAP file Foxglove shows in 3D.
-        #[arg(long, default_value = "plan.mcap")]
-        mcap: PathBuf,
+        /// Plot of all rollouts, the chosen one highlighted (PNG or SVG); beside --out with
+        /// the extension .png when absent.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// MCAP file Foxglove shows in 3D; beside --out with the extension .mcap when absent.
+        #[arg(long)]
+        mcap: Option<PathBuf>,
         /// Backend that runs the student.
         #[arg(long, value_enum, default_value = "flex")]
         backend: Backend,

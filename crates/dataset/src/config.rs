@@ -170,7 +170,9 @@ impl DatasetConfig {
     /// The scenarios of a `flight` config, read from `queries` (one scenario per line, each
     /// validated; errors name the file and line), and the file's SHA-256 (hex); `None` for a
     /// drawn distribution.
-    pub fn load_queries(&self) -> Result<Option<(Vec<cgd_scenario::Scenario>, String)>, DatasetError> {
+    pub fn load_queries(
+        &self,
+    ) -> Result<Option<(Vec<cgd_scenario::Scenario>, String)>, DatasetError> {
         let Some(path) = &self.queries else {
             return Ok(None);
         };
@@ -182,7 +184,10 @@ impl DatasetConfig {
         let sha = {
             use sha2::Digest;
             let digest = sha2::Sha256::digest(&bytes);
-            digest.iter().map(|b| format!("{b:02x}")).collect::<String>()
+            digest
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect::<String>()
         };
         let text = String::from_utf8(bytes).map_err(|_| DatasetError::Config {
             path: shown.clone(),

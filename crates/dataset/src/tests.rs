@@ -649,9 +649,11 @@ fn a_flight_data_set_labels_the_lines_of_its_queries_file_spread_and_tied_to_its
         );
     }
     // done: recognised as complete; the same config over other bytes is not that data set
-    assert!(generate_with_planner(&config, false, &fake_plan)
-        .unwrap()
-        .already_complete);
+    assert!(
+        generate_with_planner(&config, false, &fake_plan)
+            .unwrap()
+            .already_complete
+    );
     std::fs::write(&queries, text.replace("\n", "\n\n")).unwrap();
     let e = generate_with_planner(&config, false, &fake_plan)
         .unwrap_err()

@@ -160,7 +160,10 @@ impl MetricsJson {
 pub struct PlanJson {
     pub scenario: ScenarioJson,
     pub trajectory: TrajectoryJson,
-    pub metrics: MetricsJson,
+    /// What the producer measured; optional on reading (a plan from another tool has none):
+    /// `cgd check` recomputes the metrics and compares them when present.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metrics: Option<MetricsJson>,
     /// Separating planes proving the trajectory clear of every obstacle of the scenario
     /// (`cgd check` verifies them); absent when the plan was not certified.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -183,7 +186,7 @@ impl PlanJson {
         Self {
             scenario: ScenarioJson::from_scenario(scenario),
             trajectory: TrajectoryJson::from_trajectory(trajectory),
-            metrics: MetricsJson::from_evaluation(evaluation, computation_ms),
+            metrics: Some(MetricsJson::from_evaluation(evaluation, computation_ms)),
             certificate,
             extra,
         }
@@ -254,7 +257,7 @@ mod tests {
         PlanJson {
             scenario: ScenarioJson::from_scenario(&s),
             trajectory: TrajectoryJson::from_trajectory(&t),
-            metrics: MetricsJson::from_evaluation(&e, Some(1.0)),
+            metrics: Some(MetricsJson::from_evaluation(&e, Some(1.0))),
             certificate: None,
             extra: Default::default(),
         }

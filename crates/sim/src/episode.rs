@@ -47,9 +47,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use cgd_expert::{ExpertConfig, ExpertError};
-use cgd_metrics::{
-    exact_collision_window, CollisionReport, CollisionWindow, LimitUsage,
-};
+use cgd_metrics::{exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
 use cgd_sampler::{PlanStatus, Planner};
 use cgd_scenario::{distribution::fit_path, Obstacle, Scenario};
 use cgd_trajectory::{BSpline, InitialState, Trajectory};
@@ -303,8 +301,8 @@ pub fn predict(
                 Vector3::zeros()
             };
             // a line: the fit reproduces it exactly
-            let path = fit_path(|tau| c0 + v * (t_switch_s + tau - t_observe_s))
-                .map_err(fit_error)?;
+            let path =
+                fit_path(|tau| c0 + v * (t_switch_s + tau - t_observe_s)).map_err(fit_error)?;
             Ok(Obstacle {
                 inflated_size: obstacle.inflated_size,
                 path,

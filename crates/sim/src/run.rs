@@ -387,7 +387,8 @@ pub fn run_simulation(
         todo.push(
             (0..config.episodes)
                 .filter(|&i| {
-                    !(options.resume && finished(out_dir, &row.slug, i, worlds[i].0, l.record_queries).is_some())
+                    !(options.resume
+                        && finished(out_dir, &row.slug, i, worlds[i].0, l.record_queries).is_some())
                 })
                 .collect(),
         );
@@ -452,13 +453,16 @@ pub fn run_simulation(
         };
         let mut records = Vec::with_capacity(config.episodes);
         for (i, (seed, _)) in worlds.iter().enumerate() {
-            let record = finished(out_dir, &row.slug, i, *seed, l.record_queries).ok_or_else(|| SimError::Io {
-                path: record_path(out_dir, &row.slug, i),
-                source: std::io::Error::new(
-                    std::io::ErrorKind::NotFound,
-                    "the episode's record is missing or unreadable",
-                ),
-            })?;
+            let record =
+                finished(out_dir, &row.slug, i, *seed, l.record_queries).ok_or_else(|| {
+                    SimError::Io {
+                        path: record_path(out_dir, &row.slug, i),
+                        source: std::io::Error::new(
+                            std::io::ErrorKind::NotFound,
+                            "the episode's record is missing or unreadable",
+                        ),
+                    }
+                })?;
             records.push(record);
         }
         summaries.push(summarize(row, &records));

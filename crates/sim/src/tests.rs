@@ -330,7 +330,10 @@ fn recorded_queries_are_valid_agent_frame_scenarios_and_resume_needs_them() {
     )
     .unwrap();
     assert_eq!(resumed.rows[0].queries, report.rows[0].queries);
-    assert!(dir.path().join("episodes/expert/queries/000.jsonl").exists());
+    assert!(dir
+        .path()
+        .join("episodes/expert/queries/000.jsonl")
+        .exists());
 }
 
 /// Records the start velocity of every query it is asked, then answers as the expert.
@@ -405,7 +408,10 @@ fn exact_prediction_judges_the_true_path_and_grows_the_planners_box_by_the_fit_e
         let tau = k as f64 * 0.005;
         let gap = (predicted.path.value(tau) - truth.path.value(t_switch + tau)).abs();
         let slack = (predicted.inflated_size - truth.inflated_size) * 0.5;
-        assert!((0..3).all(|i| gap[i] <= slack[i]), "{tau}: {gap:?} {slack:?}");
+        assert!(
+            (0..3).all(|i| gap[i] <= slack[i]),
+            "{tau}: {gap:?} {slack:?}"
+        );
     }
     assert!(predicted.inflated_size.x > 1.0, "the fit is not exact here");
     // a hover at the true centre's position at t_switch + 1 s collides with the truth; a
