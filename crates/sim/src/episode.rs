@@ -266,9 +266,9 @@ pub fn hover(
 /// true path, to size the planner's box (only the planner's input: plans are judged exactly).
 const FIT_CHECK_SAMPLES: usize = 400;
 
-/// The predicted centre path of `obstacle` (true path in world time) over `[t_switch, t_switch
-/// + 10]`, observed at `t_observe`, fitted in world coordinates with time 0 at `t_switch`.
-/// An exact prediction's box is grown on each axis by 1.25× the fit's largest sampled
+/// The predicted centre path of `obstacle` (true path in world time) over
+/// `[t_switch, t_switch + 10]`, observed at `t_observe`, fitted in world coordinates with
+/// time 0 at `t_switch`. An exact prediction's box is grown on each axis by 1.25× the fit's largest sampled
 /// deviation from the true path on that axis (+ 1 mm a side), so that a plan clear of the fit
 /// is usually clear of the truth too; the commit is judged against the truth regardless.
 pub fn predict(
