@@ -262,10 +262,8 @@ impl SimConfig {
 
     /// Parses and validates config text; `path` names the source in errors.
     pub fn parse(text: &str, path: &Path) -> Result<SimConfig, SimError> {
-        let config: SimConfig = toml::from_str(text).map_err(|e| SimError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let config: SimConfig = cgd_io::parse_toml(text, &path.display().to_string())
+            .map_err(|e| SimError::Toml(e.to_string()))?;
         config.validate(path)?;
         Ok(config)
     }

@@ -39,6 +39,9 @@ pub enum SimError {
     },
     #[error("{}: {message}", path.display())]
     Parse { path: PathBuf, message: String },
+    /// A config that is not valid TOML for its fields: one line naming the file and the field.
+    #[error("{0}")]
+    Toml(String),
     #[error("{}: field `{field}`: {reason}", path.display())]
     Config {
         path: PathBuf,

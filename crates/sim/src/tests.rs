@@ -125,7 +125,13 @@ fn bad_periods_and_unknown_keys_are_refused_by_field() {
     let e = SimConfig::parse(&text, Path::new("t.toml"))
         .unwrap_err()
         .to_string();
-    assert!(e.contains("warp"), "{e}");
+    assert!(e.contains("warp") && e.contains("t.toml"), "{e}");
+    // a TOML error is one line naming the file and the field
+    let text = TINY.replace("period_s = 0.2", "period_s = \"fast\"");
+    let e = SimConfig::parse(&text, Path::new("t.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(!e.contains('\n') && e.contains("t.toml") && e.contains("loop.period_s"), "{e}");
 }
 
 #[test]
