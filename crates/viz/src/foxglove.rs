@@ -560,7 +560,7 @@ mod tests {
         let plan = PlanJson {
             scenario: ScenarioJson::from_scenario(&scenario),
             trajectory: TrajectoryJson::from_trajectory(chosen),
-            metrics: MetricsJson {
+            metrics: Some(MetricsJson {
                 cost: 17.0,
                 collision: false,
                 dynamic_violation: false,
@@ -569,7 +569,7 @@ mod tests {
                 control_point_usage: None,
                 dense_usage: None,
                 safety: None,
-            },
+            }),
             certificate: None,
             extra: Default::default(),
         };
