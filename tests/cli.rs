@@ -1,5 +1,8 @@
 //! End-to-end tests of the `cgd` binary: scenario → expert → check, bad input and exit codes,
 //! and the whole pipeline generate → train → sample → check on tiny data.
+//!
+//! One file, though over 600 lines: the end-to-end tests share the binary runner and the
+//! fixtures defined here, and cargo links every file of `tests/` as its own binary.
 
 use std::path::Path;
 use std::process::{Command, Output};

@@ -1,4 +1,7 @@
 //! Tests of generation, resumption and reading with a fast fake planner.
+//!
+//! One file, though over 600 lines: every test here drives generation, resumption and reading
+//! through the fake planner and the config fixtures defined at its top.
 
 use std::collections::BTreeMap;
 use std::path::Path;

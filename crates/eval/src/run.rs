@@ -1,16 +1,16 @@
 //! `run_eval`: every row of a table over the same scenarios, then `table.md`, `table.csv`,
 //! `summary.json` and `plans/<NN>-<label>.json`.
 //!
+//! One file, though over 600 lines, for now: it mixes rendering, execution and row
+//! orchestration, and the restructuring issue (#13) splits it; until then the three share the
+//! row and record types defined here.
+//!
 //! Timing mode (`timing = true`, the default) runs every query one after another inside a
 //! one-thread rayon pool, so that neither the students' kernels nor anything else spreads a
 //! query over several cores: the computation column is then the wall time of one whole
 //! query on one thread (SPEC §5). With `timing = false` the scenarios of a row run in
 //! parallel (one planner per worker) and the computation column only shows what it cost.
 //! Each checkpoint is loaded once; its planner is reused across rows with `set_config`.
-//!
-//! One file, though over 600 lines, for now: it mixes rendering, execution and row
-//! orchestration, and the restructuring issue (#13) splits it; until then the three share the
-//! row and record types defined here.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

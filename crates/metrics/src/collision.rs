@@ -3,6 +3,9 @@
 //! several obstacles combine ([`CollisionReport::merge`]). The polynomial helper it runs on
 //! lives in [`poly`].
 //!
+//! One file, though over 600 lines: about half is its property tests against sampled checks,
+//! which need the private interval and candidate helpers; the method itself is one algorithm.
+//!
 //! # Method
 //!
 //! `[0, t_final]` is split at the union of the trajectory's knots, the obstacle path's knots
@@ -37,9 +40,6 @@
 //! [`CollisionReport::undecided`] — a collision over the whole span (first inside at 0, time
 //! inside `t_final`, infinite penetration, zero clearance) — so a NaN plan is never ranked as
 //! feasible. Every loop is bounded (the root finder caps its iterations), so no input can hang.
-//!
-//! One file, though over 600 lines: about half is its property tests against sampled checks,
-//! which need the private interval and candidate helpers; the method itself is one algorithm.
 
 pub mod poly;
 

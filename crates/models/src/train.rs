@@ -1,6 +1,10 @@
 //! Training both students: a custom, resumable, deterministic loop (AdamW, linear warm-up +
 //! cosine learning rate, EMA for the DDPM, a checkpoint and `losses.csv` per epoch).
 //!
+//! One file, though over 600 lines, for now: the config, the data preparation and the epoch
+//! loop share private types; the restructuring issue (#13) moves training into its own crate
+//! and splits it there.
+//!
 //! Determinism: weights are initialised from `seed` under a crate-wide lock; the
 //! train/validation split comes from `seed`; epoch `e`'s shuffling, noise and timesteps come
 //! from a ChaCha8 stream derived from `(seed, e)`; validation uses fixed draws. So a run

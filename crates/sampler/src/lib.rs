@@ -6,6 +6,9 @@
 //! rollout and best-of-N selection. The MLP student goes through the same modules without a
 //! denoising loop.
 //!
+//! One file, though over 600 lines, for now: the config, the results and `plan()` share the
+//! planner's private state; the restructuring issue (#13) splits them.
+//!
 //! Data flow: scenario → observation → student → guided sampler → trajectories → metrics.
 
 pub mod envelope;

@@ -1,5 +1,8 @@
 //! One episode of closed-loop replanning ([`run_episode`]).
 //!
+//! One file, though over 600 lines: the loop, its replanning instant and the flight metrics all
+//! read and write the episode record and the private replanning types defined here.
+//!
 //! A perfect tracker flies the committed plan (at first: hovering at the start). At each
 //! replanning instant `t` the planner is asked for a plan that takes over at the switch time
 //! `t_s = t + Δ` (clock `frozen`; `wall`: see below):

@@ -7,6 +7,10 @@
 //! `config.json` and a resumed run must match it (the episode count may change). With
 //! `record_queries` every episode's agent-frame queries go to `episodes/ROW/queries/NNN.jsonl`
 //! (before its record) and all of them, row by row and episode by episode, to `queries.jsonl`.
+//!
+//! One file, though over 600 lines, for now: running the rows and rendering their summary
+//! (Markdown, CSV) share the row summary type; the restructuring issue (#13) splits rendering
+//! out, as for `cgd eval`.
 
 use std::path::{Path, PathBuf};
 

@@ -131,7 +131,10 @@ fn bad_periods_and_unknown_keys_are_refused_by_field() {
     let e = SimConfig::parse(&text, Path::new("t.toml"))
         .unwrap_err()
         .to_string();
-    assert!(!e.contains('\n') && e.contains("t.toml") && e.contains("loop.period_s"), "{e}");
+    assert!(
+        !e.contains('\n') && e.contains("t.toml") && e.contains("loop.period_s"),
+        "{e}"
+    );
 }
 
 #[test]

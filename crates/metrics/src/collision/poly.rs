@@ -2,6 +2,9 @@
 //! [`MAX_COEFFICIENTS`] coefficients, so no allocation), and a real-root finder on a closed
 //! interval, for the exact collision test of [`super`].
 //!
+//! One file, though over 600 lines: the polynomial type, its root finder and their property
+//! tests (about a quarter of the file) belong together.
+//!
 //! The root finder is recursive: the real roots of the derivative split `[a, b]` into pieces on
 //! which the polynomial is monotone ([`MonotonePieces`]); a piece whose end values have strictly
 //! opposite signs holds exactly one root, located by safeguarded Newton iteration inside a
@@ -13,9 +16,6 @@
 //! "Exact" therefore means: every sign change of the polynomial *as evaluated in floating point*
 //! is found to within [`ROOT_TOLERANCE`]; near a root of multiplicity `k` the computed and the
 //! true root can differ by about `(rounding error / |p^(k)|)^(1/k)`, as for any method.
-//!
-//! One file, though over 600 lines: the polynomial type, its root finder and their property
-//! tests (about a quarter of the file) belong together.
 
 use std::ops::{Add, Neg, Sub};
 
