@@ -73,26 +73,23 @@ pub fn run(command: Command) -> Result<(), Failure> {
             // files derived from the plan go beside it unless named
             let plot = plot.unwrap_or_else(|| out.with_extension("png"));
             let mcap = mcap.unwrap_or_else(|| out.with_extension("mcap"));
+            // the student's kind decides the default start step (an unreadable checkpoint is
+            // reported when the planner loads it)
+            let is_ddpm = cgd_models::read_checkpoint_meta(&checkpoint)
+                .ok()
+                .map(|m| m.student_kind == cgd_models::StudentKind::Ddpm);
             let start_step = match (start_step, all_steps) {
                 (Some(step), _) => Some(step),
-                (None, true) => None,
-                (None, false) => cgd_models::read_checkpoint_meta(&checkpoint)
-                    .ok()
-                    .filter(|m| m.student_kind == cgd_models::StudentKind::Ddpm)
-                    .map(|_| RECOMMENDED_START_STEP),
-            };
-            if all_steps {
-                let meta = cgd_models::read_checkpoint_meta(&checkpoint);
-                if let Ok(m) = meta {
-                    if m.student_kind != cgd_models::StudentKind::Ddpm {
-                        return Err(anyhow!(
-                            "--all-steps: {} is an MLP, which has no denoising steps",
-                            checkpoint.display()
-                        )
-                        .into());
-                    }
+                (None, true) if is_ddpm == Some(false) => {
+                    return Err(anyhow!(
+                        "--all-steps: {} is an MLP, which has no denoising steps",
+                        checkpoint.display()
+                    )
+                    .into())
                 }
-            }
+                (None, true) => None,
+                (None, false) => (is_ddpm == Some(true)).then_some(RECOMMENDED_START_STEP),
+            };
             let scenario = match scenario {
                 Some(path) => load_scenario(&path)?,
                 None => draw(&dist, seed)?,

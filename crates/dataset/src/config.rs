@@ -181,14 +181,7 @@ impl DatasetConfig {
             path: shown.clone(),
             source: e,
         })?;
-        let sha = {
-            use sha2::Digest;
-            let digest = sha2::Sha256::digest(&bytes);
-            digest
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect::<String>()
-        };
+        let sha = cgd_io::sha256_bytes(&bytes);
         let text = String::from_utf8(bytes).map_err(|_| DatasetError::Config {
             path: shown.clone(),
             message: "not UTF-8 text".into(),
