@@ -219,15 +219,8 @@ impl PartialWriter {
                 message_schema().to_string().as_bytes(),
             )
             .map_err(mcap_err)?;
-        let scene_schema = writer
-            .add_schema(
-                cgd_viz::foxglove::SCENE_UPDATE_SCHEMA_NAME,
-                "jsonschema",
-                cgd_viz::foxglove::scene_update_schema()
-                    .to_string()
-                    .as_bytes(),
-            )
-            .map_err(mcap_err)?;
+        let scene_schema =
+            cgd_viz::foxglove::add_scene_update_schema(&mut writer).map_err(mcap_err)?;
         let channel_metadata: BTreeMap<String, String> = [
             (CONFIG_KEY.to_string(), identity_toml.to_string()),
             ("schema_version".to_string(), SCHEMA_VERSION.to_string()),

@@ -86,15 +86,7 @@ pub fn write_flight_mcap(path: &Path, episode: &Episode) -> Result<(), SimError>
                 .profile(""),
         )
         .map_err(err)?;
-        let schema = writer
-            .add_schema(
-                cgd_viz::foxglove::SCENE_UPDATE_SCHEMA_NAME,
-                "jsonschema",
-                cgd_viz::foxglove::scene_update_schema()
-                    .to_string()
-                    .as_bytes(),
-            )
-            .map_err(err)?;
+        let schema = cgd_viz::foxglove::add_scene_update_schema(&mut writer).map_err(err)?;
         let channel = writer
             .add_channel(schema, "/scene", "json", &BTreeMap::new())
             .map_err(err)?;

@@ -40,6 +40,18 @@ const NANOS_PER_SECOND: f64 = 1e9;
 
 /// The JSON schema (draft 2020-12) of the `foxglove.SceneUpdate` fields this crate writes: a
 /// subset of Foxglove's published schema with the same names and meanings.
+/// Adds the `foxglove.SceneUpdate` JSON schema to an MCAP writer (every scene this project
+/// writes uses it) and returns its id, for the caller's `/scene` channel.
+pub fn add_scene_update_schema<W: std::io::Write + std::io::Seek>(
+    writer: &mut mcap::Writer<W>,
+) -> Result<u16, mcap::McapError> {
+    writer.add_schema(
+        SCENE_UPDATE_SCHEMA_NAME,
+        "jsonschema",
+        scene_update_schema().to_string().as_bytes(),
+    )
+}
+
 pub fn scene_update_schema() -> Value {
     let number = json!({"type": "number"});
     let time = json!({
@@ -414,13 +426,7 @@ pub fn write_plan_mcap(
                 .profile(""),
         )
         .map_err(&err)?;
-        let scene_schema = writer
-            .add_schema(
-                SCENE_UPDATE_SCHEMA_NAME,
-                "jsonschema",
-                scene_update_schema().to_string().as_bytes(),
-            )
-            .map_err(&err)?;
+        let scene_schema = add_scene_update_schema(&mut writer).map_err(&err)?;
         let plan_schema_id = writer
             .add_schema(
                 PLAN_SCHEMA_NAME,
