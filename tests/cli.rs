@@ -7,20 +7,9 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn cgd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cgd"))
-        .args(args)
-        .output()
-        .expect("the cgd binary runs")
-}
+mod common;
 
-fn path(p: &Path) -> &str {
-    p.to_str().expect("utf-8 temp path")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{cgd, path, stderr};
 
 #[test]
 fn scenario_expert_check_round_trip() {

@@ -2,23 +2,9 @@
 //! summary, one flight file, figure and Foxglove scene per episode, a resumed run redoes nothing, and bad input
 //! (Δ ≤ 0, an unknown key, an unknown row) exits with 2 naming the field.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn cgd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cgd"))
-        .args(args)
-        .output()
-        .expect("the cgd binary runs")
-}
-
-fn path(p: &Path) -> &str {
-    p.to_str().expect("utf-8 temp path")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{cgd, path, stderr};
 
 const CONFIG: &str = r#"
 title = "e2e"

@@ -1,0 +1,22 @@
+//! What every end-to-end test of the `cgd` binary uses: running it, and reading its answer.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// Runs the built `cgd` with `args`.
+pub fn cgd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cgd"))
+        .args(args)
+        .output()
+        .expect("the cgd binary runs")
+}
+
+/// A temporary path as the `&str` an argument list takes.
+pub fn path(p: &Path) -> &str {
+    p.to_str().expect("utf-8 temp path")
+}
+
+/// What the command printed on stderr.
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
