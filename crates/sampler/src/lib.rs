@@ -303,10 +303,14 @@ impl SamplerConfig {
         if !(self.qp.limit_margin >= 0.0 && self.qp.limit_margin < 1.0) {
             return bad("qp.limit_margin", "must be in [0, 1)");
         }
-        if self.qp.max_t_final_raises > 100 || self.qp.safe_t_final_lowerings > 100 {
+        if self.qp.max_t_final_raises > 100
+            || self.qp.safe_t_final_lowerings > 100
+            || self.qp.t_final_shortenings > 100
+        {
             return bad(
                 "qp.max_t_final_raises",
-                "max_t_final_raises and safe_t_final_lowerings must be at most 100",
+                "max_t_final_raises, safe_t_final_lowerings and t_final_shortenings must be at \
+                 most 100",
             );
         }
         if self.safe.sweep_samples_per_segment > 10_000 {
@@ -375,6 +379,9 @@ pub struct Rollout {
     pub status: RolloutStatus,
     /// How often the QP raised t_f for this rollout.
     pub t_final_raises: usize,
+    /// How often a shorter t_f replaced the QP's first feasible one (`qp.t_final_shortenings`;
+    /// only the chosen rollout is shortened).
+    pub t_final_shortenings: usize,
     /// The safe QP's planes, when it solved: the rollout is collision-free by construction
     /// relative to the scenario's (predicted) obstacle paths.
     pub certificate: Option<Certificate>,
@@ -726,6 +733,8 @@ impl Planner {
             )
         });
         let mut rollouts = Vec::with_capacity(self.actions.len());
+        // Each rollout's QP input (the shortening starts from it again).
+        let mut targets = Vec::with_capacity(self.actions.len());
         for (i, action) in self.actions.iter().enumerate() {
             if non_finite.contains(&i) {
                 rollouts.push(Rollout {
@@ -736,14 +745,17 @@ impl Planner {
                         "the network produced a non-finite value".into(),
                     ),
                     t_final_raises: 0,
+                    t_final_shortenings: 0,
                     certificate: None,
                 });
+                targets.push(*action);
                 continue;
             }
             let mut action = *action;
             action.t_final_s = action
                 .t_final_s
                 .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
+            let target = action;
             let mut status = RolloutStatus::Ok;
             let mut raises = 0;
             let mut certificate = None;
@@ -788,12 +800,14 @@ impl Planner {
                 .as_ref()
                 .map(|t| evaluate(t, scenario, &config.cost));
             timing.metrics_ms += ms(t0);
+            targets.push(target);
             rollouts.push(Rollout {
                 action,
                 trajectory,
                 evaluation,
                 status,
                 t_final_raises: raises,
+                t_final_shortenings: 0,
                 certificate,
             });
         }
@@ -804,6 +818,22 @@ impl Planner {
             .collect();
         let evaluations: Vec<Evaluation> = evaluated.iter().map(|(_, e)| *e).collect();
         let best = select_best(&evaluations).map(|k| evaluated[k].0);
+        if let Some(i) = best.filter(|_| config.qp_enabled && config.qp.t_final_shortenings > 0) {
+            // Only the chosen rollout is shortened: its cost only falls, so it stays chosen.
+            let t0 = Instant::now();
+            let rollout = &mut rollouts[i];
+            // Certified plans are shortened by the safe QP only, so that they stay certified;
+            // the plain QP shortens where the safe QP is off.
+            let qp = match (&rollout.certificate, plane_finder.as_ref()) {
+                (Some(_), Some(finder)) => self.safe_qp.as_mut().map(|qp| (qp, Some(finder))),
+                (None, None) => self.qp.as_mut().map(|qp| (qp, None)),
+                _ => None,
+            };
+            if let (Some((qp, finder)), RolloutStatus::Ok) = (qp, &rollout.status) {
+                shorten_t_final(qp, finder, scenario, &targets[i], &config, rollout)?;
+            }
+            timing.qp_ms += ms(t0);
+        }
         let status = match best.and_then(|i| rollouts[i].evaluation) {
             None => PlanStatus::NetworkFailure,
             Some(e) if e.is_feasible() => PlanStatus::Feasible,
@@ -842,6 +872,57 @@ impl Planner {
             self.tf_guide = Some((*limits, TfGuide::new(self.config.tf.clone(), limits)));
         }
     }
+}
+
+/// The QP's t_f shortening (`qp.t_final_shortenings`): projects `target` (the rollout's QP
+/// input) at the kept t_f divided by the raise factor, again and again, and keeps each
+/// shorter plan that is feasible by the exact test (and certified when `finder` is given)
+/// and cheaper than the one it replaces; stops at the first that is not. The paper's QP
+/// keeps the first t_f that works, which after the t_f guide is often longer than needed.
+fn shorten_t_final(
+    qp: &mut MinimumDeviationQp,
+    finder: Option<&PlaneFinder>,
+    scenario: &Scenario,
+    target: &Action,
+    config: &SamplerConfig,
+    rollout: &mut Rollout,
+) -> Result<(), SamplerError> {
+    let Some(mut kept_cost) = rollout.evaluation.map(|e| e.cost.total) else {
+        return Ok(());
+    };
+    let mut kept_is_feasible = rollout.evaluation.is_some_and(|e| e.is_feasible());
+    for _ in 0..config.qp.t_final_shortenings {
+        let mut candidate = *target;
+        candidate.t_final_s = rollout.action.t_final_s / config.qp.t_final_raise_factor;
+        if candidate.t_final_s < config.tf.min_t_final_s {
+            break;
+        }
+        let outcome = match finder {
+            Some(finder) => qp.project_safe_exactly(&scenario.start, &candidate, finder)?,
+            None => qp.project_exactly(&scenario.start, &candidate)?,
+        };
+        let certified = finder.is_none() || outcome.certificate.is_some();
+        if !(outcome.feasible && certified) {
+            break;
+        }
+        let Ok(trajectory) = Trajectory::from_action(&scenario.start, &outcome.action) else {
+            break;
+        };
+        let evaluation = evaluate(&trajectory, scenario, &config.cost);
+        let better =
+            evaluation.is_feasible() && (!kept_is_feasible || evaluation.cost.total < kept_cost);
+        if !better {
+            break;
+        }
+        kept_cost = evaluation.cost.total;
+        kept_is_feasible = true;
+        rollout.action = outcome.action;
+        rollout.trajectory = Some(trajectory);
+        rollout.evaluation = Some(evaluation);
+        rollout.certificate = outcome.certificate;
+        rollout.t_final_shortenings += 1;
+    }
+    Ok(())
 }
 
 /// Goal → t_f guide → collision guide → goal again (except after the last step).

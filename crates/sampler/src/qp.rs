@@ -52,6 +52,11 @@ pub struct QpConfig {
     /// The safe QP only: when no raise worked, t_f is divided by the raise factor and tried
     /// again, at most this many times.
     pub safe_t_final_lowerings: usize,
+    /// After choosing the best rollout, the sampler projects its QP input at the chosen t_f
+    /// divided by the raise factor, again and again, at most this many times, keeping each
+    /// shorter plan that is feasible, collision-free (certified, when the chosen one was) and
+    /// cheaper (0: the paper's QP, which keeps the first t_f that works).
+    pub t_final_shortenings: usize,
 }
 
 impl Default for QpConfig {
@@ -64,6 +69,7 @@ impl Default for QpConfig {
             t_final_raise_factor: 1.15,
             max_t_final_raises: 12,
             safe_t_final_lowerings: 6,
+            t_final_shortenings: 0,
         }
     }
 }
@@ -537,7 +543,22 @@ impl MinimumDeviationQp {
                 "this QP was laid out with plane rows: use project_safe".into(),
             ));
         }
-        self.project_with(start, target, None)
+        let attempts = self.raise_schedule(false);
+        self.project_with(start, target, None, &attempts)
+    }
+
+    /// Projects `target` onto the dynamically feasible set at exactly its t_f (no raise).
+    pub fn project_exactly(
+        &mut self,
+        start: &InitialState,
+        target: &Action,
+    ) -> Result<QpOutcome, SamplerError> {
+        if self.obstacles != 0 {
+            return Err(SamplerError::Qp(
+                "this QP was laid out with plane rows: use project_safe_exactly".into(),
+            ));
+        }
+        self.project_with(start, target, None, &[(0, 1.0)])
     }
 
     /// The safe QP: projects `target` onto the set that is dynamically feasible and beyond
@@ -549,6 +570,43 @@ impl MinimumDeviationQp {
         target: &Action,
         finder: &PlaneFinder,
     ) -> Result<QpOutcome, SamplerError> {
+        let attempts = self.raise_schedule(true);
+        self.project_safe_over(start, target, finder, &attempts)
+    }
+
+    /// The safe QP at exactly `target`'s t_f (no raise, no lowering).
+    pub fn project_safe_exactly(
+        &mut self,
+        start: &InitialState,
+        target: &Action,
+        finder: &PlaneFinder,
+    ) -> Result<QpOutcome, SamplerError> {
+        self.project_safe_over(start, target, finder, &[(0, 1.0)])
+    }
+
+    /// t_f as given, then raised; the safe QP then also tries it lowered: when the start
+    /// heads for an obstacle, the points fixed by the start state clear it only on a short
+    /// first segment. Each entry is (raises counted, scale of the target's t_f).
+    fn raise_schedule(&self, safe: bool) -> Vec<(usize, f64)> {
+        let factor = self.config.t_final_raise_factor;
+        let lowerings = if safe {
+            self.config.safe_t_final_lowerings
+        } else {
+            0
+        };
+        (0..=self.config.max_t_final_raises)
+            .map(|k| (k, factor.powi(k as i32)))
+            .chain((1..=lowerings).map(|k| (0, factor.powi(-(k as i32)))))
+            .collect()
+    }
+
+    fn project_safe_over(
+        &mut self,
+        start: &InitialState,
+        target: &Action,
+        finder: &PlaneFinder,
+        attempts: &[(usize, f64)],
+    ) -> Result<QpOutcome, SamplerError> {
         if finder.obstacle_count() != self.obstacles {
             return Err(SamplerError::Qp(format!(
                 "safe QP laid out for {} obstacles, asked about {}",
@@ -557,7 +615,7 @@ impl MinimumDeviationQp {
             )));
         }
         self.plane_margin_m = finder.margin_m();
-        let mut outcome = self.project_with(start, target, Some(finder))?;
+        let mut outcome = self.project_with(start, target, Some(finder), attempts)?;
         if outcome.feasible {
             let certificate = Certificate {
                 hull: BEZIER_HULL.into(),
@@ -583,23 +641,12 @@ impl MinimumDeviationQp {
         start: &InitialState,
         target: &Action,
         finder: Option<&PlaneFinder>,
+        attempts: &[(usize, f64)],
     ) -> Result<QpOutcome, SamplerError> {
         let mut current = *target;
         let mut solves = 0;
         let mut last_status = String::from("not solved");
-        // t_f as given, then raised; the safe QP then also tries it lowered: when the start
-        // heads for an obstacle, the points fixed by the start state clear it only on a
-        // short first segment.
-        let factor = self.config.t_final_raise_factor;
-        let lowerings = if finder.is_some() {
-            self.config.safe_t_final_lowerings
-        } else {
-            0
-        };
-        let attempts = (0..=self.config.max_t_final_raises)
-            .map(|k| (k, factor.powi(k as i32)))
-            .chain((1..=lowerings).map(|k| (0, factor.powi(-(k as i32)))));
-        for (raise, scale) in attempts {
+        for &(raise, scale) in attempts {
             current.t_final_s = target.t_final_s * scale;
             if let Some(finder) = finder {
                 let q = cgd_trajectory::Trajectory::from_action(start, &current)
@@ -659,7 +706,7 @@ impl MinimumDeviationQp {
         }
         Ok(QpOutcome {
             action: current,
-            t_final_raises: self.config.max_t_final_raises,
+            t_final_raises: attempts.iter().map(|&(raise, _)| raise).max().unwrap_or(0),
             feasible: false,
             solver_status: last_status,
             solves,

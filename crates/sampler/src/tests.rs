@@ -385,3 +385,55 @@ fn absurd_counts_and_factors_are_refused() {
     config.inference_steps = Some(MAX_INFERENCE_STEPS + 1);
     assert!(config.validate().is_err());
 }
+
+#[test]
+fn shortening_t_final_only_ever_keeps_a_shorter_cheaper_feasible_chosen_plan() {
+    let mut shortened = 0;
+    for modules in ["all", "goal,tf,collision,qp"] {
+        for student in [ddpm(), mlp()] {
+            let paper = SamplerConfig::default().with_modules(modules.parse().unwrap(), None);
+            let mut shortening = paper.clone();
+            shortening.qp.t_final_shortenings = 4;
+            let mut planner = Planner::new(student, paper).unwrap();
+            for seed in 0..4 {
+                let s = scenario(seed);
+                let before = planner.plan_seeded(&s, seed).unwrap();
+                planner.set_config(shortening.clone()).unwrap();
+                let after = planner.plan_seeded(&s, seed).unwrap();
+                let mut config = shortening.clone();
+                config.qp.t_final_shortenings = 0;
+                planner.set_config(config).unwrap();
+                assert_eq!(
+                    after.best, before.best,
+                    "{modules} {seed}: the choice stays"
+                );
+                for (i, (b, a)) in before.rollouts.iter().zip(&after.rollouts).enumerate() {
+                    assert!(a.t_final_shortenings <= 4);
+                    if a.t_final_shortenings == 0 {
+                        assert_eq!(
+                            a.action, b.action,
+                            "{modules} {seed}: untouched when not shortened"
+                        );
+                        continue;
+                    }
+                    assert_eq!(Some(i), after.best, "only the chosen rollout is shortened");
+                    shortened += 1;
+                    let (eb, ea) = (b.evaluation.unwrap(), a.evaluation.unwrap());
+                    assert!(a.action.t_final_s < b.action.t_final_s);
+                    assert!(
+                        ea.is_feasible(),
+                        "{modules} {seed}: a shortened plan is feasible"
+                    );
+                    if eb.is_feasible() {
+                        assert!(ea.cost.total < eb.cost.total);
+                    }
+                    assert_eq!(a.certificate.is_some(), b.certificate.is_some());
+                    if let (Some(c), Some(t)) = (&a.certificate, &a.trajectory) {
+                        assert!(cgd_safety::verify(c, &t.position, &s.obstacles).is_ok());
+                    }
+                }
+            }
+        }
+    }
+    assert!(shortened > 0, "no rollout was ever shortened");
+}
