@@ -13,16 +13,12 @@
 //! Its solution is collision-free at every instant by construction, relative to the
 //! obstacles' predicted paths, and the planes are its [`Certificate`].
 
+use cgd_qp::{FixedPatternQp, Settings, Solution, Status as SolverStatus};
 use cgd_safety::hull::{bezier_matrix, free_coefficients as bezier_free, pinned_part};
 use cgd_safety::{Certificate, ChosenPlane, PlaneFinder, BEZIER_HULL, SEGMENTS};
 use cgd_trajectory::{
     Action, InitialState, Limits, FIRST_FREE_POSITION, FIRST_FREE_YAW, FREE_POSITION_POINTS,
     FREE_YAW_POINTS,
-};
-use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
-    SolverStatus,
 };
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -151,20 +147,19 @@ pub struct MinimumDeviationQp {
     x_target: Vec<f64>,
     /// Scratch: A x_target.
     ax: Vec<f64>,
-    solver: Option<DefaultSolver<f64>>,
-    /// How many times a solver was set up (once per limit set when the reuse works).
-    setups: usize,
+    /// The solver, set up at the first solve and updated in place after.
+    qp: FixedPatternQp,
 }
 
 const N_VARIABLES: usize = 3 * FREE_POSITION_POINTS + FREE_YAW_POINTS;
 
-fn settings() -> DefaultSettings<f64> {
-    DefaultSettingsBuilder::default()
-        .verbose(false)
-        .presolve_enable(false)
-        .iterative_refinement_enable(false)
-        .build()
-        .unwrap_or_default()
+fn settings() -> Settings<f64> {
+    Settings {
+        verbose: false,
+        presolve_enable: false,
+        iterative_refinement_enable: false,
+        ..Settings::default()
+    }
 }
 
 /// Free-variable coefficients of one operator row over all control points: q3..q6 as they
@@ -337,6 +332,19 @@ impl MinimumDeviationQp {
             colptr.push(rowval.len());
         }
         let n_rows = rows.len() + plane_rows.len();
+        let p_entries: Vec<(usize, usize)> = (0..N_VARIABLES).map(|i| (i, i)).collect();
+        let a_entries: Vec<(usize, usize)> = (0..N_VARIABLES)
+            .flat_map(|col| (colptr[col]..colptr[col + 1]).map(move |k| (k, col)))
+            .map(|(k, col)| (rowval[k], col))
+            .collect();
+        let qp = FixedPatternQp::new(
+            N_VARIABLES,
+            n_rows,
+            &p_entries,
+            &a_entries,
+            settings(),
+            true,
+        );
         Self {
             config,
             limits: *limits,
@@ -357,8 +365,7 @@ impl MinimumDeviationQp {
             q: vec![0.0; N_VARIABLES],
             x_target: vec![0.0; N_VARIABLES],
             ax: Vec::with_capacity(n_rows),
-            solver: None,
-            setups: 0,
+            qp,
         }
     }
 
@@ -485,51 +492,19 @@ impl MinimumDeviationQp {
 
     /// Number of solver set-ups so far (one per limit set while the reuse works).
     pub fn setups(&self) -> usize {
-        self.setups
+        self.qp.setups()
     }
 
-    fn solve_once(&mut self) -> Result<(SolverStatus, Vec<f64>), SamplerError> {
-        let solver_error = |e: String| SamplerError::Qp(e);
-        if let Some(solver) = self.solver.as_mut() {
-            solver
-                .update_A(&self.nzval)
-                .map_err(|e| solver_error(format!("update_A: {e:?}")))?;
-            solver
-                .update_b(&self.b)
-                .map_err(|e| solver_error(format!("update_b: {e:?}")))?;
-            solver
-                .update_q(&self.q)
-                .map_err(|e| solver_error(format!("update_q: {e:?}")))?;
-        } else {
-            let p_diag: Vec<f64> = (0..N_VARIABLES)
+    /// One solve of the assembled data (P is sent only for the first set-up).
+    fn solve_once(&mut self) -> Result<Solution, SamplerError> {
+        let p_diag: Option<Vec<f64>> = (self.qp.setups() == 0).then(|| {
+            (0..N_VARIABLES)
                 .map(|i| weight_of(&self.config, i))
-                .collect();
-            let p = CscMatrix::new(
-                N_VARIABLES,
-                N_VARIABLES,
-                (0..=N_VARIABLES).collect(),
-                (0..N_VARIABLES).collect(),
-                p_diag,
-            );
-            let a = CscMatrix::new(
-                self.n_rows(),
-                N_VARIABLES,
-                self.colptr.clone(),
-                self.rowval.clone(),
-                self.nzval.clone(),
-            );
-            let cones = [NonnegativeConeT(self.n_rows())];
-            let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings())
-                .map_err(|e| solver_error(format!("setup: {e:?}")))?;
-            self.solver = Some(solver);
-            self.setups += 1;
-        }
-        let solver = self
-            .solver
-            .as_mut()
-            .ok_or_else(|| solver_error("no solver".into()))?;
-        solver.solve();
-        Ok((solver.solution.status, solver.solution.x.clone()))
+                .collect()
+        });
+        self.qp
+            .solve(p_diag.as_deref(), &self.q, &self.nzval, &self.b)
+            .map_err(|e| SamplerError::Qp(e.to_string()))
     }
 
     /// Projects `target` onto the dynamically feasible set at its t_f, raising t_f when needed.
@@ -669,30 +644,28 @@ impl MinimumDeviationQp {
                     certificate: None,
                 });
             }
-            let (status, x) = self.solve_once()?;
+            let solution = self.solve_once()?;
             solves += 1;
-            last_status = format!("{status:?}");
-            match status {
-                SolverStatus::Solved | SolverStatus::AlmostSolved => {
+            last_status = format!("{:?}", solution.status());
+            match solution {
+                Solution::Solved { x, .. } => {
                     let mut action = current;
                     unpack(&x, &mut action);
-                    if action
-                        .free_position
-                        .iter()
-                        .all(|p| p.iter().all(|v| v.is_finite()))
-                    {
-                        return Ok(QpOutcome {
-                            action,
-                            t_final_raises: raise,
-                            feasible: true,
-                            solver_status: last_status,
-                            solves,
-                            certificate: None,
-                        });
-                    }
+                    return Ok(QpOutcome {
+                        action,
+                        t_final_raises: raise,
+                        feasible: true,
+                        solver_status: last_status,
+                        solves,
+                        certificate: None,
+                    });
                 }
-                SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {}
-                _ => {
+                // a non-finite minimiser: the next t_f may do better
+                Solution::Failed {
+                    status: SolverStatus::Solved | SolverStatus::AlmostSolved,
+                }
+                | Solution::Infeasible { .. } => {}
+                Solution::Failed { .. } => {
                     return Ok(QpOutcome {
                         action: current,
                         t_final_raises: raise,
@@ -925,7 +898,9 @@ mod tests {
         assert_eq!(out.action, target);
         // the solver, asked anyway, lands on the same point
         assert!(qp.assemble(&s.start, &target));
-        let (status, x) = qp.solve_once().unwrap();
+        let Solution::Solved { x, status } = qp.solve_once().unwrap() else {
+            panic!("solved");
+        };
         assert_eq!(status, SolverStatus::Solved);
         for (a, b) in x.iter().zip(&qp.x_target) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
