@@ -5,11 +5,11 @@
 //! fixtures defined here, and cargo links every file of `tests/` as its own binary.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
 mod common;
 
-use common::{cgd, path, stderr};
+use common::{assert_refused, cgd, path, stderr};
 
 #[test]
 fn scenario_expert_check_round_trip() {
@@ -396,22 +396,6 @@ fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
     }
     files.sort();
     files
-}
-
-/// A refusal: exit 2, one line, the wanted words, no 300-digit number.
-fn assert_refused(o: &Output, wanted: &[&str]) {
-    let e = stderr(o);
-    assert_eq!(o.status.code(), Some(2), "{e}");
-    assert_eq!(e.trim().lines().count(), 1, "{e}");
-    for w in wanted {
-        assert!(e.contains(w), "missing `{w}` in: {e}");
-    }
-    let longest_digits = e
-        .split(|c: char| !c.is_ascii_digit())
-        .map(str::len)
-        .max()
-        .unwrap_or(0);
-    assert!(longest_digits <= 20, "{e}");
 }
 
 fn tiny_dataset(dir: &Path, name: &str, scenarios: usize) -> std::path::PathBuf {

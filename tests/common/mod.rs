@@ -1,4 +1,5 @@
-//! What every end-to-end test of the `cgd` binary uses: running it, and reading its answer.
+//! What every end-to-end test of the `cgd` binary uses: running it, reading its answer, and
+//! checking a refusal.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -19,4 +20,21 @@ pub fn path(p: &Path) -> &str {
 /// What the command printed on stderr.
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A refusal: exit 2, one line, the wanted words, no 300-digit number.
+#[allow(dead_code)] // not every test binary checks a refusal
+pub fn assert_refused(o: &Output, wanted: &[&str]) {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert_eq!(e.trim().lines().count(), 1, "{e}");
+    for w in wanted {
+        assert!(e.contains(w), "missing `{w}` in: {e}");
+    }
+    let longest_digits = e
+        .split(|c: char| !c.is_ascii_digit())
+        .map(str::len)
+        .max()
+        .unwrap_or(0);
+    assert!(longest_digits <= 20, "{e}");
 }

@@ -36,7 +36,11 @@ pub fn run(command: Command) -> Result<(), Failure> {
             plot,
             config,
         } => expert(&scenario, all, &out, plot.as_deref(), config.as_deref()),
-        Command::Generate { config, quiet } => generate(&config, !quiet),
+        Command::Generate {
+            config,
+            shard,
+            quiet,
+        } => generate(&config, shard.as_deref(), !quiet),
         Command::Train {
             config,
             resume,
@@ -552,17 +556,38 @@ fn expert(
     Ok(())
 }
 
-fn generate(config_path: &Path, progress: bool) -> Result<(), Failure> {
-    let config = cgd_dataset::DatasetConfig::load(config_path).map_err(anyhow::Error::from)?;
+fn generate(config_path: &Path, shard: Option<&str>, progress: bool) -> Result<(), Failure> {
+    let mut config = cgd_dataset::DatasetConfig::load(config_path).map_err(anyhow::Error::from)?;
+    if let Some(text) = shard {
+        let shard: cgd_dataset::Shard = text.parse().map_err(|e| anyhow!("--shard: {e}"))?;
+        shard.fits(config.scenarios).map_err(|e| {
+            anyhow!(
+                "--shard {shard}: {e} ({}: `scenarios` = {})",
+                config_path.display(),
+                config.scenarios
+            )
+        })?;
+        config.shard = Some(shard);
+    }
     let summary = cgd_dataset::generate(&config, progress).map_err(anyhow::Error::from)?;
+    let which = match config.shard {
+        Some(shard) => {
+            format!(
+                " (shard {shard}: {} of {})",
+                cgd_dataset::shard::describe_range(&config.scenario_range()),
+                config.scenarios
+            )
+        }
+        None => String::new(),
+    };
     if summary.already_complete {
         println!(
-            "{} is already complete: nothing to do",
+            "{}{which} is already complete: nothing to do",
             summary.output.display()
         );
     } else {
         println!(
-            "wrote {}: {} scenarios, {} solved, {} infeasible, {} demonstrations ({} resumed), {:.1} s",
+            "wrote {}{which}: {} scenarios, {} solved, {} infeasible, {} demonstrations ({} resumed), {:.1} s",
             summary.output.display(),
             summary.scenarios,
             summary.solved,

@@ -107,10 +107,20 @@ pub enum Command {
         config: Option<PathBuf>,
     },
     /// Generate a data set of expert demonstrations (MCAP), resumable.
+    ///
+    /// With --shard K/N, only shard K of N: one job of N (e.g. a Slurm array or a Kubernetes
+    /// Indexed Job, README "Data sets on many machines"), each into its own resumable file;
+    /// `cgd train` takes the shards back as a list or a glob.
     Generate {
         /// Data-set config (TOML), e.g. configs/dataset.toml.
         #[arg(long)]
         config: PathBuf,
+        /// Write shard K of N (0 <= K < N): the config's scenarios floor(K*n/N) to
+        /// floor((K+1)*n/N) - 1 of n, each with the seed and expert output it has in the
+        /// unsharded run, into OUTPUT.shard-K-of-N.mcap beside the config's output (e.g.
+        /// datasets/id-train.shard-0-of-4.mcap). Overrides the config's `shard`.
+        #[arg(long, value_name = "K/N", allow_hyphen_values = true)]
+        shard: Option<String>,
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,

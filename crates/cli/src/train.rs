@@ -2,8 +2,11 @@
 //! turns expert demonstrations into training examples, trains, and keeps a loss CSV (written
 //! by the trainer), a PNG loss curve and the training envelope beside each checkpoint.
 //!
+//! `datasets` takes files and glob patterns; the shards of one data set (`cgd generate
+//! --shard K/N`) must all be given, each once, and train as the unsharded file would.
+//!
 //! Nothing is written before everything was checked: the config, every data set (present,
-//! whole unless `--allow-truncated`), the trainer's own checks, and the output folder (a
+//! whole unless `--allow-truncated`, its shards complete), the trainer's own checks, and the output folder (a
 //! checkpoint there is continued only with `--resume` and replaced only with `--overwrite`).
 //! The folder is locked for the whole run, so a second `train` into it is refused at once.
 
@@ -22,7 +25,8 @@ use crate::Failure;
 pub struct TrainRunConfig {
     /// "ddpm" or "mlp".
     pub student: StudentKind,
-    /// Expert data sets (MCAP) to train on.
+    /// Expert data sets (MCAP) to train on: files, or glob patterns of files such as
+    /// `datasets/id-train.shard-*-of-4.mcap` (every shard of a data set, each once).
     pub datasets: Vec<PathBuf>,
     /// Checkpoint folder.
     pub output: PathBuf,
@@ -44,72 +48,130 @@ pub struct TrainArgs<'a> {
     pub device: Device,
 }
 
-/// Converts data-set records into examples (skipping scenarios the expert could not solve).
-/// A data set that is missing is refused with the hint to generate it; one that is truncated
-/// or unfinished (no `cgd.dataset` record: its writer was interrupted) is refused unless
-/// `allow_truncated`, and then used with a warning.
+/// One data-set file read for training: its examples and observations, its part of which
+/// data set, and its SHA-256.
+struct FileExamples {
+    examples: Vec<Example>,
+    observations: Vec<Vec<f64>>,
+    part: Option<cgd_dataset::DatasetPart>,
+    hash: String,
+}
+
+/// Reads one data set and converts its records into examples (skipping scenarios the expert
+/// could not solve). A missing file is refused with the hint to generate it; one that is
+/// truncated or unfinished is refused unless `allow_truncated`, and then used with a warning.
+fn read_examples(path: &Path, allow_truncated: bool) -> anyhow::Result<FileExamples> {
+    if !path.exists() {
+        return Err(anyhow!(
+            "field `datasets`: {} does not exist; run `cgd generate --config CONFIG` first \
+             with the data-set config whose `output` it is (e.g. configs/dataset.toml)",
+            path.display()
+        ));
+    }
+    let dataset = cgd_dataset::read_dataset(path)?;
+    let incomplete = if dataset.truncated {
+        Some("truncated (the file ends inside a record: its writer was killed)")
+    } else if dataset.metadata.is_none() {
+        Some("unfinished (no `cgd.dataset` record: its writer did not finish)")
+    } else {
+        None
+    };
+    if let Some(what) = incomplete {
+        if !allow_truncated {
+            return Err(anyhow!(
+                "{}: {what}, {} whole records; rerun `cgd generate` with its config to \
+                 finish it, or pass --allow-truncated to train on them",
+                path.display(),
+                dataset.records.len()
+            ));
+        }
+        eprintln!(
+            "warning: {} is {what}; using its {} whole records (--allow-truncated)",
+            path.display(),
+            dataset.records.len()
+        );
+    }
+    let part = dataset.part();
+    let mut examples = Vec::new();
+    let mut observations = Vec::new();
+    for record in dataset.records {
+        if record.demonstrations.is_empty() {
+            continue;
+        }
+        let demonstrations = record
+            .demonstrations
+            .iter()
+            .map(|d| d.action.iter().map(|&v| v as f32).collect())
+            .collect();
+        examples.push(Example {
+            observation: record.observation.iter().map(|&v| v as f32).collect(),
+            demonstrations,
+            costs: record.demonstrations.iter().map(|d| d.cost).collect(),
+        });
+        observations.push(record.observation);
+    }
+    Ok(FileExamples {
+        examples,
+        observations,
+        part,
+        hash: cgd_dataset::file_hash(path)?,
+    })
+}
+
+/// Converts the data sets `entries` name into examples. An entry is a file or a glob pattern
+/// (`datasets/id-train.shard-*-of-4.mcap`, expanded in name order; one that matches nothing is
+/// refused). The shards of one data set must be all there, each once (a missing, repeated or
+/// overlapping shard is refused); they are read in scenario order at the place of the first,
+/// so that N shards train exactly as the unsharded file. `max_scenarios` keeps the first
+/// solved scenarios in that order. Returns the examples, their observations and the data
+/// sets' hash (their SHA-256s joined by `+`, in reading order).
 pub fn examples_from_datasets(
-    paths: &[PathBuf],
+    entries: &[PathBuf],
     max_scenarios: Option<usize>,
     allow_truncated: bool,
 ) -> anyhow::Result<(Vec<Example>, Vec<Vec<f64>>, String)> {
+    let files =
+        cgd_dataset::expand_dataset_paths(entries).map_err(|e| anyhow!("field `datasets`: {e}"))?;
+    let mut read = Vec::with_capacity(files.len());
+    for path in &files {
+        read.push(read_examples(path, allow_truncated)?);
+    }
+    // files that record no identity (a partial file cut before its first message) hold no
+    // scenario: they stand alone
+    let parts: Vec<(String, cgd_dataset::DatasetPart)> = files
+        .iter()
+        .zip(&read)
+        .enumerate()
+        .map(|(i, (path, r))| {
+            let part = r.part.clone().unwrap_or(cgd_dataset::DatasetPart {
+                name: path.display().to_string(),
+                set_identity: format!("<no identity: file {i}>"),
+                scenarios: 0,
+                shard: None,
+            });
+            (path.display().to_string(), part)
+        })
+        .collect();
+    let order =
+        cgd_dataset::order_dataset_parts(&parts).map_err(|e| anyhow!("field `datasets`: {e}"))?;
+    let mut slots: Vec<Option<FileExamples>> = read.into_iter().map(Some).collect();
     let mut examples = Vec::new();
     let mut observations = Vec::new();
     let mut hashes = Vec::new();
-    for path in paths {
-        if !path.exists() {
-            return Err(anyhow!(
-                "field `datasets`: {} does not exist; run `cgd generate --config CONFIG` first \
-                 with the data-set config whose `output` it is (e.g. configs/dataset.toml)",
-                path.display()
-            ));
-        }
-        let dataset = cgd_dataset::read_dataset(path)?;
-        let incomplete = if dataset.truncated {
-            Some("truncated (the file ends inside a record: its writer was killed)")
-        } else if dataset.metadata.is_none() {
-            Some("unfinished (no `cgd.dataset` record: its writer did not finish)")
-        } else {
-            None
+    for i in order {
+        let Some(file) = slots[i].take() else {
+            continue;
         };
-        if let Some(what) = incomplete {
-            if !allow_truncated {
-                return Err(anyhow!(
-                    "{}: {what}, {} whole records; rerun `cgd generate` with its config to \
-                     finish it, or pass --allow-truncated to train on them",
-                    path.display(),
-                    dataset.records.len()
-                ));
-            }
-            eprintln!(
-                "warning: {} is {what}; using its {} whole records (--allow-truncated)",
-                path.display(),
-                dataset.records.len()
-            );
-        }
-        hashes.push(cgd_dataset::file_hash(path)?);
-        for record in dataset.records {
-            if record.demonstrations.is_empty() {
-                continue;
-            }
-            let demonstrations = record
-                .demonstrations
-                .iter()
-                .map(|d| d.action.iter().map(|&v| v as f32).collect())
-                .collect();
-            examples.push(Example {
-                observation: record.observation.iter().map(|&v| v as f32).collect(),
-                demonstrations,
-                costs: record.demonstrations.iter().map(|d| d.cost).collect(),
-            });
-            observations.push(record.observation);
-            if max_scenarios.is_some_and(|m| examples.len() >= m) {
-                break;
-            }
-        }
+        hashes.push(file.hash);
+        examples.extend(file.examples);
+        observations.extend(file.observations);
+    }
+    if let Some(m) = max_scenarios {
+        examples.truncate(m);
+        observations.truncate(m);
     }
     if examples.is_empty() {
-        return Err(anyhow!("no solved scenario in {:?}", paths));
+        return Err(anyhow!("no solved scenario in {:?}", files));
     }
     Ok((examples, observations, hashes.join("+")))
 }

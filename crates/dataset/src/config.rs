@@ -1,5 +1,5 @@
-//! The data-set config (TOML): name, output, scenario distribution and count, seed, threads,
-//! the scenario sampler's numbers and the expert's. Defaults live in [`DatasetConfig::default`]
+//! The data-set config (TOML): name, output, scenario distribution and count, seed, shard,
+//! threads, the scenario sampler's numbers and the expert's. Defaults live in [`DatasetConfig::default`]
 //! only; unknown keys and bad values are refused naming the file and the field.
 
 use std::path::{Path, PathBuf};
@@ -8,6 +8,7 @@ use cgd_expert::ExpertConfig;
 use cgd_scenario::{Distribution, DistributionConfig};
 use serde::{Deserialize, Serialize};
 
+use crate::shard::{shard_path, Shard};
 use crate::DatasetError;
 
 /// Everything that defines a data set. Two configs that differ only in `threads` or `output`
@@ -30,6 +31,11 @@ pub struct DatasetConfig {
     pub scenarios: usize,
     /// Master seed; scenario `i` uses [`crate::scenario_seed`]`(seed, i)`.
     pub seed: u64,
+    /// Write only shard `K/N` of the data set: scenarios `⌊K·n/N⌋..⌊(K+1)·n/N⌋` of the
+    /// `scenarios = n`, into `<output stem>.shard-K-of-N.mcap` (see [`crate::shard`]); the
+    /// whole data set when absent. `cgd generate --shard K/N` sets it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
     /// Worker threads for the expert; all cores when absent.
     pub threads: Option<usize>,
     /// The scenario sampler's numbers.
@@ -47,6 +53,7 @@ impl Default for DatasetConfig {
             queries: None,
             scenarios: 1000,
             seed: 0,
+            shard: None,
             threads: None,
             scenario: DistributionConfig::default(),
             expert: ExpertConfig::default(),
@@ -115,6 +122,11 @@ impl DatasetConfig {
             }
             _ => {}
         }
+        if let Some(shard) = self.shard {
+            shard
+                .fits(self.scenarios)
+                .map_err(|reason| invalid("shard", reason))?;
+        }
         if self.scenarios as u64 > u32::MAX as u64 {
             return Err(invalid(
                 "scenarios",
@@ -149,11 +161,29 @@ impl DatasetConfig {
         Ok(())
     }
 
-    /// The output file: `output`, else `datasets/<name>.mcap`.
-    pub fn output_path(&self) -> PathBuf {
+    /// The whole data set's file: `output`, else `datasets/<name>.mcap`.
+    pub fn whole_output_path(&self) -> PathBuf {
         self.output
             .clone()
             .unwrap_or_else(|| PathBuf::from("datasets").join(format!("{}.mcap", self.name)))
+    }
+
+    /// The file this config writes: [`Self::whole_output_path`], or for a shard that path
+    /// with `.shard-K-of-N` before `.mcap` (`datasets/id-train.shard-1-of-4.mcap`).
+    pub fn output_path(&self) -> PathBuf {
+        let whole = self.whole_output_path();
+        match self.shard {
+            Some(shard) => shard_path(&whole, shard),
+            None => whole,
+        }
+    }
+
+    /// The scenario indices this config writes: `0..scenarios`, or its shard's block.
+    pub fn scenario_range(&self) -> std::ops::Range<u64> {
+        match self.shard {
+            Some(shard) => shard.scenario_range(self.scenarios),
+            None => 0..self.scenarios as u64,
+        }
     }
 
     /// The partial file written while generating: `<output>.partial`.
@@ -223,7 +253,8 @@ impl DatasetConfig {
     }
 
     /// TOML of what determines the file's content (the config without `threads` and
-    /// `output`): two runs with equal identities write the same bytes.
+    /// `output`; with `shard` when there is one): two runs with equal identities write the
+    /// same bytes.
     pub fn identity_toml(&self) -> Result<String, DatasetError> {
         Self {
             threads: None,
@@ -385,6 +416,58 @@ mod tests {
                 }
                 other => panic!("expected invalid {field}, got {other:?}"),
             }
+        }
+    }
+
+    #[test]
+    fn a_shard_is_part_of_the_identity_and_of_the_file_name() {
+        let whole =
+            DatasetConfig::parse("name = \"id-train\"\nscenarios = 10\n", "d.toml").unwrap();
+        let shard = DatasetConfig::parse(
+            "name = \"id-train\"\nscenarios = 10\nshard = \"1/4\"\n",
+            "d.toml",
+        )
+        .unwrap();
+        assert_eq!(shard.shard, Some(Shard::new(1, 4).unwrap()));
+        assert_eq!(whole.scenario_range(), 0..10);
+        assert_eq!(shard.scenario_range(), 2..5);
+        assert_eq!(
+            shard.output_path(),
+            PathBuf::from("datasets/id-train.shard-1-of-4.mcap")
+        );
+        assert_eq!(
+            shard.partial_path(),
+            PathBuf::from("datasets/id-train.shard-1-of-4.mcap.partial")
+        );
+        assert_eq!(shard.whole_output_path(), whole.output_path());
+        // the whole data set's identity has no shard line (files made before shards match)
+        let identity = whole.identity_toml().unwrap();
+        assert!(!identity.contains("shard"), "{identity}");
+        let shard_identity = shard.identity_toml().unwrap();
+        assert!(
+            shard_identity.contains("shard = \"1/4\""),
+            "{shard_identity}"
+        );
+        assert_eq!(
+            DatasetConfig::parse(&shard_identity, "x").unwrap().shard,
+            shard.shard
+        );
+        for (line, wanted) in [
+            ("shard = \"4/4\"", "K must be less than N"),
+            ("shard = \"0/0\"", "N must be at least 1"),
+            ("shard = \"1-4\"", "is not K/N"),
+            ("shard = 3", "shard"),
+            ("shard = \"0/11\"", "at most the number of scenarios"),
+        ] {
+            let e = DatasetConfig::parse(&format!("scenarios = 10\n{line}\n"), "d.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with("d.toml") && e.contains("shard"),
+                "{line}: {e}"
+            );
+            assert!(e.contains(wanted), "{line}: {e}");
+            assert_eq!(e.lines().count(), 1, "{e}");
         }
     }
 

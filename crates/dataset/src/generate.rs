@@ -9,6 +9,9 @@
 //! error), rewrites them into a fresh partial that replaces the old one by rename, and goes on
 //! from the first missing index. When every scenario is in, the `cgd.dataset` metadata record
 //! and the summary are written, the file is synced and renamed to the output.
+//!
+//! A shard (`shard = "K/N"`, [`crate::shard`]) is the same run over its block of indices only,
+//! into its own file: each scenario is drawn, planned and written exactly as in the whole run.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -331,8 +334,13 @@ impl PartialWriter {
     }
 }
 
-/// Whole scenarios `0..k` of an interrupted run's partial file, re-encoded for writing.
-fn recover_partial(partial: &Path, identity_toml: &str) -> Result<Vec<Encoded>, DatasetError> {
+/// Whole scenarios `first..first + k` of an interrupted run's partial file, re-encoded for
+/// writing.
+fn recover_partial(
+    partial: &Path,
+    identity_toml: &str,
+    first: u64,
+) -> Result<Vec<Encoded>, DatasetError> {
     let source = partial.display().to_string();
     let bytes = match std::fs::read(partial) {
         Ok(bytes) => bytes,
@@ -350,7 +358,7 @@ fn recover_partial(partial: &Path, identity_toml: &str) -> Result<Vec<Encoded>, 
         if raw.channel_metadata.get(CONFIG_KEY).map(String::as_str) != Some(identity_toml) {
             return Err(DatasetError::PartialMismatch { path: source });
         }
-        if raw.message.index != recovered.len() as u64 {
+        if raw.message.index != first + recovered.len() as u64 {
             break;
         }
         let record: ScenarioRecord = raw.message.to_record(&source)?;
@@ -403,7 +411,9 @@ pub fn generate_with_planner(
     let queries = queries.map(|(scenarios, _)| scenarios);
     let output = config.output_path();
     let partial = config.partial_path();
-    let total = config.scenarios;
+    // a shard writes its block of the whole data set's indices, each under its own index
+    let range = config.scenario_range();
+    let total = (range.end - range.start) as usize;
     // one writer at a time: held until this call returns, released by the OS if it is killed
     let _lock =
         cgd_io::OutputLock::for_file(&output).map_err(|e| DatasetError::Locked(e.to_string()))?;
@@ -447,7 +457,7 @@ pub fn generate_with_planner(
     }
 
     // Recover an interrupted run, rewrite its scenarios into a fresh partial, replace the old.
-    let recovered = recover_partial(&partial, &identity)?;
+    let recovered = recover_partial(&partial, &identity, range.start)?;
     let resumed = recovered.len().min(total);
     let fresh = {
         let mut name = partial
@@ -482,9 +492,9 @@ pub fn generate_with_planner(
             let cancel = &cancel;
             scope.spawn(move || {
                 pool.install(|| {
-                    (resumed as u64..total as u64).par_bridge().for_each_with(
-                        sender,
-                        |sender, index| {
+                    (range.start + resumed as u64..range.end)
+                        .par_bridge()
+                        .for_each_with(sender, |sender, index| {
                             if cancel.load(Ordering::Relaxed) {
                                 return;
                             }
@@ -492,12 +502,11 @@ pub fn generate_with_planner(
                                 .map_err(|e| (index, e));
                             // the receiver only goes away once every worker has stopped
                             let _ = sender.send(result);
-                        },
-                    );
+                        });
                 });
             });
             let mut pending: HashMap<u64, Encoded> = HashMap::new();
-            let mut next = resumed as u64;
+            let mut next = range.start + resumed as u64;
             for result in receiver {
                 if failure.is_some() {
                     continue;
@@ -526,7 +535,7 @@ pub fn generate_with_planner(
                     }
                     expert_time_s += e.expert_time_s;
                     next += 1;
-                    bar.set_position(next);
+                    bar.set_position(next - range.start);
                     bar.set_message(format!(
                         "{} solved, {} infeasible",
                         writer.solved, writer.infeasible

@@ -1,6 +1,7 @@
 //! Demonstration data sets in MCAP: the config ([`DatasetConfig`], TOML), deterministic and
 //! resumable generation with the expert on every core ([`generate`]), and reading back
-//! ([`read_dataset`], truncated files recovered up to their last whole message).
+//! ([`read_dataset`], truncated files recovered up to their last whole message); shards of one
+//! data set for several machines and their reassembly for training ([`shard`]).
 //!
 //! File layout: topic `/demonstrations` holds one JSON message per scenario (schema
 //! [`record::SCHEMA_NAME`], encoding `jsonschema`, with a `schema_version`), in index order,
@@ -12,7 +13,10 @@ pub mod config;
 pub mod generate;
 pub mod read;
 pub mod record;
+pub mod shard;
 
+#[cfg(test)]
+mod shard_tests;
 #[cfg(test)]
 mod tests;
 
@@ -23,6 +27,7 @@ pub use record::{
     DemoRecord, ScenarioRecord, SolverStatsRecord, DEMONSTRATIONS_TOPIC, SCENE_TOPIC, SCHEMA_NAME,
     SCHEMA_VERSION,
 };
+pub use shard::{expand_dataset_paths, order_dataset_parts, DatasetPart, Shard};
 
 /// Errors of the dataset crate; each names the file (and the field or scenario) it concerns.
 #[derive(Debug, thiserror::Error)]
@@ -84,6 +89,13 @@ pub enum DatasetError {
     Scenario { index: u64, message: String },
     #[error("scenario {index}: expert: {message}")]
     Expert { index: u64, message: String },
+    /// A `datasets` glob pattern that is malformed or matches no file.
+    #[error("`{pattern}`: {reason}")]
+    Pattern { pattern: String, reason: String },
+    /// Data-set files that do not make whole data sets (a shard missing, a file given twice,
+    /// overlapping shards); the message names the files or the shards.
+    #[error("{0}")]
+    ShardSet(String),
     #[error("thread pool: {0}")]
     Threads(String),
 }

@@ -7,9 +7,11 @@ use std::path::Path;
 use cgd_scenario::Distribution;
 
 use crate::config::DatasetConfig;
+use crate::generate::CONFIG_KEY;
 use crate::record::{
     ScenarioMessage, ScenarioRecord, DEMONSTRATIONS_TOPIC, SCHEMA_NAME, SCHEMA_VERSION,
 };
+use crate::shard::DatasetPart;
 use crate::DatasetError;
 
 /// Name of the metadata record written when a data set is complete.
@@ -122,6 +124,22 @@ pub struct Dataset {
     pub records: Vec<ScenarioRecord>,
     /// The file ended in the middle of a record: `records` holds every whole message before.
     pub truncated: bool,
+    /// The generating config's identity that its `/demonstrations` channel records (the
+    /// metadata's `config_toml` of a finished file); `None` when no message was written.
+    pub identity_toml: Option<String>,
+}
+
+impl Dataset {
+    /// Which data set, and which of its scenarios, this file holds: from its metadata, else
+    /// (an unfinished file) its channel's identity; `None` when it records neither.
+    pub fn part(&self) -> Option<DatasetPart> {
+        let (identity, name, scenarios) = match (&self.metadata, &self.identity_toml) {
+            (Some(m), _) => (&m.config_toml, m.name.as_str(), m.scenarios),
+            (None, Some(identity)) => (identity, "?", self.records.len()),
+            (None, None) => return None,
+        };
+        Some(DatasetPart::from_identity(identity, name, scenarios))
+    }
 }
 
 /// One whole `/demonstrations` message of a file, with its raw bytes and its channel's
@@ -240,10 +258,15 @@ pub fn read_dataset(path: &Path) -> Result<Dataset, DatasetError> {
         .iter()
         .map(|m| m.message.to_record(&source))
         .collect::<Result<Vec<_>, _>>()?;
+    let identity_toml = scan
+        .messages
+        .first()
+        .and_then(|m| m.channel_metadata.get(CONFIG_KEY).cloned());
     Ok(Dataset {
         metadata: scan.metadata,
         records,
         truncated: scan.truncated,
+        identity_toml,
     })
 }
 

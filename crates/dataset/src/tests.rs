@@ -17,7 +17,7 @@ use crate::*;
 
 /// A deterministic stand-in for the expert: every fifth scenario (by goal) is infeasible, the
 /// others get up to three trajectories bending left, right and over, cheapest first.
-fn fake_plan(scenario: &Scenario) -> Result<ExpertOutcome, ExpertError> {
+pub(crate) fn fake_plan(scenario: &Scenario) -> Result<ExpertOutcome, ExpertError> {
     let stats = SolveStats {
         qp_solves: 7,
         solver_failures: 0,
@@ -70,7 +70,7 @@ fn fake_plan(scenario: &Scenario) -> Result<ExpertOutcome, ExpertError> {
     })
 }
 
-fn config_in(dir: &Path, scenarios: usize, seed: u64) -> DatasetConfig {
+pub(crate) fn config_in(dir: &Path, scenarios: usize, seed: u64) -> DatasetConfig {
     DatasetConfig {
         name: "test".into(),
         output: Some(dir.join("out/test.mcap")),
