@@ -71,7 +71,7 @@ pub enum Command {
     /// a limit or carries a certificate that does not hold. Also takes a file holding a JSON
     /// array of plans (a table's `plans/ROW.json` from `cgd eval`) and checks every one.
     Check {
-        /// The plan file (JSON, see FORMATS.md), or a JSON array of plans. Its `metrics` are
+        /// The plan file (JSON, see docs/formats.md#plan), or a JSON array of plans. Its `metrics` are
         /// optional: they are recomputed, and compared when present. Leave it out to give the
         /// scenario and the trajectory as two files instead.
         #[arg(required_unless_present_all = ["scenario", "trajectory"], conflicts_with_all = ["scenario", "trajectory"])]

@@ -77,7 +77,7 @@ pub struct ScenarioMessage {
     /// Seed given to the scenario sampler.
     pub scenario_seed: u64,
     pub distribution: Distribution,
-    /// SPEC §3's 43 numbers, before normalisation.
+    /// The 43 observation numbers (docs/problem.md#the-students-interface), before normalisation.
     pub observation: Vec<f64>,
     pub scenario: ScenarioJson,
     pub status: Status,
@@ -266,7 +266,7 @@ pub struct ScenarioRecord {
     /// Seed given to the scenario sampler.
     pub seed: u64,
     pub distribution: Distribution,
-    /// SPEC §3's 43 numbers, before normalisation.
+    /// The 43 observation numbers (docs/problem.md#the-students-interface), before normalisation.
     pub observation: Vec<f64>,
     pub scenario: Scenario,
     /// Cheapest first; empty when the scenario was infeasible for the expert.
@@ -294,7 +294,7 @@ pub fn message_schema() -> Value {
     };
     let trajectory = json!({
         "type": "object",
-        "description": "SPEC §7 trajectory: t_final (s), cubic position and quadratic yaw splines",
+        "description": "a plan's trajectory (docs/formats.md#plan): t_final (s), cubic position and quadratic yaw splines",
         "properties": {
             "t_final": number,
             "position": spline(&point3),
@@ -322,7 +322,7 @@ pub fn message_schema() -> Value {
             "observation": {"type": "array", "items": number,
                             "minItems": OBSERVATION_DIM, "maxItems": OBSERVATION_DIM,
                             "description": "v0 (3), a0 (3), yaw_dot0 (1), goal (3), obstacle path control points (30), inflated box size (3); SI units, not normalised"},
-            "scenario": {"type": "object", "description": "SPEC §7 scenario object"},
+            "scenario": {"type": "object", "description": "a scenario object (docs/formats.md#scenario)"},
             "status": {"type": "string", "enum": ["solved", "infeasible"]},
             "infeasible_reason": {"type": ["string", "null"]},
             "solver_stats": {

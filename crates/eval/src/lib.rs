@@ -1,17 +1,17 @@
-//! Evaluation of CGD (SPEC §5–§6): the paper's Tables I–III from one TOML config per table
+//! Evaluation of CGD (docs/evaluation.md): the paper's Tables I–III from one TOML config per table
 //! (`run_eval`), and a side-by-side comparison of checkpoints on the same scenarios
 //! (`compare`).
 //!
 //! Every row of a table runs the same scenarios: scenario `i` is
 //! `DistributionConfig::default().sample(distribution, first_seed + i)` and the sampler's noise
 //! seed for that query is the scenario seed. A query's result is the best of its rollouts
-//! (SPEC §5, chosen by the sampler or, for the expert, its cheapest demonstration). Rows are
+//! (docs/cost.md#feasible-and-best-of-n, chosen by the sampler or, for the expert, its cheapest demonstration). Rows are
 //! aggregated into cost mean / median / spread, collision and violation percentages, failures
 //! and the median computation time of one whole query on one thread.
 //!
 //! Files written by `run_eval` into its output folder (all atomically, temp file + rename):
-//! `table.md`, `table.csv`, `summary.json` and `plans/<NN>-<label>.json` (an array of SPEC §7
-//! plan objects, one per query that produced a trajectory). `compare` writes `compare.md`,
+//! `table.md`, `table.csv`, `summary.json` and `plans/<NN>-<label>.json` (an array of plan objects,
+//! docs/formats.md#plan, one per query that produced a trajectory). `compare` writes `compare.md`,
 //! `compare.csv`, `compare.json` and `costs.png`.
 
 pub mod compare;

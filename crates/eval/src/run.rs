@@ -8,7 +8,7 @@
 //! Timing mode (`timing = true`, the default) runs every query one after another inside a
 //! one-thread rayon pool, so that neither the students' kernels nor anything else spreads a
 //! query over several cores: the computation column is then the wall time of one whole
-//! query on one thread (SPEC §5). With `timing = false` the scenarios of a row run in
+//! query on one thread (docs/evaluation.md#protocol). With `timing = false` the scenarios of a row run in
 //! parallel (one planner per worker) and the computation column only shows what it cost.
 //! Each checkpoint is loaded once; its planner is reused across rows with `set_config`.
 
@@ -76,7 +76,7 @@ impl EvalReport {
         }
         let last_seed = self.first_seed + self.scenarios.saturating_sub(1) as u64;
         out.push_str(&format!(
-            "Distribution `{}`, {} scenarios (seeds {}..={}); cost = best of N per query (SPEC §5); \
+            "Distribution `{}`, {} scenarios (seeds {}..={}); cost = best of N per query (docs/cost.md#feasible-and-best-of-n); \
              collisions and violations in % of the queries that produced a trajectory; computation = \
              median wall time of one whole query{}.\n\n",
             self.distribution,
@@ -419,7 +419,7 @@ pub(crate) fn student_query(
     (record, Some(plan_json))
 }
 
-/// One expert query: its cheapest feasible demonstration (SPEC §5 selection over them).
+/// One expert query: its cheapest feasible demonstration (docs/cost.md#feasible-and-best-of-n, the same selection over them).
 pub(crate) fn expert_query(
     config: &ExpertConfig,
     scenario: &Scenario,

@@ -1,4 +1,5 @@
-//! Per-query records and their aggregation into one table row (SPEC §5–§6), plus the mode
+//! Per-query records and their aggregation into one table row (docs/cost.md#failure,
+//! docs/evaluation.md#columns), plus the mode
 //! count used by `compare`.
 //!
 //! Definitions (documented here because the paper leaves them open):

@@ -556,7 +556,7 @@ fn tiny_eval_and_compare_end_to_end() {
         assert_eq!(seeds, [100, 101, 102, 103, 104]);
         assert_eq!(row.stats, summarize(&row.queries));
         assert!(row.stats.computation_median_ms.is_some_and(|t| t > 0.0));
-        // the plans file holds one SPEC §7 plan per query with a trajectory
+        // the plans file holds one plan (docs/formats.md#plan) per query with a trajectory
         let text = std::fs::read_to_string(out.join(&row.plans_file)).unwrap();
         let plans: Vec<serde_json::Value> = serde_json::from_str(&text).unwrap();
         assert_eq!(plans.len(), row.stats.planned);

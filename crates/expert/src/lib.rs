@@ -1,4 +1,4 @@
-//! The expert (SPEC §4): an optimisation-based, multimodal planner on clarabel. For each initial
+//! The expert (docs/problem.md#the-expert): an optimisation-based, multimodal planner on clarabel. For each initial
 //! guess (pass the obstacle left, right, over, under, …) it runs sequential convex programming:
 //! for fixed separating planes and a fixed `t_f` the problem is a QP; the planes are refreshed
 //! from the last solution, and `t_f` is searched in an outer loop. A second small QP fits the

@@ -265,7 +265,7 @@ fn curve_distance(a: &BSpline<3>, b: &BSpline<3>) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Plans every mode of `scenario` (SPEC §4): up to `config.max_modes` distinct, verified
+/// Plans every mode of `scenario` (docs/problem.md#the-expert): up to `config.max_modes` distinct, verified
 /// demonstrations, cheapest first. `Err(Infeasible)` when no mode survives; solver failures
 /// are counted in the stats, never turned into a plan.
 pub fn plan(scenario: &Scenario, config: &ExpertConfig) -> Result<ExpertOutcome, ExpertError> {

@@ -1,6 +1,6 @@
 //! What every table measures: the cost J with its terms, collision against every moving
 //! obstacle's box at any instant (the exact test of [`collision`]), dynamic violation,
-//! best-of-N selection, and the plan file (FORMATS.md).
+//! best-of-N selection (docs/cost.md), and the plan file (docs/formats.md#plan).
 
 pub mod collision;
 pub mod plan;
@@ -26,9 +26,9 @@ pub struct CostConfig {
     /// Dense sampling period for the FOV term and the dense violation check (s). Collision is
     /// never sampled: it is decided exactly at every instant.
     pub sample_period_s: f64,
-    /// Relative tolerance on control points (SPEC: 1e-6).
+    /// Relative tolerance on control points (docs/cost.md#dynamic-violation: 1e-6).
     pub control_point_tolerance: f64,
-    /// Relative tolerance on densely sampled values (SPEC: 1 %).
+    /// Relative tolerance on densely sampled values (docs/cost.md#dynamic-violation: 1 %).
     pub dense_tolerance: f64,
 }
 
@@ -219,7 +219,7 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
     }
 }
 
-/// Best of N (SPEC §5): the lowest cost among rollouts with neither collision nor violation,
+/// Best of N (docs/cost.md#feasible-and-best-of-n): the lowest cost among rollouts with neither collision nor violation,
 /// else the lowest cost overall. `None` only for an empty slice. NaN costs rank last.
 pub fn select_best(evaluations: &[Evaluation]) -> Option<usize> {
     let by_cost = |a: &(usize, &Evaluation), b: &(usize, &Evaluation)| {

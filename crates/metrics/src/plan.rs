@@ -1,4 +1,4 @@
-//! The plan file (SPEC §7): the scenario, the chosen trajectory as B-splines with their knots,
+//! The plan file (docs/formats.md#plan): the scenario, the chosen trajectory as B-splines with their knots,
 //! and its metrics. Reading is strict on the scenario and trajectory (they are what `cgd check`
 //! recomputes from); the metrics a file claims are kept but never trusted, and a certificate
 //! it carries is verified, never believed.
@@ -120,7 +120,7 @@ impl TrajectoryJson {
     }
 }
 
-/// SPEC §7's metric names plus the cost's terms and the limit usage.
+/// The plan file's metric names (docs/formats.md#plan) plus the cost's terms and the limit usage.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MetricsJson {
     pub cost: f64,
@@ -155,7 +155,7 @@ impl MetricsJson {
 }
 
 /// A plan file. `extra` keeps any further fields a producer adds (per-module timing, all
-/// rollouts, warnings): SPEC §7 welcomes them.
+/// rollouts, warnings): a plan keeps them (docs/formats.md#plan).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlanJson {
     pub scenario: ScenarioJson,

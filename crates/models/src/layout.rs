@@ -1,4 +1,4 @@
-//! Interface constants shared by both students (SPEC §3): observation and action layouts.
+//! Interface constants shared by both students (docs/problem.md#the-students-interface): observation and action layouts.
 //!
 //! Observation (43 numbers, agent frame, SI units):
 //! `[v0 (3), a0 (3), yaw_dot0 (1), goal (3), obstacle path control points (10×3, point-major

@@ -7,7 +7,7 @@
 //! share it); `goal_line` subtracts each point's place on the straight line from the start to
 //! the goal first and scales the residual by its own, smaller half range, so q7 = goal is a
 //! residual of exactly zero and goal conditioning stays exact.
-//! The defaults cover the training distribution (SPEC §1): goals 2–4 m ahead along +x, the
+//! The defaults cover the training distribution (docs/scenarios.md#id-in-distribution): goals 2–4 m ahead along +x, the
 //! OOD goal at 6 m still inside [-1, 1] on x; |v0| ≤ 1.25 m/s; |a0| ≤ 1.65 m/s²;
 //! |yaw rate| ≤ 5 rad/s; box about 1 m; t_final in 0–6 s; yaw within ±1.5π: the expert's
 //! yaw is continuous (never wrapped) and, following the obstacle past the agent, reaches

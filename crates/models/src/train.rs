@@ -62,7 +62,7 @@ pub struct Example {
     pub observation: Vec<f32>,
     /// Expert demonstrations (each 22 values), sorted by expert cost, best first, 1..=6.
     pub demonstrations: Vec<Vec<f32>>,
-    /// The expert's cost J of each demonstration (SPEC §5), in the same order.
+    /// The expert's cost J of each demonstration (docs/cost.md#cost), in the same order.
     pub costs: Vec<f64>,
 }
 

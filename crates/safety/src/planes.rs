@@ -10,7 +10,7 @@
 use cgd_scenario::Obstacle;
 use nalgebra::Vector3;
 
-/// Number of position segments (SPEC §2).
+/// Number of position segments (docs/problem.md#trajectory).
 pub const SEGMENTS: usize = 7;
 
 /// Number of Fibonacci-sphere normals added to the 26 cube normals.

@@ -1,5 +1,6 @@
-//! Seeded scenario samplers for the three distributions of SPEC §1 (`id`, `ood-goal`,
-//! `ood-tight`), with every number in one config struct whose defaults are SPEC's.
+//! Seeded scenario samplers for the distributions of docs/scenarios.md (`id`, `ood-goal`,
+//! `ood-tight`, `id-multi-3`, `id-multi-5`), with every number in one config struct whose
+//! defaults that page lists.
 
 use cgd_trajectory::{BSpline, InitialState, Limits};
 use nalgebra::{DMatrix, DVector, Vector3};
@@ -90,7 +91,7 @@ pub enum ObstacleMotion {
     Trefoil,
 }
 
-/// Every number of the scenario distributions (SPEC §1), defaults in one place.
+/// Every number of the scenario distributions (docs/scenarios.md), defaults in one place.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DistributionConfig {

@@ -1,4 +1,4 @@
-//! The scenario file (SPEC §7): JSON with stable field names, read strictly (unknown or missing
+//! The scenario file (docs/formats.md#scenario): JSON with stable field names, read strictly (unknown or missing
 //! fields, wrong path shapes and invalid values are refused with the file and the field) and
 //! written atomically.
 
@@ -106,7 +106,7 @@ pub struct ObstacleJson {
     pub path: SplineJson<[f64; 3]>,
 }
 
-/// The scenario object as it appears in a file (FORMATS.md). A scene with one obstacle writes
+/// The scenario object as it appears in a file (docs/formats.md#scenario). A scene with one obstacle writes
 /// `obstacle`; a scene with several writes every one in `obstacles` and, for readers that know
 /// only `obstacle`, the observed one there too. Reading accepts either or both (then
 /// `obstacle` must be one of `obstacles`).

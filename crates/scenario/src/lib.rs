@@ -1,5 +1,5 @@
 //! A planning query ("scenario"): start state, goal, one or more box obstacles each moving on a
-//! known B-spline path, and the dynamic limits; its JSON file (FORMATS.md) with validation;
+//! known B-spline path, and the dynamic limits; its JSON file (docs/formats.md#scenario) with validation;
 //! seeded samplers for the `id`, `ood-goal`, `ood-tight` and `id-multi-N` distributions; the
 //! rule that picks the one obstacle the students observe; and their 43-number observation.
 

@@ -1,4 +1,4 @@
-//! The flight file of one episode, `episodes/ROW/NNN.json` (FORMATS.md, "Flights"):
+//! The flight file of one episode, `episodes/ROW/NNN.json` (docs/formats.md#flights):
 //!
 //! ```json
 //! {"world": {"start": {"position": [0,0,0], "velocity": [0,0,0], "acceleration": [0,0,0],

@@ -1,4 +1,4 @@
-//! The UAV trajectory of SPEC §2: a cubic position spline (10 control points, 7 segments) and a
+//! The UAV trajectory (docs/problem.md#trajectory): a cubic position spline (10 control points, 7 segments) and a
 //! quadratic yaw spline (9 control points, 7 segments) over one `t_final_s`, built from the
 //! start state and the free variables (the students' action), plus the dynamic limits.
 
@@ -37,7 +37,7 @@ pub struct Limits {
 }
 
 impl Limits {
-    /// SPEC §1's limits for training data.
+    /// The limits of the training data (docs/problem.md#limits).
     pub const TRAINING: Limits = Limits {
         velocity: 2.5,
         acceleration: 5.5,
@@ -195,7 +195,7 @@ impl Trajectory {
     }
 
     /// Builds the trajectory whose first control points reproduce `start` and whose last ones
-    /// stop at the final position (SPEC §2).
+    /// stop at the final position (docs/problem.md#trajectory).
     pub fn from_action(start: &InitialState, action: &Action) -> Result<Self, TrajectoryError> {
         let t = action.t_final_s;
         if !(t.is_finite() && t > 0.0) {

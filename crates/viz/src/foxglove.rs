@@ -3,7 +3,7 @@
 //! the plan: the obstacle where it is at that time, every trajectory, the UAV on the chosen one),
 //! topic `/plan` (the plan JSON once) and a `cgd.plan` metadata record.
 //!
-//! Every entity is drawn in the frame `agent` (SPEC §1: the UAV at the origin, yaw 0, at
+//! Every entity is drawn in the frame `agent` (docs/problem.md#agent-frame: the UAV at the origin, yaw 0, at
 //! planning time). Each update first deletes every earlier entity, so that scenes with fewer
 //! trajectories never show stale ones.
 
@@ -365,12 +365,12 @@ pub fn scene_update_at(
     })
 }
 
-/// A loose JSON schema of the plan file (SPEC §7) for the `/plan` topic.
+/// A loose JSON schema of the plan file (docs/formats.md#plan) for the `/plan` topic.
 pub fn plan_schema() -> Value {
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": PLAN_SCHEMA_NAME,
-        "description": "A plan file of cgd (SPEC §7): scenario, chosen trajectory, metrics",
+        "description": "A plan file of cgd (docs/formats.md#plan): scenario, chosen trajectory, metrics",
         "type": "object",
         "properties": {
             "scenario": {"type": "object"},
