@@ -127,7 +127,9 @@ pub enum Command {
     },
     /// Train a student (DDPM or MLP) from a TOML run config.
     Train {
-        /// Run config, e.g. configs/ddpm.toml or configs/mlp.toml.
+        /// Run config, e.g. configs/ddpm.toml or configs/mlp.toml. Its `datasets` lists files
+        /// or glob patterns, e.g. the shards of one data set as
+        /// "datasets/id-train.shard-*-of-4.mcap" (every shard once, or it is refused).
         #[arg(long)]
         config: PathBuf,
         /// Continue the checkpoint in the output folder (a killed run, or more epochs) from its
