@@ -71,7 +71,7 @@ pub enum Command {
     /// a limit or carries a certificate that does not hold. Also takes a file holding a JSON
     /// array of plans (a table's `plans/ROW.json` from `cgd eval`) and checks every one.
     Check {
-        /// The plan file (JSON, see FORMATS.md), or a JSON array of plans. Its `metrics` are
+        /// The plan file (JSON, see docs/formats.md#plan), or a JSON array of plans. Its `metrics` are
         /// optional: they are recomputed, and compared when present. Leave it out to give the
         /// scenario and the trajectory as two files instead.
         #[arg(required_unless_present_all = ["scenario", "trajectory"], conflicts_with_all = ["scenario", "trajectory"])]
@@ -107,17 +107,29 @@ pub enum Command {
         config: Option<PathBuf>,
     },
     /// Generate a data set of expert demonstrations (MCAP), resumable.
+    ///
+    /// With --shard K/N, only shard K of N: one job of N (e.g. a Slurm array or a Kubernetes
+    /// Indexed Job, README "Data sets on many machines"), each into its own resumable file;
+    /// `cgd train` takes the shards back as a list or a glob.
     Generate {
         /// Data-set config (TOML), e.g. configs/dataset.toml.
         #[arg(long)]
         config: PathBuf,
+        /// Write shard K of N (0 <= K < N): the config's scenarios floor(K*n/N) to
+        /// floor((K+1)*n/N) - 1 of n, each with the seed and expert output it has in the
+        /// unsharded run, into OUTPUT.shard-K-of-N.mcap beside the config's output (e.g.
+        /// datasets/id-train.shard-0-of-4.mcap). Overrides the config's `shard`.
+        #[arg(long, value_name = "K/N", allow_hyphen_values = true)]
+        shard: Option<String>,
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,
     },
     /// Train a student (DDPM or MLP) from a TOML run config.
     Train {
-        /// Run config, e.g. configs/ddpm.toml or configs/mlp.toml.
+        /// Run config, e.g. configs/ddpm.toml or configs/mlp.toml. Its `datasets` lists files
+        /// or glob patterns, e.g. the shards of one data set as
+        /// "datasets/id-train.shard-*-of-4.mcap" (every shard once, or it is refused).
         #[arg(long)]
         config: PathBuf,
         /// Continue the checkpoint in the output folder (a killed run, or more epochs) from its
