@@ -6,21 +6,13 @@
 
 use cgd_scenario::Obstacle;
 use cgd_trajectory::{
-    BSpline, ConstraintShape, DerivativeBound, DynamicConstraints, InitialState, FIRST_FREE_YAW,
-    FREE_YAW_POINTS, YAW_CONTROL_POINTS, YAW_DEGREE,
+    free_yaw_coefficients, BSpline, ConstraintShape, DerivativeBound, DynamicConstraints,
+    InitialState, FREE_YAW_POINTS, YAW_CONTROL_POINTS, YAW_DEGREE,
 };
 use nalgebra::{Vector1, Vector3};
 
 use crate::qp::{QpOutcome, SparseQp};
 use crate::SolveStats;
-
-fn free_coefficients(row: &[f64]) -> [f64; FREE_YAW_POINTS] {
-    let mut out = [0.0; FREE_YAW_POINTS];
-    for (j, &c) in row.iter().enumerate().skip(FIRST_FREE_YAW) {
-        out[(j - FIRST_FREE_YAW).min(FREE_YAW_POINTS - 1)] += c;
-    }
-    out
-}
 
 fn pinned_part(row: &[f64], pinned: &[f64; 2]) -> f64 {
     row.iter().zip(pinned).map(|(c, y)| c * y).sum()
@@ -90,7 +82,7 @@ pub fn fit_yaw(problem: &YawProblem<'_>, stats: &mut SolveStats) -> [f64; FREE_Y
         // Samples where the obstacle is far above or below count less: no yaw sees them.
         let weight = (horizontal / distance).powi(2) / samples as f64;
         let row: Vec<f64> = basis.iter().map(|b| b.value(t)[0]).collect();
-        let a = free_coefficients(&row);
+        let a = free_yaw_coefficients(&row);
         let c = pinned_part(&row, &pinned) - bearing;
         for i in 0..n {
             for j in 0..n {
@@ -104,7 +96,7 @@ pub fn fit_yaw(problem: &YawProblem<'_>, stats: &mut SolveStats) -> [f64; FREE_Y
     let mut rate_rows = Vec::new();
     for (r, kind) in constraints.rows().iter().enumerate() {
         let row = constraints.operator_row(r);
-        let f = free_coefficients(row);
+        let f = free_yaw_coefficients(row);
         let c = pinned_part(row, &pinned);
         if kind.order == 2 {
             let w = problem.yaw_acceleration_weight;

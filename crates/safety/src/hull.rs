@@ -5,19 +5,11 @@
 
 #![allow(clippy::needless_range_loop)] // index loops mirror the matrix algebra
 
+pub use cgd_trajectory::free_position_coefficients as free_coefficients;
 use cgd_trajectory::{BSpline, FIRST_FREE_POSITION, FREE_POSITION_POINTS, POSITION_CONTROL_POINTS};
 use nalgebra::{Vector1, Vector3};
 
 use crate::planes::SEGMENTS;
-
-/// Coefficients of an operator row on the free points (q7, q8, q9 merged into q7).
-pub fn free_coefficients(row: &[f64]) -> [f64; FREE_POSITION_POINTS] {
-    let mut out = [0.0; FREE_POSITION_POINTS];
-    for (j, &c) in row.iter().enumerate().skip(FIRST_FREE_POSITION) {
-        out[(j - FIRST_FREE_POSITION).min(FREE_POSITION_POINTS - 1)] += c;
-    }
-    out
-}
 
 /// The part of an operator row's value contributed by the pinned points q0..q2.
 pub fn pinned_part(row: &[f64], pinned: &[Vector3<f64>; 3]) -> Vector3<f64> {

@@ -14,11 +14,11 @@
 //! obstacles' predicted paths, and the planes are its [`Certificate`].
 
 use cgd_qp::{FixedPatternQp, Settings, Solution, Status as SolverStatus};
-use cgd_safety::hull::{bezier_matrix, free_coefficients as bezier_free, pinned_part};
+use cgd_safety::hull::{bezier_matrix, pinned_part};
 use cgd_safety::{Certificate, ChosenPlane, PlaneFinder, BEZIER_HULL, SEGMENTS};
 use cgd_trajectory::{
-    Action, InitialState, Limits, FIRST_FREE_POSITION, FIRST_FREE_YAW, FREE_POSITION_POINTS,
-    FREE_YAW_POINTS,
+    free_position_coefficients, free_yaw_coefficients, Action, InitialState, Limits,
+    FIRST_FREE_POSITION, FREE_POSITION_POINTS, FREE_YAW_POINTS,
 };
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -162,17 +162,6 @@ fn settings() -> Settings<f64> {
     }
 }
 
-/// Free-variable coefficients of one operator row over all control points: q3..q6 as they
-/// are, q7 gathers q7, q8, q9 (the stop), and likewise y7 gathers y7, y8.
-fn free_coefficients(row: &[f64], first_free: usize, n_free: usize) -> Vec<f64> {
-    let mut out: Vec<f64> = row[first_free..first_free + n_free].to_vec();
-    let tail: f64 = row[first_free + n_free..].iter().sum();
-    if let Some(last) = out.last_mut() {
-        *last += tail;
-    }
-    out
-}
-
 /// The free variables of `action` in solver order: `[q3x..q7x, q3y.., q3z.., y2..y7]`.
 fn pack(action: &Action, x: &mut [f64]) {
     for axis in 0..3 {
@@ -231,7 +220,7 @@ impl MinimumDeviationQp {
         let mut rows = Vec::new();
         let mut constant_rows = Vec::new();
         for (r, op) in position_unit.iter().enumerate() {
-            let free = free_coefficients(op, FIRST_FREE_POSITION, FREE_POSITION_POINTS);
+            let free = free_position_coefficients(op);
             let structural = free.iter().any(|c| c.abs() > tol);
             for axis in 0..3 {
                 for sign in [1.0, -1.0] {
@@ -250,7 +239,7 @@ impl MinimumDeviationQp {
             }
         }
         for (r, op) in yaw_unit.iter().enumerate() {
-            let free = free_coefficients(op, FIRST_FREE_YAW, FREE_YAW_POINTS);
+            let free = free_yaw_coefficients(op);
             let structural = free.iter().any(|c| c.abs() > tol);
             for sign in [1.0, -1.0] {
                 let row = Row {
@@ -272,7 +261,7 @@ impl MinimumDeviationQp {
         for obstacle in 0..obstacles {
             for (segment, weights) in bezier.iter().enumerate() {
                 for (point, w) in weights.iter().enumerate() {
-                    if bezier_free(w).iter().any(|c| c.abs() > tol) {
+                    if free_position_coefficients(w).iter().any(|c| c.abs() > tol) {
                         plane_rows.push(PlaneRow {
                             obstacle,
                             segment,
@@ -299,14 +288,9 @@ impl MinimumDeviationQp {
                     continue;
                 }
                 let coefficient = if axis < 3 {
-                    free_coefficients(
-                        &position_unit[row.operator_row],
-                        FIRST_FREE_POSITION,
-                        FREE_POSITION_POINTS,
-                    )[k]
+                    free_position_coefficients(&position_unit[row.operator_row])[k]
                 } else {
-                    free_coefficients(&yaw_unit[row.operator_row], FIRST_FREE_YAW, FREE_YAW_POINTS)
-                        [k]
+                    free_yaw_coefficients(&yaw_unit[row.operator_row])[k]
                 };
                 if coefficient.abs() > tol {
                     rowval.push(i);
@@ -318,7 +302,7 @@ impl MinimumDeviationQp {
             }
             if axis < 3 {
                 for (j, plane) in plane_rows.iter().enumerate() {
-                    let weight = bezier_free(&bezier[plane.segment][plane.point])[k];
+                    let weight = free_position_coefficients(&bezier[plane.segment][plane.point])[k];
                     if weight.abs() > tol {
                         rowval.push(rows.len() + j);
                         entries.push(Entry::Plane {

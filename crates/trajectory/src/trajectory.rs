@@ -22,6 +22,28 @@ pub const FIRST_FREE_YAW: usize = 2;
 /// Length of the flat action vector: free position (15, point-major), free yaw (6), t_final_s.
 pub const ACTION_DIM: usize = 3 * FREE_POSITION_POINTS + FREE_YAW_POINTS + 1;
 
+/// The coefficients of an operator row (one per control point) on the free points that start
+/// at `first_free`: the points the stop repeats (q8 = q9 = q7, y8 = y7) are gathered into the
+/// last free one, in control-point order. The one definition the expert, the safety
+/// certificate and the sampler's QP share.
+pub fn free_coefficients<const N: usize>(row: &[f64], first_free: usize) -> [f64; N] {
+    let mut out = [0.0; N];
+    for (j, &c) in row.iter().enumerate().skip(first_free) {
+        out[(j - first_free).min(N - 1)] += c;
+    }
+    out
+}
+
+/// [`free_coefficients`] of a position row (q3..q7).
+pub fn free_position_coefficients(row: &[f64]) -> [f64; FREE_POSITION_POINTS] {
+    free_coefficients(row, FIRST_FREE_POSITION)
+}
+
+/// [`free_coefficients`] of a yaw row (y2..y7).
+pub fn free_yaw_coefficients(row: &[f64]) -> [f64; FREE_YAW_POINTS] {
+    free_coefficients(row, FIRST_FREE_YAW)
+}
+
 /// Per-axis dynamic limits (absolute values), SI units.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -253,6 +275,30 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        /// A row applied to the free points through [`free_coefficients`] equals the row
+        /// applied to every control point once the stop repeats the last free one.
+        #[test]
+        fn free_coefficients_apply_the_row_to_the_stopped_spline(
+            row in proptest::collection::vec(-10.0f64..10.0, POSITION_CONTROL_POINTS),
+            free in proptest::collection::vec(-10.0f64..10.0, FREE_POSITION_POINTS),
+        ) {
+            let f = free_position_coefficients(&row);
+            let on_free: f64 = f.iter().zip(&free).map(|(c, x)| c * x).sum();
+            let last = free[FREE_POSITION_POINTS - 1];
+            let on_all: f64 = row
+                .iter()
+                .enumerate()
+                .skip(FIRST_FREE_POSITION)
+                .map(|(j, c)| c * free.get(j - FIRST_FREE_POSITION).copied().unwrap_or(last))
+                .sum();
+            proptest::prop_assert!((on_free - on_all).abs() <= 1e-9 * (1.0 + on_all.abs()));
+            let yaw = free_yaw_coefficients(&row[..YAW_CONTROL_POINTS]);
+            let total: f64 = row[FIRST_FREE_YAW..YAW_CONTROL_POINTS].iter().sum();
+            proptest::prop_assert!((yaw.iter().sum::<f64>() - total).abs() <= 1e-9 * (1.0 + total.abs()));
+        }
+    }
 
     #[test]
     fn action_round_trip_and_start_state() {
