@@ -2,9 +2,11 @@
 //! the assertions are about what the modules guarantee, not about plan quality).
 
 use super::*;
+use cgd_models::Student;
 use cgd_models::{
     default_device, DdpmPolicy, DdpmSchedulerConfig, MlpConfig, MlpPolicy, Normalizer, UnetConfig,
 };
+use cgd_scenario::Scenario;
 use cgd_scenario::{Distribution, DistributionConfig};
 
 fn ddpm() -> Student {

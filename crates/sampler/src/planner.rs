@@ -1,0 +1,603 @@
+//! The planner a robot's code keeps (built once from a student, then `plan` per query) and its
+//! one query: the denoising loop with the guides, the QP per rollout, the metrics, best-of-N
+//! selection and the t_f shortening of the chosen rollout. Just over 600 lines as one file:
+//! every step of a query works on the planner's private buffers and solvers.
+
+use std::time::Instant;
+
+use cgd_metrics::{evaluate, select_best, Evaluation};
+use cgd_models::{DdpmSchedulerConfig, Student, ACTION_DIM};
+use cgd_safety::PlaneFinder;
+use cgd_scenario::{observation, Scenario};
+use cgd_trajectory::{Action, Limits, Trajectory};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::{
+    envelope, guides, MinimumDeviationQp, ModuleTiming, ObservationEnvelope, Plan, PlanStatus,
+    Rollout, RolloutStatus, SamplerConfig, SamplerError, TfGuide,
+};
+
+/// The planner a robot's code keeps: built once from a student, then `plan` per query.
+pub struct Planner {
+    student: Student,
+    config: SamplerConfig,
+    envelope: Option<ObservationEnvelope>,
+    rng: ChaCha8Rng,
+    qp: Option<MinimumDeviationQp>,
+    /// The safe QP, laid out for one limit set and obstacle count.
+    safe_qp: Option<MinimumDeviationQp>,
+    tf_guide: Option<(Limits, TfGuide)>,
+    physical: Vec<f32>,
+    actions: Vec<Action>,
+    /// The DDPM checkpoint's own scheduler, which `inference_*` overrides start from.
+    trained_scheduler: Option<DdpmSchedulerConfig>,
+    /// What loading the checkpoint found lacking (no envelope, no weight hashes).
+    load_warnings: Vec<String>,
+}
+
+impl Planner {
+    pub fn new(student: Student, config: SamplerConfig) -> Result<Self, SamplerError> {
+        config.validate()?;
+        let trained_scheduler = match &student {
+            Student::Ddpm(policy) => Some(policy.scheduler().config().clone()),
+            Student::Mlp(_) => None,
+        };
+        let mut planner = Self {
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            student,
+            config,
+            envelope: None,
+            qp: None,
+            safe_qp: None,
+            tf_guide: None,
+            physical: Vec::new(),
+            actions: Vec::new(),
+            trained_scheduler,
+            load_warnings: Vec::new(),
+        };
+        planner.apply_inference_schedule()?;
+        planner.check_against_student()?;
+        Ok(planner)
+    }
+
+    /// Refuses what the student cannot do: DDPM-only settings (inference steps or scheduler,
+    /// a guide's start step) for an MLP, and a start step beyond the DDPM's denoising steps.
+    fn check_against_student(&self) -> Result<(), SamplerError> {
+        let switches = [
+            (
+                "goal_conditioning.start_step",
+                self.config.goal_conditioning,
+            ),
+            ("tf_guide.start_step", self.config.tf_guide),
+            ("collision_guide.start_step", self.config.collision_guide),
+        ];
+        match &self.student {
+            Student::Mlp(_) => {
+                let ddpm_only = [
+                    ("inference_steps", self.config.inference_steps.is_some()),
+                    (
+                        "inference_scheduler",
+                        self.config.inference_scheduler.is_some(),
+                    ),
+                ]
+                .into_iter()
+                .chain(switches.iter().map(|(f, s)| (*f, s.start_step.is_some())));
+                for (field, given) in ddpm_only {
+                    if given {
+                        return Err(SamplerError::Config {
+                            field: field.into(),
+                            reason: "applies to a DDPM student only; this checkpoint is an MLP \
+                                     (one network pass, no denoising steps)"
+                                .into(),
+                        });
+                    }
+                }
+            }
+            Student::Ddpm(policy) => {
+                let n = policy.inference_steps();
+                for (field, switch) in switches {
+                    if let Some(k) = switch.start_step.filter(|&k| k > n) {
+                        return Err(SamplerError::Config {
+                            field: field.into(),
+                            reason: format!(
+                                "{k} is beyond the student's {n} denoising steps (t = {n}..1)"
+                            ),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Gives a DDPM student the inference schedule the config asks for (the checkpoint's
+    /// where it asks for nothing).
+    fn apply_inference_schedule(&mut self) -> Result<(), SamplerError> {
+        let (Student::Ddpm(policy), Some(trained)) = (&self.student, &self.trained_scheduler)
+        else {
+            return Ok(());
+        };
+        let mut wanted = trained.clone();
+        if let Some(steps) = self.config.inference_steps {
+            wanted.num_inference_steps = steps;
+        }
+        if let Some(kind) = self.config.inference_scheduler {
+            wanted.kind = kind;
+        }
+        if &wanted != policy.scheduler().config() {
+            let policy =
+                policy
+                    .clone()
+                    .with_scheduler(&wanted)
+                    .map_err(|e| SamplerError::Config {
+                        field: "inference_steps".into(),
+                        reason: e.to_string(),
+                    })?;
+            self.student = Student::Ddpm(policy);
+        }
+        Ok(())
+    }
+
+    /// Loads the student of a checkpoint (directory or checkpoint.json) and the training
+    /// envelope recorded beside it.
+    pub fn from_checkpoint(
+        checkpoint: &std::path::Path,
+        config: SamplerConfig,
+        device: &cgd_models::Device,
+    ) -> Result<Self, SamplerError> {
+        let (student, meta) = cgd_models::load_student_with_meta(checkpoint, device)?;
+        let envelope = envelope::read_envelope(checkpoint).map_err(SamplerError::Envelope)?;
+        let mut load_warnings = Vec::new();
+        if envelope.is_none() {
+            load_warnings.push(format!(
+                "{}: missing: out-of-distribution warnings are off for this checkpoint",
+                envelope::envelope_path(checkpoint).display()
+            ));
+        }
+        if meta.files.unhashed() {
+            load_warnings.push(format!(
+                "{}: records no SHA-256 of its weight files (an older checkpoint): their \
+                 integrity is not checked",
+                cgd_models::checkpoint::checkpoint_json_path(checkpoint).display()
+            ));
+        }
+        let mut planner = Self::new(student, config)?.with_envelope(envelope);
+        planner.load_warnings = load_warnings;
+        Ok(planner)
+    }
+
+    /// What loading the checkpoint found lacking: no training envelope (out-of-distribution
+    /// warnings are off), no recorded weight hashes (integrity unchecked).
+    pub fn load_warnings(&self) -> &[String] {
+        &self.load_warnings
+    }
+
+    /// Attaches the checkpoint's training envelope (for out-of-range warnings).
+    pub fn with_envelope(mut self, envelope: Option<ObservationEnvelope>) -> Self {
+        self.envelope = envelope;
+        self
+    }
+
+    pub fn config(&self) -> &SamplerConfig {
+        &self.config
+    }
+    pub fn student(&self) -> &Student {
+        &self.student
+    }
+
+    /// Replaces the configuration (modules, start steps, rollouts); the student is kept.
+    pub fn set_config(&mut self, config: SamplerConfig) -> Result<(), SamplerError> {
+        config.validate()?;
+        if config.qp != self.config.qp {
+            self.qp = None;
+            self.safe_qp = None;
+        }
+        if config.tf != self.config.tf {
+            self.tf_guide = None;
+        }
+        self.config = config;
+        self.apply_inference_schedule()?;
+        self.check_against_student()
+    }
+
+    /// Plans with the noise stream reset to `seed` (reproducible per query).
+    pub fn plan_seeded(&mut self, scenario: &Scenario, seed: u64) -> Result<Plan, SamplerError> {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.plan(scenario)
+    }
+
+    /// One whole query: every rollout, every module, metrics and selection.
+    pub fn plan(&mut self, scenario: &Scenario) -> Result<Plan, SamplerError> {
+        let started = Instant::now();
+        let mut timing = ModuleTiming::default();
+        let observation = observation(scenario);
+        let mut warnings = self
+            .envelope
+            .as_ref()
+            .map(|e| e.check(&observation))
+            .unwrap_or_default();
+        let observation_f32: Vec<f32> = observation.iter().map(|&v| v as f32).collect();
+        let normalizer = self.student.normalizer().clone();
+        let observation_normalized = normalizer.normalize_observation(&observation_f32)?;
+        let goal_m = cgd_models::layout::observation_goal_m(&observation_f32);
+        self.ensure_modules(&scenario.limits, scenario.obstacles.len());
+
+        let config = self.config.clone();
+        let mut non_finite = Vec::new();
+        match &self.student {
+            Student::Ddpm(policy) => {
+                let n_steps = policy.inference_steps();
+                let t0 = Instant::now();
+                let mut state =
+                    policy.begin(&observation_normalized, config.rollouts, &mut self.rng);
+                timing.network_ms += ms(t0);
+                for k in 0..n_steps {
+                    let t_paper = n_steps - k;
+                    let t0 = Instant::now();
+                    let stepped = policy.step(&mut state, k, &mut self.rng);
+                    timing.network_ms += ms(t0);
+                    if let Err(e) = stepped {
+                        // Never continue from a step the network could not make: every
+                        // rollout of this query is marked non-finite.
+                        warnings.push(format!("denoising step {t_paper}: {e}"));
+                        state.x.fill(f32::NAN);
+                        break;
+                    }
+                    let goal_on = config.goal_conditioning.active_at(t_paper, n_steps);
+                    let tf_on = config.tf_guide.active_at(t_paper, n_steps);
+                    let collision_on = config.collision_guide.active_at(t_paper, n_steps);
+                    if goal_on || tf_on || collision_on {
+                        to_actions(
+                            &normalizer,
+                            goal_m,
+                            &state.x,
+                            &mut self.physical,
+                            &mut self.actions,
+                        )?;
+                        let last = k + 1 == n_steps;
+                        apply_guides(
+                            &mut self.actions,
+                            self.tf_guide.as_mut().map(|(_, g)| g),
+                            &config,
+                            scenario,
+                            goal_on,
+                            tf_on,
+                            collision_on,
+                            last,
+                            &mut timing,
+                        );
+                        from_actions(&normalizer, goal_m, &self.actions, &mut state.x)?;
+                    }
+                }
+                to_actions(
+                    &normalizer,
+                    goal_m,
+                    &state.x,
+                    &mut self.physical,
+                    &mut self.actions,
+                )?;
+            }
+            Student::Mlp(policy) => {
+                let t0 = Instant::now();
+                let heads = policy.predict(&observation_normalized)?;
+                timing.network_ms += ms(t0);
+                let keep = config.rollouts.min(policy.heads()) * ACTION_DIM;
+                to_actions(
+                    &normalizer,
+                    goal_m,
+                    &heads[..keep],
+                    &mut self.physical,
+                    &mut self.actions,
+                )?;
+                let modules = config.modules();
+                apply_guides(
+                    &mut self.actions,
+                    self.tf_guide.as_mut().map(|(_, g)| g),
+                    &config,
+                    scenario,
+                    modules.goal,
+                    modules.tf,
+                    modules.collision,
+                    false,
+                    &mut timing,
+                );
+            }
+        }
+        for (i, a) in self.actions.iter().enumerate() {
+            if !action_is_finite(a) {
+                non_finite.push(i);
+            }
+        }
+
+        // QP (safe, then the dynamic limits alone where it finds nothing), metrics.
+        let plane_finder = (config.qp_enabled && config.safe.enabled).then(|| {
+            PlaneFinder::new(
+                &scenario.obstacles,
+                config.safe.sweep_samples_per_segment,
+                config.safe.margin_m,
+            )
+        });
+        let mut rollouts = Vec::with_capacity(self.actions.len());
+        // Each rollout's QP input (the shortening starts from it again).
+        let mut targets = Vec::with_capacity(self.actions.len());
+        for (i, action) in self.actions.iter().enumerate() {
+            if non_finite.contains(&i) {
+                rollouts.push(Rollout {
+                    action: *action,
+                    trajectory: None,
+                    evaluation: None,
+                    status: RolloutStatus::NonFinite(
+                        "the network produced a non-finite value".into(),
+                    ),
+                    t_final_raises: 0,
+                    t_final_shortenings: 0,
+                    certificate: None,
+                });
+                targets.push(*action);
+                continue;
+            }
+            let mut action = *action;
+            action.t_final_s = action
+                .t_final_s
+                .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
+            let target = action;
+            let mut status = RolloutStatus::Ok;
+            let mut raises = 0;
+            let mut certificate = None;
+            if config.qp_enabled {
+                let t0 = Instant::now();
+                let mut uncertified = None;
+                if let (Some(qp), Some(finder)) = (self.safe_qp.as_mut(), plane_finder.as_ref()) {
+                    let outcome = qp.project_safe(&scenario.start, &action, finder)?;
+                    if outcome.feasible {
+                        raises = outcome.t_final_raises;
+                        action = outcome.action;
+                        certificate = outcome.certificate;
+                    } else {
+                        uncertified = Some(format!(
+                            "no plan beyond separating planes after {} t_f raises (last status {}); \
+                             the dynamic-limits QP's answer is kept, uncertified",
+                            outcome.t_final_raises, outcome.solver_status
+                        ));
+                    }
+                }
+                let needs_plain_qp = certificate.is_none();
+                if let (true, Some(qp)) = (needs_plain_qp, self.qp.as_mut()) {
+                    let outcome = qp.project(&scenario.start, &action)?;
+                    raises = outcome.t_final_raises;
+                    if outcome.feasible {
+                        action = outcome.action;
+                        if let Some(reason) = uncertified {
+                            status = RolloutStatus::Uncertified(reason);
+                        }
+                    } else {
+                        status = RolloutStatus::QpFailed(format!(
+                            "no feasible QP after {} t_f raises (last status {})",
+                            outcome.t_final_raises, outcome.solver_status
+                        ));
+                    }
+                }
+                timing.qp_ms += ms(t0);
+            }
+            let t0 = Instant::now();
+            let trajectory = Trajectory::from_action(&scenario.start, &action).ok();
+            let evaluation = trajectory
+                .as_ref()
+                .map(|t| evaluate(t, scenario, &config.cost));
+            timing.metrics_ms += ms(t0);
+            targets.push(target);
+            rollouts.push(Rollout {
+                action,
+                trajectory,
+                evaluation,
+                status,
+                t_final_raises: raises,
+                t_final_shortenings: 0,
+                certificate,
+            });
+        }
+        let evaluated: Vec<(usize, Evaluation)> = rollouts
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| r.evaluation.map(|e| (i, e)))
+            .collect();
+        let evaluations: Vec<Evaluation> = evaluated.iter().map(|(_, e)| *e).collect();
+        let best = select_best(&evaluations).map(|k| evaluated[k].0);
+        if let Some(i) = best.filter(|_| config.qp_enabled && config.qp.t_final_shortenings > 0) {
+            // Only the chosen rollout is shortened: its cost only falls, so it stays chosen.
+            let t0 = Instant::now();
+            let rollout = &mut rollouts[i];
+            // Certified plans are shortened by the safe QP only, so that they stay certified;
+            // the plain QP shortens where the safe QP is off.
+            let qp = match (&rollout.certificate, plane_finder.as_ref()) {
+                (Some(_), Some(finder)) => self.safe_qp.as_mut().map(|qp| (qp, Some(finder))),
+                (None, None) => self.qp.as_mut().map(|qp| (qp, None)),
+                _ => None,
+            };
+            if let (Some((qp, finder)), RolloutStatus::Ok) = (qp, &rollout.status) {
+                shorten_t_final(qp, finder, scenario, &targets[i], &config, rollout)?;
+            }
+            timing.qp_ms += ms(t0);
+        }
+        let status = match best.and_then(|i| rollouts[i].evaluation) {
+            None => PlanStatus::NetworkFailure,
+            Some(e) if e.is_feasible() => PlanStatus::Feasible,
+            Some(_) => PlanStatus::NoFeasibleRollout,
+        };
+        if !non_finite.is_empty() {
+            warnings.push(format!(
+                "{} of {} rollouts were non-finite (NaN or infinity from the network)",
+                non_finite.len(),
+                rollouts.len()
+            ));
+        }
+        timing.total_ms = ms(started);
+        Ok(Plan {
+            rollouts,
+            best,
+            status,
+            timing,
+            warnings,
+        })
+    }
+
+    fn ensure_modules(&mut self, limits: &Limits, obstacles: usize) {
+        if self.qp.as_ref().map(|q| q.limits()) != Some(limits) {
+            self.qp = Some(MinimumDeviationQp::new(self.config.qp.clone(), limits));
+        }
+        let safe_layout = self.safe_qp.as_ref().map(|q| (*q.limits(), q.obstacles()));
+        if safe_layout != Some((*limits, obstacles)) {
+            self.safe_qp = Some(MinimumDeviationQp::with_planes(
+                self.config.qp.clone(),
+                limits,
+                obstacles,
+            ));
+        }
+        if self.tf_guide.as_ref().map(|(l, _)| l) != Some(limits) {
+            self.tf_guide = Some((*limits, TfGuide::new(self.config.tf.clone(), limits)));
+        }
+    }
+}
+
+/// The QP's t_f shortening (`qp.t_final_shortenings`): projects `target` (the rollout's QP
+/// input) at the kept t_f divided by the raise factor, again and again, and keeps each
+/// shorter plan that is feasible by the exact test (and certified when `finder` is given)
+/// and cheaper than the one it replaces; stops at the first that is not. The paper's QP
+/// keeps the first t_f that works, which after the t_f guide is often longer than needed.
+fn shorten_t_final(
+    qp: &mut MinimumDeviationQp,
+    finder: Option<&PlaneFinder>,
+    scenario: &Scenario,
+    target: &Action,
+    config: &SamplerConfig,
+    rollout: &mut Rollout,
+) -> Result<(), SamplerError> {
+    let Some(mut kept_cost) = rollout.evaluation.map(|e| e.cost.total) else {
+        return Ok(());
+    };
+    let mut kept_is_feasible = rollout.evaluation.is_some_and(|e| e.is_feasible());
+    for _ in 0..config.qp.t_final_shortenings {
+        let mut candidate = *target;
+        candidate.t_final_s = rollout.action.t_final_s / config.qp.t_final_raise_factor;
+        if candidate.t_final_s < config.tf.min_t_final_s {
+            break;
+        }
+        let outcome = match finder {
+            Some(finder) => qp.project_safe_exactly(&scenario.start, &candidate, finder)?,
+            None => qp.project_exactly(&scenario.start, &candidate)?,
+        };
+        let certified = finder.is_none() || outcome.certificate.is_some();
+        if !(outcome.feasible && certified) {
+            break;
+        }
+        let Ok(trajectory) = Trajectory::from_action(&scenario.start, &outcome.action) else {
+            break;
+        };
+        let evaluation = evaluate(&trajectory, scenario, &config.cost);
+        let better =
+            evaluation.is_feasible() && (!kept_is_feasible || evaluation.cost.total < kept_cost);
+        if !better {
+            break;
+        }
+        kept_cost = evaluation.cost.total;
+        kept_is_feasible = true;
+        rollout.action = outcome.action;
+        rollout.trajectory = Some(trajectory);
+        rollout.evaluation = Some(evaluation);
+        rollout.certificate = outcome.certificate;
+        rollout.t_final_shortenings += 1;
+    }
+    Ok(())
+}
+
+/// Goal → t_f guide → collision guide → goal again (except after the last step).
+#[allow(clippy::too_many_arguments)]
+fn apply_guides(
+    actions: &mut [Action],
+    tf_guide: Option<&mut TfGuide>,
+    config: &SamplerConfig,
+    scenario: &Scenario,
+    goal_on: bool,
+    tf_on: bool,
+    collision_on: bool,
+    last_step: bool,
+    timing: &mut ModuleTiming,
+) {
+    if goal_on {
+        let t0 = Instant::now();
+        for a in actions.iter_mut() {
+            guides::condition_on_goal(a, &scenario.goal);
+        }
+        timing.goal_ms += ms(t0);
+    }
+    if tf_on {
+        let t0 = Instant::now();
+        if let Some(guide) = tf_guide {
+            for a in actions.iter_mut().filter(|a| action_is_finite(a)) {
+                a.t_final_s = a
+                    .t_final_s
+                    .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
+                guide.apply(&scenario.start, a);
+            }
+        }
+        timing.tf_guide_ms += ms(t0);
+    }
+    if collision_on {
+        let t0 = Instant::now();
+        for a in actions.iter_mut() {
+            guides::push_from_obstacle(a, scenario, &config.collision);
+        }
+        timing.collision_guide_ms += ms(t0);
+    }
+    if goal_on && !last_step {
+        let t0 = Instant::now();
+        for a in actions.iter_mut() {
+            guides::condition_on_goal(a, &scenario.goal);
+        }
+        timing.goal_ms += ms(t0);
+    }
+}
+
+fn ms(t0: Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1e3
+}
+
+fn action_is_finite(a: &Action) -> bool {
+    a.to_flat().iter().all(|v| v.is_finite())
+}
+
+/// Normalised rows (f32) of one query (goal in m) → physical actions, reusing buffers.
+fn to_actions(
+    normalizer: &cgd_models::Normalizer,
+    goal_m: [f32; 3],
+    normalized: &[f32],
+    physical: &mut Vec<f32>,
+    actions: &mut Vec<Action>,
+) -> Result<(), SamplerError> {
+    physical.clear();
+    physical.extend_from_slice(normalized);
+    normalizer.denormalize_action_in_place(physical, goal_m)?;
+    actions.clear();
+    for row in physical.chunks_exact(ACTION_DIM) {
+        let flat: Vec<f64> = row.iter().map(|&v| v as f64).collect();
+        actions.push(Action::from_flat(&flat).map_err(|e| SamplerError::Qp(e.to_string()))?);
+    }
+    Ok(())
+}
+
+/// Physical actions of one query (goal in m) → normalised rows (f32), in place.
+fn from_actions(
+    normalizer: &cgd_models::Normalizer,
+    goal_m: [f32; 3],
+    actions: &[Action],
+    normalized: &mut [f32],
+) -> Result<(), SamplerError> {
+    for (row, a) in normalized.chunks_exact_mut(ACTION_DIM).zip(actions) {
+        for (dst, src) in row.iter_mut().zip(a.to_flat()) {
+            *dst = src as f32;
+        }
+    }
+    normalizer.normalize_action_in_place(normalized, goal_m)?;
+    Ok(())
+}
