@@ -34,7 +34,7 @@ pub enum ActionPositionFrame {
 /// Fraction of the start–goal line at which each free position control point q3..q7 sits on a
 /// straight, uniformly parametrised 7-segment cubic: the Greville abscissae 2/7..5/7, and 1 for
 /// q7 (= q8 = q9 = the goal).
-pub const GOAL_LINE_FRACTIONS: [f32; POSITION_POINT_COUNT] =
+pub const GOAL_LINE_FRACTIONS: [f32; FREE_POSITION_POINTS] =
     [2.0 / 7.0, 3.0 / 7.0, 4.0 / 7.0, 5.0 / 7.0, 1.0];
 
 /// One block of the action and the normaliser field that scales it ([`Normalizer::action_blocks`]).

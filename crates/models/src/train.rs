@@ -42,8 +42,8 @@ use crate::ddpm::DdpmPolicy;
 use crate::ema::{read_parameters, Ema, EmaConfig};
 use crate::error::ModelError;
 use crate::layout::{
-    observation_goal_m, ACTION_DIM, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM, POSITION_VALUES,
-    YAW_POINT_COUNT,
+    observation_goal_m, ACTION_DIM, ACT_T_FINAL, ACT_YAW, FREE_YAW_POINTS, OBSERVATION_DIM,
+    POSITION_VALUES,
 };
 use crate::mlp::{Mlp, MlpConfig, MlpPolicy};
 use crate::normalizer::Normalizer;
@@ -580,7 +580,7 @@ pub fn mlp_loss(
         if i < POSITION_VALUES {
             weights.position / POSITION_VALUES as f32
         } else if i < ACT_T_FINAL {
-            weights.yaw / YAW_POINT_COUNT as f32
+            weights.yaw / FREE_YAW_POINTS as f32
         } else {
             weights.t_final
         }

@@ -3,7 +3,7 @@
 //! names the out-of-range field.
 
 use cgd_scenario::observation::{
-    ACCELERATION_AT, GOAL_AT, OBSTACLE_PATH_AT, OBSTACLE_SIZE_AT, VELOCITY_AT, YAW_RATE_AT,
+    OBS_ACCELERATION, OBS_BOX_SIZE, OBS_GOAL, OBS_OBSTACLE_POINTS, OBS_VELOCITY, OBS_YAW_RATE,
 };
 use cgd_scenario::OBSERVATION_DIM;
 use serde::{Deserialize, Serialize};
@@ -22,18 +22,15 @@ const AXES: [&str; 3] = ["x", "y", "z"];
 /// The scenario field an observation index comes from.
 pub fn observation_field(index: usize) -> String {
     match index {
-        i if i < ACCELERATION_AT => format!("start.velocity.{}", AXES[i - VELOCITY_AT]),
-        i if i < YAW_RATE_AT => format!("start.acceleration.{}", AXES[i - ACCELERATION_AT]),
-        i if i < GOAL_AT => "start.yaw_rate".into(),
-        i if i < OBSTACLE_PATH_AT => format!("goal.{}", AXES[i - GOAL_AT]),
-        i if i < OBSTACLE_SIZE_AT => {
-            let k = i - OBSTACLE_PATH_AT;
+        i if i < OBS_ACCELERATION => format!("start.velocity.{}", AXES[i - OBS_VELOCITY]),
+        i if i < OBS_YAW_RATE => format!("start.acceleration.{}", AXES[i - OBS_ACCELERATION]),
+        i if i < OBS_GOAL => "start.yaw_rate".into(),
+        i if i < OBS_OBSTACLE_POINTS => format!("goal.{}", AXES[i - OBS_GOAL]),
+        i if i < OBS_BOX_SIZE => {
+            let k = i - OBS_OBSTACLE_POINTS;
             format!("obstacle.path.control_points[{}].{}", k / 3, AXES[k % 3])
         }
-        i => format!(
-            "obstacle.inflated_size.{}",
-            AXES[(i - OBSTACLE_SIZE_AT) % 3]
-        ),
+        i => format!("obstacle.inflated_size.{}", AXES[(i - OBS_BOX_SIZE) % 3]),
     }
 }
 
@@ -52,7 +49,8 @@ impl ObservationEnvelope {
                 min[i] = min[i].min(v);
                 max[i] = max[i].max(v);
             }
-            let d = (o[GOAL_AT].powi(2) + o[GOAL_AT + 1].powi(2) + o[GOAL_AT + 2].powi(2)).sqrt();
+            let d =
+                (o[OBS_GOAL].powi(2) + o[OBS_GOAL + 1].powi(2) + o[OBS_GOAL + 2].powi(2)).sqrt();
             distance[0] = distance[0].min(d);
             distance[1] = distance[1].max(d);
         }
@@ -67,7 +65,7 @@ impl ObservationEnvelope {
     /// the goal distance).
     pub fn check(&self, observation: &[f64]) -> Vec<String> {
         let mut warnings = Vec::new();
-        let g = &observation[GOAL_AT..GOAL_AT + 3];
+        let g = &observation[OBS_GOAL..OBS_GOAL + 3];
         let d = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
         let [lo, hi] = self.goal_distance_m;
         let margin = 0.05 * (hi - lo).max(0.1);
@@ -77,7 +75,7 @@ impl ObservationEnvelope {
             ));
         }
         for (i, &v) in observation.iter().enumerate().take(OBSERVATION_DIM) {
-            if (GOAL_AT..GOAL_AT + 3).contains(&i) && !warnings.is_empty() {
+            if (OBS_GOAL..OBS_GOAL + 3).contains(&i) && !warnings.is_empty() {
                 continue;
             }
             let (lo, hi) = (self.min[i], self.max[i]);

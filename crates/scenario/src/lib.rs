@@ -16,7 +16,7 @@ pub use observation::{observation, OBSERVATION_DIM};
 
 /// Degree, control-point count and horizon of an obstacle's predicted path.
 pub const OBSTACLE_PATH_DEGREE: usize = 3;
-pub const OBSTACLE_PATH_CONTROL_POINTS: usize = 10;
+pub use cgd_trajectory::layout::OBSTACLE_PATH_CONTROL_POINTS;
 pub const OBSTACLE_PATH_HORIZON_S: f64 = 10.0;
 
 /// An axis-aligned box obstacle (already inflated by the UAV radius) whose centre follows a

@@ -3,6 +3,7 @@
 
 pub mod bspline;
 pub mod constraints;
+pub mod layout;
 pub mod trajectory;
 
 pub use bspline::{
