@@ -78,6 +78,9 @@ pub enum EvalError {
     Serialize { path: PathBuf, message: String },
     #[error("{0}")]
     Other(String),
+    /// Writing a file failed (the message names it).
+    #[error(transparent)]
+    File(#[from] cgd_io::IoError),
 }
 
 /// Writes `bytes` to `path` atomically (temp file beside it, then rename), creating parents.

@@ -675,16 +675,12 @@ pub(crate) fn write_json<T: Serialize>(
     value: &T,
     pretty: bool,
 ) -> Result<(), EvalError> {
-    let text = if pretty {
-        serde_json::to_string_pretty(value)
+    let layout = if pretty {
+        cgd_io::JsonLayout::Pretty
     } else {
-        serde_json::to_string(value)
-    }
-    .map_err(|e| EvalError::Serialize {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    write_file(path, text.as_bytes())
+        cgd_io::JsonLayout::Compact
+    };
+    Ok(cgd_io::write_json_atomically(path, value, layout)?)
 }
 
 /// Runs every row of `config` over the same scenarios and writes the table into `out_dir`.

@@ -37,6 +37,14 @@ pub enum IoError {
     /// A TOML file is malformed or does not fit its type.
     #[error("{0}")]
     Toml(String),
+    /// A value could not be written as JSON.
+    #[error("{path}: {message}")]
+    Json {
+        /// The file.
+        path: String,
+        /// serde_json's message.
+        message: String,
+    },
 }
 
 impl IoError {
@@ -85,6 +93,33 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+/// How [`write_json_atomically`] lays a file out.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JsonLayout {
+    /// Indented, one field per line (files people read).
+    Pretty,
+    /// One line (large files only scripts read).
+    Compact,
+}
+
+/// The workspace's one JSON writer: `value` serialised as `layout` says, then written with
+/// [`write_atomically`]. Errors name the file.
+pub fn write_json_atomically<T: serde::Serialize + ?Sized>(
+    path: &Path,
+    value: &T,
+    layout: JsonLayout,
+) -> Result<(), IoError> {
+    let text = match layout {
+        JsonLayout::Pretty => serde_json::to_string_pretty(value),
+        JsonLayout::Compact => serde_json::to_string(value),
+    }
+    .map_err(|e| IoError::Json {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    write_atomically(path, text.as_bytes()).map_err(|error| IoError::io(path, error))
 }
 
 /// Outputs staged as temporaries and renamed over their targets only when every one was

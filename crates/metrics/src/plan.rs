@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use cgd_scenario::file::{check_knots, write_atomically, SplineJson};
+use cgd_scenario::file::{check_knots, SplineJson};
 use cgd_scenario::{Scenario, ScenarioError, ScenarioJson};
 use cgd_trajectory::{
     BSpline, Trajectory, POSITION_CONTROL_POINTS, POSITION_DEGREE, YAW_CONTROL_POINTS, YAW_DEGREE,
@@ -224,15 +224,13 @@ pub fn load_plan(path: &Path) -> Result<(PlanJson, Scenario, Trajectory), Scenar
     parse_plan(&text, &source)
 }
 
+/// Writes a plan file (pretty JSON) atomically.
 pub fn save_plan(path: &Path, plan: &PlanJson) -> Result<(), ScenarioError> {
-    let text = serde_json::to_string_pretty(plan).map_err(|e| ScenarioError::Parse {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })?;
-    write_atomically(path, text.as_bytes()).map_err(|e| ScenarioError::Io {
-        path: path.display().to_string(),
-        source: e,
-    })
+    Ok(cgd_io::write_json_atomically(
+        path,
+        plan,
+        cgd_io::JsonLayout::Pretty,
+    )?)
 }
 
 #[cfg(test)]

@@ -369,17 +369,12 @@ pub use cgd_io::write_atomically;
 
 /// Writes a scenario file (pretty JSON) atomically.
 pub fn save_scenario(path: &Path, scenario: &Scenario) -> Result<(), ScenarioError> {
-    let text =
-        serde_json::to_string_pretty(&ScenarioJson::from_scenario(scenario)).map_err(|e| {
-            ScenarioError::Parse {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            }
-        })?;
-    write_atomically(path, text.as_bytes()).map_err(|e| ScenarioError::Io {
-        path: path.display().to_string(),
-        source: e,
-    })
+    let json = ScenarioJson::from_scenario(scenario);
+    Ok(cgd_io::write_json_atomically(
+        path,
+        &json,
+        cgd_io::JsonLayout::Pretty,
+    )?)
 }
 
 #[cfg(test)]

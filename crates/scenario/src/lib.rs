@@ -172,6 +172,9 @@ pub enum ScenarioError {
     },
     #[error("scenario sampler: {0}")]
     Sampler(String),
+    /// Writing a file failed (the message names it).
+    #[error(transparent)]
+    File(#[from] cgd_io::IoError),
 }
 
 impl Scenario {

@@ -21,7 +21,7 @@
 use std::path::Path;
 
 use cgd_metrics::TrajectoryJson;
-use cgd_scenario::file::{write_atomically, ObstacleJson, StartJson};
+use cgd_scenario::file::{ObstacleJson, StartJson};
 use cgd_trajectory::Limits;
 use serde::{Deserialize, Serialize};
 
@@ -107,14 +107,11 @@ impl FlightJson {
 
 /// Writes `value` as pretty JSON, atomically.
 pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SimError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| SimError::Serialize {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    write_atomically(path, text.as_bytes()).map_err(|source| SimError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    Ok(cgd_io::write_json_atomically(
+        path,
+        value,
+        cgd_io::JsonLayout::Pretty,
+    )?)
 }
 
 /// Reads a flight file strictly.

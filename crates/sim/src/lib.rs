@@ -66,6 +66,9 @@ pub enum SimError {
     Plot(String),
     #[error("{}: cannot serialise: {message}", path.display())]
     Serialize { path: PathBuf, message: String },
+    /// Writing a file failed (the message names it).
+    #[error(transparent)]
+    File(#[from] cgd_io::IoError),
 }
 
 #[cfg(test)]
