@@ -14,6 +14,7 @@ pub mod flight;
 pub mod frame;
 pub mod plot;
 pub mod run;
+pub mod summary;
 pub mod world;
 
 use std::path::PathBuf;
@@ -25,7 +26,8 @@ pub use episode::{
     run_episode, Episode, EpisodeRecord, ExpertPlanner, LocalPlanner, Outcome, Piece, Proposal,
 };
 pub use flight::{load_flight, FlightJson};
-pub use run::{run_simulation, RowSummary, RunOptions, SimReport};
+pub use run::{run_simulation, RunOptions};
+pub use summary::{RowSummary, SimReport};
 pub use world::{draw_world, fit_long_path, World};
 
 /// Errors of the simulation; each names the file and, where it applies, the field.
