@@ -11,7 +11,9 @@
 //! position segment, the rows `n·b ≥ d + margin` on the segment's 4 Bézier control points
 //! (linear in the free points; `n`, `d` from [`PlaneFinder`], refreshed at every t_f tried).
 //! Its solution is collision-free at every instant by construction, relative to the
-//! obstacles' predicted paths, and the planes are its [`Certificate`].
+//! obstacles' predicted paths, and the planes are its [`Certificate`]. One file, over 600
+//! lines with its tests: the row layout, assembly and the t_f attempts share the QP's private
+//! buffers.
 
 use cgd_qp::{FixedPatternQp, Settings, Solution, Status as SolverStatus};
 use cgd_safety::hull::{bezier_matrix, pinned_part};

@@ -1,7 +1,9 @@
 //! Foxglove 3D scenes as JSON `foxglove.SceneUpdate` messages (message encoding `json`, schema
 //! encoding `jsonschema`), and the MCAP of one plan: topic `/scene` (one update every 0.1 s of
 //! the plan: the obstacle where it is at that time, every trajectory, the UAV on the chosen one),
-//! topic `/plan` (the plan JSON once) and a `cgd.plan` metadata record.
+//! topic `/plan` (the plan JSON once) and a `cgd.plan` metadata record. One file, over 600
+//! lines with its tests: every scene (a plan's, a data set's, a flight's) is built from the same
+//! entity helpers and schema.
 //!
 //! Every entity is drawn in the frame `agent` (docs/problem.md#agent-frame: the UAV at the origin, yaw 0, at
 //! planning time). Each update first deletes every earlier entity, so that scenes with fewer

@@ -1,7 +1,8 @@
 //! Static plots with plotters, PNG or SVG by the output's extension: trajectories of one query
 //! (top view x–y and side view x–z), the training loss curve (log y) and cost distributions
 //! (box plots with every sample drawn). Text uses DejaVu Sans shipped in `assets/`, so PNGs
-//! need no system font.
+//! need no system font. One file, over 600 lines with its tests: every plot shares the font,
+//! the styles and the PNG/SVG dispatch.
 
 use std::path::Path;
 use std::sync::OnceLock;
