@@ -154,6 +154,9 @@ pub struct SamplerConfig {
     pub rollouts: usize,
     /// Seed of the DDPM's noise (`cgd eval` offsets each query's scenario seed by it).
     pub seed: u64,
+    /// Worker threads for the QP and metrics of one query's rollouts (1: all on the calling
+    /// thread, as the tables are timed; at most 64).
+    pub threads: usize,
     pub goal_conditioning: ModuleSwitch,
     pub tf_guide: ModuleSwitch,
     pub collision_guide: ModuleSwitch,
@@ -176,6 +179,7 @@ impl Default for SamplerConfig {
         Self {
             rollouts: 8,
             seed: 0,
+            threads: 1,
             goal_conditioning: ModuleSwitch::default(),
             tf_guide: ModuleSwitch::default(),
             collision_guide: ModuleSwitch::default(),
@@ -223,6 +227,9 @@ impl SamplerConfig {
                 reason: reason.into(),
             })
         };
+        if self.threads == 0 || self.threads > 64 {
+            return bad("threads", "must be in 1..=64");
+        }
         if self.rollouts == 0 || self.rollouts > MAX_ROLLOUTS {
             return Err(SamplerError::Config {
                 field: "rollouts".into(),

@@ -12,10 +12,11 @@ use cgd_scenario::{observation, Scenario};
 use cgd_trajectory::{Action, Limits, Trajectory};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use crate::{
     envelope, guides, MinimumDeviationQp, ModuleTiming, ObservationEnvelope, Plan, PlanStatus,
-    Rollout, RolloutStatus, SamplerConfig, SamplerError, TfGuide,
+    QpConfig, Rollout, RolloutStatus, SamplerConfig, SamplerError, TfGuide,
 };
 
 /// The planner a robot's code keeps: built once from a student, then `plan` per query.
@@ -24,9 +25,10 @@ pub struct Planner {
     config: SamplerConfig,
     envelope: Option<ObservationEnvelope>,
     rng: ChaCha8Rng,
-    qp: Option<MinimumDeviationQp>,
-    /// The safe QP, laid out for one limit set and obstacle count.
-    safe_qp: Option<MinimumDeviationQp>,
+    /// One set of QP solvers per worker thread (`threads`; the first also shortens t_f).
+    solvers: Vec<RolloutSolvers>,
+    /// The workers when `threads` > 1.
+    pool: Option<rayon::ThreadPool>,
     tf_guide: Option<(Limits, TfGuide)>,
     physical: Vec<f32>,
     actions: Vec<Action>,
@@ -48,8 +50,8 @@ impl Planner {
             student,
             config,
             envelope: None,
-            qp: None,
-            safe_qp: None,
+            solvers: Vec::new(),
+            pool: None,
             tf_guide: None,
             physical: Vec::new(),
             actions: Vec::new(),
@@ -189,9 +191,9 @@ impl Planner {
     /// Replaces the configuration (modules, start steps, rollouts); the student is kept.
     pub fn set_config(&mut self, config: SamplerConfig) -> Result<(), SamplerError> {
         config.validate()?;
-        if config.qp != self.config.qp {
-            self.qp = None;
-            self.safe_qp = None;
+        if config.qp != self.config.qp || config.threads != self.config.threads {
+            self.solvers.clear();
+            self.pool = None;
         }
         if config.tf != self.config.tf {
             self.tf_guide = None;
@@ -221,7 +223,7 @@ impl Planner {
         let normalizer = self.student.normalizer().clone();
         let observation_normalized = normalizer.normalize_observation(&observation_f32)?;
         let goal_m = cgd_models::layout::observation_goal_m(&observation_f32);
-        self.ensure_modules(&scenario.limits, scenario.obstacles.len());
+        self.ensure_modules(&scenario.limits, scenario.obstacles.len())?;
 
         let config = self.config.clone();
         let mut non_finite = Vec::new();
@@ -318,84 +320,56 @@ impl Planner {
                 config.safe.margin_m,
             )
         });
-        let mut rollouts = Vec::with_capacity(self.actions.len());
-        // Each rollout's QP input (the shortening starts from it again).
-        let mut targets = Vec::with_capacity(self.actions.len());
-        for (i, action) in self.actions.iter().enumerate() {
-            if non_finite.contains(&i) {
-                rollouts.push(Rollout {
-                    action: *action,
-                    trajectory: None,
-                    evaluation: None,
-                    status: RolloutStatus::NonFinite(
-                        "the network produced a non-finite value".into(),
-                    ),
-                    t_final_raises: 0,
-                    t_final_shortenings: 0,
-                    certificate: None,
+        // Each rollout with its QP input (the shortening starts from it again), in order; with
+        // `threads` > 1 contiguous chunks of rollouts run on the workers, one solver set each.
+        let finished: Vec<(Rollout, Action, StageTiming)> = match self.pool.as_ref() {
+            None => {
+                let solvers = &mut self.solvers[0];
+                self.actions
+                    .iter()
+                    .enumerate()
+                    .map(|(i, a)| {
+                        let finite = !non_finite.contains(&i);
+                        finish_rollout(solvers, scenario, &config, plane_finder.as_ref(), a, finite)
+                    })
+                    .collect::<Result<_, _>>()?
+            }
+            Some(pool) => {
+                let chunk = self.actions.len().div_ceil(self.solvers.len()).max(1);
+                let actions = &self.actions;
+                let finder = plane_finder.as_ref();
+                let (config, non_finite) = (&config, &non_finite);
+                let chunks: Vec<Result<Vec<_>, SamplerError>> = pool.install(|| {
+                    self.solvers
+                        .par_iter_mut()
+                        .zip(actions.par_chunks(chunk))
+                        .enumerate()
+                        .map(|(c, (solvers, actions))| {
+                            actions
+                                .iter()
+                                .enumerate()
+                                .map(|(k, a)| {
+                                    let finite = !non_finite.contains(&(c * chunk + k));
+                                    finish_rollout(solvers, scenario, config, finder, a, finite)
+                                })
+                                .collect()
+                        })
+                        .collect()
                 });
-                targets.push(*action);
-                continue;
-            }
-            let mut action = *action;
-            action.t_final_s = action
-                .t_final_s
-                .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
-            let target = action;
-            let mut status = RolloutStatus::Ok;
-            let mut raises = 0;
-            let mut certificate = None;
-            if config.qp_enabled {
-                let t0 = Instant::now();
-                let mut uncertified = None;
-                if let (Some(qp), Some(finder)) = (self.safe_qp.as_mut(), plane_finder.as_ref()) {
-                    let outcome = qp.project_safe(&scenario.start, &action, finder)?;
-                    if outcome.feasible {
-                        raises = outcome.t_final_raises;
-                        action = outcome.action;
-                        certificate = outcome.certificate;
-                    } else {
-                        uncertified = Some(format!(
-                            "no plan beyond separating planes after {} t_f raises (last status {}); \
-                             the dynamic-limits QP's answer is kept, uncertified",
-                            outcome.t_final_raises, outcome.solver_status
-                        ));
-                    }
+                let mut all = Vec::with_capacity(actions.len());
+                for chunk in chunks {
+                    all.extend(chunk?);
                 }
-                let needs_plain_qp = certificate.is_none();
-                if let (true, Some(qp)) = (needs_plain_qp, self.qp.as_mut()) {
-                    let outcome = qp.project(&scenario.start, &action)?;
-                    raises = outcome.t_final_raises;
-                    if outcome.feasible {
-                        action = outcome.action;
-                        if let Some(reason) = uncertified {
-                            status = RolloutStatus::Uncertified(reason);
-                        }
-                    } else {
-                        status = RolloutStatus::QpFailed(format!(
-                            "no feasible QP after {} t_f raises (last status {})",
-                            outcome.t_final_raises, outcome.solver_status
-                        ));
-                    }
-                }
-                timing.qp_ms += ms(t0);
+                all
             }
-            let t0 = Instant::now();
-            let trajectory = Trajectory::from_action(&scenario.start, &action).ok();
-            let evaluation = trajectory
-                .as_ref()
-                .map(|t| evaluate(t, scenario, &config.cost));
-            timing.metrics_ms += ms(t0);
+        };
+        let mut rollouts = Vec::with_capacity(finished.len());
+        let mut targets = Vec::with_capacity(finished.len());
+        for (rollout, target, stage) in finished {
+            timing.qp_ms += stage.qp_ms;
+            timing.metrics_ms += stage.metrics_ms;
+            rollouts.push(rollout);
             targets.push(target);
-            rollouts.push(Rollout {
-                action,
-                trajectory,
-                evaluation,
-                status,
-                t_final_raises: raises,
-                t_final_shortenings: 0,
-                certificate,
-            });
         }
         let evaluated: Vec<(usize, Evaluation)> = rollouts
             .iter()
@@ -411,8 +385,11 @@ impl Planner {
             // Certified plans are shortened by the safe QP only, so that they stay certified;
             // the plain QP shortens where the safe QP is off.
             let qp = match (&rollout.certificate, plane_finder.as_ref()) {
-                (Some(_), Some(finder)) => self.safe_qp.as_mut().map(|qp| (qp, Some(finder))),
-                (None, None) => self.qp.as_mut().map(|qp| (qp, None)),
+                (Some(_), Some(finder)) => self.solvers[0]
+                    .safe_qp
+                    .as_mut()
+                    .map(|qp| (qp, Some(finder))),
+                (None, None) => self.solvers[0].qp.as_mut().map(|qp| (qp, None)),
                 _ => None,
             };
             if let (Some((qp, finder)), RolloutStatus::Ok) = (qp, &rollout.status) {
@@ -442,22 +419,142 @@ impl Planner {
         })
     }
 
-    fn ensure_modules(&mut self, limits: &Limits, obstacles: usize) {
-        if self.qp.as_ref().map(|q| q.limits()) != Some(limits) {
-            self.qp = Some(MinimumDeviationQp::new(self.config.qp.clone(), limits));
+    fn ensure_modules(&mut self, limits: &Limits, obstacles: usize) -> Result<(), SamplerError> {
+        let threads = self.config.threads;
+        self.solvers.resize_with(threads, RolloutSolvers::default);
+        for solvers in &mut self.solvers {
+            solvers.ensure(&self.config.qp, limits, obstacles);
         }
-        let safe_layout = self.safe_qp.as_ref().map(|q| (*q.limits(), q.obstacles()));
-        if safe_layout != Some((*limits, obstacles)) {
-            self.safe_qp = Some(MinimumDeviationQp::with_planes(
-                self.config.qp.clone(),
-                limits,
-                obstacles,
-            ));
+        if threads > 1 && self.pool.is_none() {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| SamplerError::Config {
+                    field: "threads".into(),
+                    reason: format!("cannot start {threads} worker threads: {e}"),
+                })?;
+            self.pool = Some(pool);
         }
         if self.tf_guide.as_ref().map(|(l, _)| l) != Some(limits) {
             self.tf_guide = Some((*limits, TfGuide::new(self.config.tf.clone(), limits)));
         }
+        Ok(())
     }
+}
+
+/// One worker's QP solvers: the dynamic-limits QP, and the safe QP laid out for one limit set
+/// and obstacle count.
+#[derive(Default)]
+struct RolloutSolvers {
+    qp: Option<MinimumDeviationQp>,
+    safe_qp: Option<MinimumDeviationQp>,
+}
+
+impl RolloutSolvers {
+    fn ensure(&mut self, config: &QpConfig, limits: &Limits, obstacles: usize) {
+        if self.qp.as_ref().map(|q| q.limits()) != Some(limits) {
+            self.qp = Some(MinimumDeviationQp::new(config.clone(), limits));
+        }
+        let safe_layout = self.safe_qp.as_ref().map(|q| (*q.limits(), q.obstacles()));
+        if safe_layout != Some((*limits, obstacles)) {
+            self.safe_qp = Some(MinimumDeviationQp::with_planes(
+                config.clone(),
+                limits,
+                obstacles,
+            ));
+        }
+    }
+}
+
+/// The time one rollout spent in the QP and the metrics (ms).
+#[derive(Clone, Copy, Default)]
+struct StageTiming {
+    qp_ms: f64,
+    metrics_ms: f64,
+}
+
+/// One rollout after the guides: the QP (safe, then the dynamic limits alone where it finds
+/// nothing) and the metrics. Returns the rollout and its QP input.
+fn finish_rollout(
+    solvers: &mut RolloutSolvers,
+    scenario: &Scenario,
+    config: &SamplerConfig,
+    plane_finder: Option<&PlaneFinder>,
+    action: &Action,
+    finite: bool,
+) -> Result<(Rollout, Action, StageTiming), SamplerError> {
+    let mut timing = StageTiming::default();
+    if !finite {
+        let rollout = Rollout {
+            action: *action,
+            trajectory: None,
+            evaluation: None,
+            status: RolloutStatus::NonFinite("the network produced a non-finite value".into()),
+            t_final_raises: 0,
+            t_final_shortenings: 0,
+            certificate: None,
+        };
+        return Ok((rollout, *action, timing));
+    }
+    let mut action = *action;
+    action.t_final_s = action
+        .t_final_s
+        .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
+    let target = action;
+    let mut status = RolloutStatus::Ok;
+    let mut raises = 0;
+    let mut certificate = None;
+    if config.qp_enabled {
+        let t0 = Instant::now();
+        let mut uncertified = None;
+        if let (Some(qp), Some(finder)) = (solvers.safe_qp.as_mut(), plane_finder) {
+            let outcome = qp.project_safe(&scenario.start, &action, finder)?;
+            if outcome.feasible {
+                raises = outcome.t_final_raises;
+                action = outcome.action;
+                certificate = outcome.certificate;
+            } else {
+                uncertified = Some(format!(
+                    "no plan beyond separating planes after {} t_f raises (last status {}); \
+                     the dynamic-limits QP's answer is kept, uncertified",
+                    outcome.t_final_raises, outcome.solver_status
+                ));
+            }
+        }
+        let needs_plain_qp = certificate.is_none();
+        if let (true, Some(qp)) = (needs_plain_qp, solvers.qp.as_mut()) {
+            let outcome = qp.project(&scenario.start, &action)?;
+            raises = outcome.t_final_raises;
+            if outcome.feasible {
+                action = outcome.action;
+                if let Some(reason) = uncertified {
+                    status = RolloutStatus::Uncertified(reason);
+                }
+            } else {
+                status = RolloutStatus::QpFailed(format!(
+                    "no feasible QP after {} t_f raises (last status {})",
+                    outcome.t_final_raises, outcome.solver_status
+                ));
+            }
+        }
+        timing.qp_ms = ms(t0);
+    }
+    let t0 = Instant::now();
+    let trajectory = Trajectory::from_action(&scenario.start, &action).ok();
+    let evaluation = trajectory
+        .as_ref()
+        .map(|t| evaluate(t, scenario, &config.cost));
+    timing.metrics_ms = ms(t0);
+    let rollout = Rollout {
+        action,
+        trajectory,
+        evaluation,
+        status,
+        t_final_raises: raises,
+        t_final_shortenings: 0,
+        certificate,
+    };
+    Ok((rollout, target, timing))
 }
 
 /// The QP's t_f shortening (`qp.t_final_shortenings`): projects `target` (the rollout's QP

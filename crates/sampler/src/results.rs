@@ -37,7 +37,8 @@ pub struct Rollout {
     pub certificate: Option<Certificate>,
 }
 
-/// Wall time of each module over one whole query (ms).
+/// Wall time of each module over one whole query (ms). With `threads` > 1 the QP's and the
+/// metrics' times are summed over the rollouts, so they may exceed `total_ms`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ModuleTiming {
     pub network_ms: f64,

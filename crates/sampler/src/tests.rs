@@ -439,3 +439,41 @@ fn shortening_t_final_only_ever_keeps_a_shorter_cheaper_feasible_chosen_plan() {
     }
     assert!(shortened > 0, "no rollout was ever shortened");
 }
+
+#[test]
+fn worker_threads_give_the_plans_of_one_thread() {
+    for student in [ddpm(), mlp()] {
+        let one = SamplerConfig::default();
+        let two = SamplerConfig {
+            threads: 2,
+            ..one.clone()
+        };
+        let mut planner = Planner::new(student, one.clone()).unwrap();
+        for dist in [Distribution::Id, Distribution::IdMulti3] {
+            for seed in 0..3 {
+                let s = DistributionConfig::default().sample(dist, seed).unwrap();
+                planner.set_config(one.clone()).unwrap();
+                let a = planner.plan_seeded(&s, seed).unwrap();
+                planner.set_config(two.clone()).unwrap();
+                let b = planner.plan_seeded(&s, seed).unwrap();
+                assert_eq!(a.best, b.best, "{dist} {seed}");
+                assert_eq!(a.status, b.status);
+                for (x, y) in a.rollouts.iter().zip(&b.rollouts) {
+                    assert_eq!(x.status, y.status, "{dist} {seed}");
+                    assert_eq!(x.certificate.is_some(), y.certificate.is_some());
+                    // each worker's solver is set up from its own first problem: the same
+                    // solution up to the solver's tolerance
+                    let (fx, fy) = (x.action.to_flat(), y.action.to_flat());
+                    for (u, v) in fx.iter().zip(&fy) {
+                        assert!((u - v).abs() < 1e-4, "{dist} {seed}: {u} vs {v}");
+                    }
+                }
+            }
+        }
+    }
+    let zero = SamplerConfig {
+        threads: 0,
+        ..SamplerConfig::default()
+    };
+    assert!(zero.validate().unwrap_err().to_string().contains("threads"));
+}
