@@ -9,7 +9,7 @@ use std::process::{Command, Output};
 
 mod common;
 
-use common::{cgd, path, stderr};
+use common::{cgd, cgd_in, path, stderr};
 
 #[test]
 fn scenario_expert_check_round_trip() {
@@ -1002,4 +1002,148 @@ fn check_takes_plans_without_metrics_or_as_two_files_and_never_trusts_the_claims
         path(&trajectory),
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
+
+/// Outside the repository `cgd sample` plans with the compiled-in checkpoints, and a shipped
+/// eval config, which names `checkpoints/ddpm` and `checkpoints/mlp`, runs too, writing its
+/// output under the working directory.
+#[test]
+fn sample_and_eval_run_from_a_directory_outside_the_repository() {
+    let dir = tempfile::tempdir().unwrap();
+    for (args, checkpoint, student) in [
+        (vec!["sample", "--json"], "embedded:ddpm", "ddpm"),
+        (
+            vec![
+                "sample",
+                "--checkpoint",
+                "mlp",
+                "--json",
+                "--out",
+                "mlp.json",
+            ],
+            "embedded:mlp",
+            "mlp",
+        ),
+    ] {
+        let o = cgd_in(dir.path(), &args);
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+        let plan: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(plan["checkpoint"], checkpoint);
+        assert_eq!(plan["student"], student);
+    }
+    for written in ["plan.json", "plan.png", "plan.mcap", "mlp.json"] {
+        assert!(dir.path().join(written).is_file(), "{written}");
+    }
+    let o = cgd_in(dir.path(), &["check", "plan.json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // the repository's files and the compiled-in copy plan the same
+    let here: serde_json::Value = serde_json::from_slice(
+        &cgd(&[
+            "sample",
+            "--checkpoint",
+            "mlp",
+            "--json",
+            "--out",
+            path(&dir.path().join("repo.json")),
+        ])
+        .stdout,
+    )
+    .unwrap();
+    let there: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("mlp.json")).unwrap())
+            .unwrap();
+    assert_eq!(here["checkpoint"], "checkpoints/mlp");
+    assert_eq!(here["trajectory"], there["trajectory"]);
+    let shipped = std::fs::read_to_string("configs/eval/table1_id.toml").unwrap();
+    let config = dir.path().join("table1-small.toml");
+    std::fs::write(&config, shipped.replace("scenarios = 100", "scenarios = 2")).unwrap();
+    let o = cgd_in(dir.path(), &["eval", "--config", path(&config), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report = std::fs::read_to_string(dir.path().join("results/table1_id/table.csv")).unwrap();
+    assert!(
+        report.contains("embedded:ddpm") && report.contains("embedded:mlp"),
+        "{report}"
+    );
+}
+
+/// A checkpoint that is missing, incomplete, of an unknown student kind or from a newer
+/// format version is refused on one line naming it and what is wrong, each cause once.
+#[test]
+fn bad_checkpoints_are_refused_on_one_line_naming_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = Path::new("checkpoints/mlp");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped.join("checkpoint.json")).unwrap())
+            .unwrap();
+    let make = |name: &str, meta: Option<&serde_json::Value>, weights: bool| {
+        let d = dir.path().join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        if let Some(meta) = meta {
+            std::fs::write(d.join("checkpoint.json"), meta.to_string()).unwrap();
+        }
+        if weights {
+            std::fs::copy(
+                shipped.join("inference-e0300.bpk"),
+                d.join("inference-e0300.bpk"),
+            )
+            .unwrap();
+        }
+        d
+    };
+    let mut newer = meta.clone();
+    newer["format_version"] = serde_json::json!(2);
+    newer["a_field_of_version_2"] = serde_json::json!(true);
+    let mut kind = meta.clone();
+    kind["student_kind"] = serde_json::json!("transformer");
+    let mut marked_ddpm = meta.clone();
+    marked_ddpm["student_kind"] = serde_json::json!("ddpm");
+    let mut ddpm_weights = meta.clone();
+    ddpm_weights["files"]["sha256"]["inference-e0300.bpk"] = serde_json::json!("0".repeat(64));
+    let cases = [
+        (
+            dir.path().join("missing"),
+            "no checkpoint: no such file or directory",
+        ),
+        (
+            make("empty", None, false),
+            "incomplete: it holds no checkpoint.json",
+        ),
+        (
+            make("no-weights", Some(&meta), false),
+            "incomplete: its inference weights inference-e0300.bpk",
+        ),
+        (
+            make("newer", Some(&newer), true),
+            "field `format_version`: 2 is newer than this build of cgd reads (1)",
+        ),
+        (
+            make("kind", Some(&kind), true),
+            "field `student_kind`: unknown variant `transformer`",
+        ),
+        (
+            make("marked-ddpm", Some(&marked_ddpm), true),
+            "field `unet` is missing, which a DDPM student needs",
+        ),
+        (make("changed", Some(&ddpm_weights), true), "corrupted"),
+    ];
+    for (checkpoint, wanted) in &cases {
+        let o = cgd_in(dir.path(), &["sample", "--checkpoint", path(checkpoint)]);
+        assert_refused(&o, &["--checkpoint", path(checkpoint), wanted]);
+        let e = stderr(&o);
+        assert_eq!(e.matches(path(checkpoint)).count(), 1, "{e}");
+        assert!(e.matches("os error").count() <= 1, "{e}");
+    }
+    assert!(!dir.path().join("plan.json").exists());
+    // the same words from an eval config's row, naming the row
+    let config = dir.path().join("eval.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "distribution = \"id\"\nscenarios = 1\noutput = \"out\"\n[[rows]]\nkind = \"student\"\ncheckpoint = \"{}\"\nmodules = \"qp\"\n",
+            path(&cases[3].0)
+        ),
+    )
+    .unwrap();
+    let o = cgd_in(dir.path(), &["eval", "--config", path(&config)]);
+    assert_refused(&o, &["rows[0].checkpoint", "2 is newer than this build"]);
 }

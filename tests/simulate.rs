@@ -1,10 +1,11 @@
 //! End-to-end test of `cgd simulate`: the expert on 2 episodes of a small world writes the
 //! summary, one flight file, figure and Foxglove scene per episode, a resumed run redoes nothing, and bad input
-//! (Δ ≤ 0, an unknown key, an unknown row) exits with 2 naming the field.
+//! (Δ ≤ 0, an unknown key, an unknown row) exits with 2 naming the field; a shipped config
+//! flies from outside the repository with the compiled-in flight checkpoints.
 
 mod common;
 
-use common::{cgd, path, stderr};
+use common::{cgd, cgd_in, path, stderr};
 
 const CONFIG: &str = r#"
 title = "e2e"
@@ -147,4 +148,37 @@ fn simulate_the_expert_on_two_episodes() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--rows"), "{}", stderr(&o));
+}
+
+/// The shipped config names `checkpoints/mlp-flight`; outside the repository that is the
+/// compiled-in copy, and the output goes under the working directory.
+#[test]
+fn a_shipped_config_flies_from_outside_the_repository() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = std::fs::canonicalize("configs/sim/single.toml").unwrap();
+    let o = cgd_in(
+        dir.path(),
+        &[
+            "simulate",
+            "--config",
+            path(&config),
+            "--rows",
+            "1",
+            "--episodes",
+            "1",
+            "--out",
+            "flights",
+            "--quiet",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("flights/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        summary["rows"][0]["checkpoint"], "embedded:mlp-flight",
+        "{summary}"
+    );
+    assert_eq!(summary["rows"][0]["episodes"], 1);
 }

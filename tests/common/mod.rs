@@ -1,4 +1,5 @@
-//! What every end-to-end test of the `cgd` binary uses: running it, and reading its answer.
+//! What every end-to-end test of the `cgd` binary uses: running it (from the repository root,
+//! or from another directory), and reading its answer.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -7,6 +8,15 @@ use std::process::{Command, Output};
 pub fn cgd(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_cgd"))
         .args(args)
+        .output()
+        .expect("the cgd binary runs")
+}
+
+/// Runs the built `cgd` with `args` in the directory `cwd`.
+pub fn cgd_in(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cgd"))
+        .args(args)
+        .current_dir(cwd)
         .output()
         .expect("the cgd binary runs")
 }

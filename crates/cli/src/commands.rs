@@ -7,12 +7,11 @@
 use std::path::Path;
 
 use anyhow::{anyhow, Context};
-use cgd_metrics::{evaluate, CostConfig, MetricsJson, PlanJson, TrajectoryJson};
+use cgd_metrics::{describe_failure, PlanJson, TrajectoryJson};
 use cgd_models::{BackendChoice, Device};
 use cgd_sampler::{ModuleSet, PlanStatus, Planner, SamplerConfig};
 use cgd_scenario::{Distribution, DistributionConfig, Scenario, ScenarioJson};
 use cgd_trajectory::Trajectory;
-use serde_json::json;
 
 use crate::{Backend, ClockArg, Command, Failure, PredictionArg};
 
@@ -73,23 +72,15 @@ pub fn run(command: Command) -> Result<(), Failure> {
             // files derived from the plan go beside it unless named
             let plot = plot.unwrap_or_else(|| out.with_extension("png"));
             let mcap = mcap.unwrap_or_else(|| out.with_extension("mcap"));
-            // the student's kind decides the default start step (an unreadable checkpoint is
-            // reported when the planner loads it)
-            let is_ddpm = cgd_models::read_checkpoint_meta(&checkpoint)
-                .ok()
-                .map(|m| m.student_kind == cgd_models::StudentKind::Ddpm);
-            let start_step = match (start_step, all_steps) {
-                (Some(step), _) => Some(step),
-                (None, true) if is_ddpm == Some(false) => {
-                    return Err(anyhow!(
-                        "--all-steps: {} is an MLP, which has no denoising steps",
-                        checkpoint.display()
-                    )
-                    .into())
-                }
-                (None, true) => None,
-                (None, false) => (is_ddpm == Some(true)).then_some(RECOMMENDED_START_STEP),
-            };
+            let checkpoint = cgd_models::CheckpointSource::resolve(&checkpoint)
+                .map_err(|e| anyhow!("--checkpoint: {e}"))?;
+            // the student's kind decides the default start step
+            let kind = checkpoint
+                .meta()
+                .map_err(|e| anyhow!("--checkpoint: {e}"))?
+                .student_kind;
+            let start_step = cgd_sampler::start_step_for(kind, start_step, all_steps)
+                .map_err(|e| anyhow!("--all-steps: {} is an MLP: {e}", checkpoint.label()))?;
             let scenario = match scenario {
                 Some(path) => load_scenario(&path)?,
                 None => draw(&dist, seed)?,
@@ -230,10 +221,6 @@ fn draw(dist: &str, seed: u64) -> anyhow::Result<Scenario> {
     Ok(DistributionConfig::default().sample(distribution, seed)?)
 }
 
-/// The start step `cgd sample` guides a DDPM from when none is given: the last step, the
-/// evaluation's best (EVALUATION.md: Table III's best start step, the one it recommends).
-pub const RECOMMENDED_START_STEP: usize = 1;
-
 fn load_scenario(path: &Path) -> anyhow::Result<Scenario> {
     Ok(cgd_scenario::load_scenario(path)?)
 }
@@ -315,106 +302,35 @@ fn check_one(
     (plan, scenario, trajectory): (PlanJson, Scenario, Trajectory),
     as_json: bool,
 ) -> Result<(), Failure> {
-    let e = evaluate(&trajectory, &scenario, &CostConfig::default());
-    // A certificate is verified here, from the plan's own scenario and trajectory, whatever
-    // made it.
-    let certificate = plan.certificate.as_ref().map(|c| {
-        cgd_safety::verify(c, &trajectory.position, &scenario.obstacles).map_err(|e| e.to_string())
-    });
-    let certificate_status = match &certificate {
-        None => "absent",
-        Some(Ok(())) => "valid",
-        Some(Err(_)) => "invalid",
-    };
+    let report = cgd_metrics::check_plan(&plan, &scenario, &trajectory);
+    let e = &report.evaluation;
     if as_json {
-        let mut metrics = serde_json::to_value(MetricsJson::from_evaluation(&e, None))
-            .map_err(anyhow::Error::from)?;
-        metrics["min_clearance_m"] = json!(e.safety.min_clearance_m);
-        metrics["max_penetration_m"] = json!(e.safety.max_penetration_m);
-        metrics["first_collision_s"] = json!(e.first_collision_s);
-        metrics["certificate"] = json!(certificate_status);
-        if let Some(Err(reason)) = &certificate {
-            metrics["certificate_error"] = json!(reason);
-        }
         println!(
             "{}",
-            serde_json::to_string(&metrics).map_err(anyhow::Error::from)?
+            serde_json::to_string(&report.json()).map_err(anyhow::Error::from)?
         );
     } else {
-        print_evaluation(&e);
+        print_evaluation(e);
         println!(
-            "min clearance {:.4} m  deepest penetration {:.4} m  time inside {:.4} s  certificate {certificate_status}",
-            e.safety.min_clearance_m, e.safety.max_penetration_m, e.safety.time_inside_s
+            "min clearance {:.4} m  deepest penetration {:.4} m  time inside {:.4} s  certificate {}",
+            e.safety.min_clearance_m,
+            e.safety.max_penetration_m,
+            e.safety.time_inside_s,
+            report.certificate_status()
         );
     }
-    let mut failures = Vec::new();
-    if !e.is_feasible() {
-        failures.push(describe_failure(&e));
+    for w in &report.warnings {
+        eprintln!("warning: {}: {w}", path.display());
     }
-    if let Some(Err(reason)) = &certificate {
-        failures.push(reason.clone());
-    }
-    // What the file claims is never trusted, only compared: a claim of safety or feasibility
-    // the recomputation contradicts fails the check; a different cost is a warning.
-    if let Some(claimed) = &plan.metrics {
-        if claimed.collision != e.collision {
-            failures.push(format!(
-                "its metrics claim collision = {}, the exact test finds {}",
-                claimed.collision, e.collision
-            ));
-        }
-        if claimed.dynamic_violation != e.dynamic_violation {
-            failures.push(format!(
-                "its metrics claim dynamic_violation = {}, the recomputation finds {}",
-                claimed.dynamic_violation, e.dynamic_violation
-            ));
-        }
-        let scale = e.cost.total.abs().max(1.0);
-        if (claimed.cost - e.cost.total).abs() > 1e-6 * scale {
-            eprintln!(
-                "warning: {}: its metrics claim cost {:.6}, recomputed {:.6}",
-                path.display(),
-                claimed.cost,
-                e.cost.total
-            );
-        }
-    }
-    if failures.is_empty() {
+    if report.passed() {
         Ok(())
     } else {
         Err(Failure::Outcome(format!(
             "{}: {}",
             path.display(),
-            failures.join("; ")
+            report.failures.join("; ")
         )))
     }
-}
-
-fn describe_failure(e: &cgd_metrics::Evaluation) -> String {
-    let mut what = Vec::new();
-    if let Some(t) = e.first_collision_s {
-        what.push(format!(
-            "collides with an obstacle at t = {t:.4} s ({:.4} s inside, {:.4} m deep)",
-            e.safety.time_inside_s, e.safety.max_penetration_m
-        ));
-    }
-    if e.dynamic_violation {
-        let u = e.control_point_usage.velocity.max(e.dense_usage.velocity);
-        let a = e
-            .control_point_usage
-            .acceleration
-            .max(e.dense_usage.acceleration);
-        let j = e.control_point_usage.jerk.max(e.dense_usage.jerk);
-        let y = e.control_point_usage.yaw_rate.max(e.dense_usage.yaw_rate);
-        what.push(format!(
-            "violates a dynamic limit (peak use: velocity {:.0} %, acceleration {:.0} %, jerk {:.0} %, yaw rate {:.0} %)",
-            100.0 * u,
-            100.0 * a,
-            100.0 * j,
-            100.0 * y
-        ));
-    }
-    what.join("; ")
 }
 
 fn print_evaluation(e: &cgd_metrics::Evaluation) {
@@ -435,14 +351,6 @@ fn print_evaluation(e: &cgd_metrics::Evaluation) {
         100.0 * u.jerk,
         100.0 * u.yaw_rate
     );
-}
-
-/// A producer's extra plan fields, from a JSON object literal.
-fn extra_fields(extra: serde_json::Value) -> serde_json::Map<String, serde_json::Value> {
-    match extra {
-        serde_json::Value::Object(map) => map,
-        _ => Default::default(),
-    }
 }
 
 fn expert(
@@ -469,7 +377,6 @@ fn expert(
         }
         Err(e) => return Err(Failure::Input(e.into())),
     };
-    let best = &outcome.demonstrations[0];
     for (i, d) in outcome.demonstrations.iter().enumerate() {
         println!(
             "mode {i} ({}): cost {:.3}, t_f {:.3} s, collision {}, violation {}",
@@ -487,39 +394,12 @@ fn expert(
         outcome.stats.qp_solves,
         outcome.stats.solver_failures
     );
-    let modes: Vec<serde_json::Value> = if all {
-        outcome
-            .demonstrations
-            .iter()
-            .map(|d| {
-                json!({
-                    "mode": d.mode,
-                    "trajectory": TrajectoryJson::from_trajectory(&d.trajectory),
-                    "metrics": MetricsJson::from_evaluation(&d.evaluation, None),
-                })
-            })
-            .collect()
-    } else {
-        Vec::new()
+    let Some(plan) = cgd_expert::plan_file(&scenario, &outcome, &config, all) else {
+        return Err(Failure::Outcome(format!(
+            "{}: the expert returned no demonstration",
+            scenario_path.display()
+        )));
     };
-    let mut extra =
-        json!({ "planner": "expert", "mode": best.mode, "solver_stats": outcome.stats });
-    if all {
-        extra["modes"] = json!(modes);
-    }
-    let certificate = cgd_safety::certify(
-        &best.trajectory.position,
-        &scenario.obstacles,
-        config.sweep_samples_per_segment,
-    );
-    let plan = PlanJson::new(
-        &scenario,
-        &best.trajectory,
-        &best.evaluation,
-        Some(outcome.stats.wall_time_ms),
-        certificate,
-        extra_fields(extra),
-    );
     // the plan and its plot replace their targets together, or neither does
     let mut staged = cgd_io::StagedOutputs::new();
     let out_tmp = staged
@@ -576,7 +456,7 @@ fn generate(config_path: &Path, progress: bool) -> Result<(), Failure> {
 }
 
 struct SampleArgs<'a> {
-    checkpoint: &'a Path,
+    checkpoint: &'a cgd_models::CheckpointSource,
     scenario: &'a Scenario,
     sampler: SamplerConfig,
     out: &'a Path,
@@ -587,7 +467,7 @@ struct SampleArgs<'a> {
 }
 
 fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
-    let mut planner = Planner::from_checkpoint(args.checkpoint, args.sampler.clone(), &args.device)
+    let mut planner = Planner::from_source(args.checkpoint, args.sampler.clone(), &args.device)
         .map_err(|e| match e {
             // these two always come from the command line (they override the config's)
             cgd_sampler::SamplerError::Config { field, reason }
@@ -597,6 +477,10 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
             }
             cgd_sampler::SamplerError::Config { field, reason } if field == "rollouts" => {
                 anyhow!("--rollouts: {reason}")
+            }
+            // the checkpoint's own files (weights missing or changed)
+            cgd_sampler::SamplerError::Model(e) => {
+                anyhow!("--checkpoint: {}", cgd_io::error_line(&e))
             }
             e => anyhow::Error::from(e),
         })?;
@@ -611,60 +495,22 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
         eprintln!("warning: {w}");
     }
     let t = &plan.timing;
-    let timing = json!({
-        "network_ms": t.network_ms, "goal_ms": t.goal_ms, "tf_guide_ms": t.tf_guide_ms,
-        "collision_guide_ms": t.collision_guide_ms, "qp_ms": t.qp_ms, "metrics_ms": t.metrics_ms,
-        "total_ms": t.total_ms,
-    });
-    let rollouts: Vec<serde_json::Value> = plan
-        .rollouts
-        .iter()
-        .map(|r| {
-            json!({
-                "status": r.status,
-                "t_final_raises": r.t_final_raises,
-                "trajectory": r.trajectory.as_ref().map(TrajectoryJson::from_trajectory),
-                "metrics": r.evaluation.as_ref().map(|e| MetricsJson::from_evaluation(e, None)),
-            })
-        })
-        .collect();
-    let Some(best) = plan.best_rollout() else {
+    let label = args.checkpoint.label();
+    let (Some(best), Some(plan_file)) = (
+        plan.best_rollout(),
+        planner.plan_file(&plan, args.scenario, &label),
+    ) else {
         return Err(Failure::Outcome(format!(
             "no trajectory: every rollout failed ({})",
             plan.warnings.join("; ")
         )));
     };
-    let (Some(trajectory), Some(evaluation)) = (best.trajectory.as_ref(), best.evaluation.as_ref())
-    else {
+    let Some(evaluation) = best.evaluation.as_ref() else {
         return Err(Failure::Outcome(
             "the chosen rollout has no trajectory".into(),
         ));
     };
-    let status = match plan.status {
-        PlanStatus::Feasible => "feasible",
-        PlanStatus::NoFeasibleRollout => "no_feasible_rollout",
-        PlanStatus::NetworkFailure => "network_failure",
-    };
-    let extra = json!({
-        "planner": "cgd-sampler",
-        "status": status,
-        "checkpoint": args.checkpoint.display().to_string(),
-        "student": format!("{:?}", planner.student().kind()).to_lowercase(),
-        "modules": modules.label(),
-        "start_step": args.sampler.goal_conditioning.start_step,
-        "best_rollout": plan.best,
-        "timing": timing,
-        "warnings": plan.warnings,
-        "rollouts": rollouts,
-    });
-    let plan_file = PlanJson::new(
-        args.scenario,
-        trajectory,
-        evaluation,
-        Some(t.total_ms),
-        best.certificate.clone(),
-        extra_fields(extra),
-    );
+    let status = plan.status.name();
     // Every output goes to a temporary first; they replace the targets together, only when
     // all three were written.
     let mut staged = cgd_io::StagedOutputs::new();
@@ -772,10 +618,8 @@ struct SimulateArgs<'a> {
 fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
     let mut config = cgd_sim::SimConfig::load(args.config).map_err(anyhow::Error::from)?;
     if let Some(n) = args.episodes {
-        if n == 0 || n > 100_000 {
-            return Err(anyhow!("--episodes: must be in 1..=100000, got {n}").into());
-        }
-        config.episodes = n;
+        config.episodes =
+            cgd_sim::config::checked_episodes(n).map_err(|e| anyhow!("--episodes: {e}"))?;
     }
     if let Some(s) = args.seed {
         config.seed = s;

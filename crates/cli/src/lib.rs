@@ -140,9 +140,16 @@ pub enum Command {
         backend: Backend,
     },
     /// Plan with a student and the constraint-guided sampler (the main job).
+    ///
+    /// The checkpoint is found in this order: `embedded:NAME` is the shipped checkpoint NAME
+    /// compiled into cgd; a path that exists is that checkpoint directory (or its
+    /// checkpoint.json); a shipped name (ddpm, mlp, ddpm-flight, mlp-flight, also written
+    /// checkpoints/NAME) is ./checkpoints/NAME when that folder exists, else the compiled-in
+    /// copy. So `cgd sample` and `cgd sample --checkpoint mlp` plan from any directory.
     Sample {
-        /// Checkpoint directory (or its checkpoint.json).
-        #[arg(long, default_value = "checkpoints/ddpm")]
+        /// Checkpoint: a directory (or its checkpoint.json), or a shipped name (ddpm, mlp,
+        /// ddpm-flight, mlp-flight; embedded:NAME for the compiled-in copy only).
+        #[arg(long, default_value = "ddpm")]
         checkpoint: PathBuf,
         /// Scenario file; otherwise one is drawn with --dist and --seed.
         #[arg(long)]
@@ -197,6 +204,11 @@ pub enum Command {
         json: bool,
     },
     /// Reproduce one of the paper's tables from an evaluation config.
+    ///
+    /// Paths in the config are taken from the current directory (`output` too), except that a
+    /// row's `checkpoint` naming a shipped checkpoint (checkpoints/ddpm, checkpoints/mlp, …)
+    /// that is not there is the copy compiled into cgd: the shipped configs run from the
+    /// repository root and from anywhere else (`cgd sample --help` gives the whole order).
     Eval {
         /// Evaluation config, e.g. configs/eval/table1_id.toml.
         #[arg(long)]
@@ -210,7 +222,8 @@ pub enum Command {
     },
     /// Run the same scenarios through several checkpoints side by side.
     Compare {
-        /// Checkpoint directories (two or more).
+        /// Checkpoints (two or more): directories or shipped names, found as `cgd sample
+        /// --checkpoint` finds one.
         #[arg(required = true, num_args = 1..)]
         checkpoints: Vec<PathBuf>,
         /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
@@ -236,6 +249,9 @@ pub enum Command {
     },
     /// Fly it: closed-loop replanning around moving obstacles, one episode per drawn world,
     /// for every row of a simulation config (resumable).
+    ///
+    /// Paths in the config are taken from the current directory, and a row's shipped
+    /// checkpoint that is not there is the copy compiled into cgd, as for `cgd eval`.
     Simulate {
         /// Simulation config, e.g. configs/sim/single.toml.
         #[arg(long)]
@@ -333,18 +349,7 @@ pub fn main() -> ExitCode {
 /// already holds (an error type that prints its source and also returns it) is skipped;
 /// 300-digit numbers are shortened.
 pub fn error_line(e: &anyhow::Error) -> String {
-    let mut message = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if text.is_empty() || message.contains(&text) {
-            continue;
-        }
-        if !message.is_empty() {
-            message.push_str(": ");
-        }
-        message.push_str(&text);
-    }
-    cgd_io::one_line(&message)
+    cgd_io::error_line(&**e)
 }
 
 #[cfg(test)]

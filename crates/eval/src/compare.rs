@@ -267,18 +267,11 @@ pub fn compare(
     if config.rollouts == 0 {
         return Err(bad("rollouts".into(), "must be at least 1".into()));
     }
+    let mut sources = Vec::with_capacity(config.checkpoints.len());
     for (i, checkpoint) in config.checkpoints.iter().enumerate() {
-        let json = cgd_models::checkpoint::checkpoint_json_path(checkpoint);
-        if !json.is_file() {
-            return Err(bad(
-                format!("checkpoints[{i}]"),
-                format!(
-                    "no checkpoint at {} ({} does not exist)",
-                    checkpoint.display(),
-                    json.display()
-                ),
-            ));
-        }
+        let source = cgd_models::CheckpointSource::resolve(checkpoint)
+            .map_err(|e| bad(format!("checkpoints[{i}]"), e.to_string()))?;
+        sources.push(source);
     }
     std::fs::create_dir_all(out_dir).map_err(|source| EvalError::Io {
         path: out_dir.to_path_buf(),
@@ -308,69 +301,70 @@ pub fn compare(
     } else {
         None
     };
-    let rows = on_one_thread(true, || -> Result<Vec<CompareRow>, EvalError> {
-        let device = cgd_models::default_device();
-        let mut rows = Vec::with_capacity(config.checkpoints.len());
-        for checkpoint in &config.checkpoints {
-            let mut planner = Planner::from_checkpoint(checkpoint, sampler.clone(), &device)
-                .map_err(|source| EvalError::Sampler {
-                    context: format!("checkpoint {}", checkpoint.display()),
-                    source,
-                })?;
-            let kind = planner.student().kind();
-            let label = student_label(kind, config.modules, None);
-            bar.set_message(format!("{} ({label})", checkpoint.display()));
-            // Each query's rollouts against its demonstrations, matched after it was timed.
-            let matches: Mutex<Vec<Option<DemonstrationMatch>>> =
-                Mutex::new(vec![None; scenarios.len()]);
-            let inspect = |i: usize, plan: &cgd_sampler::Plan| {
-                let Some(demos) = &demonstrations else {
-                    return;
+    let rows =
+        on_one_thread(true, || -> Result<Vec<CompareRow>, EvalError> {
+            let device = cgd_models::default_device();
+            let mut rows = Vec::with_capacity(config.checkpoints.len());
+            for checkpoint in &sources {
+                let mut planner = Planner::from_source(checkpoint, sampler.clone(), &device)
+                    .map_err(|source| EvalError::Sampler {
+                        context: format!("checkpoint {}", checkpoint.label()),
+                        source,
+                    })?;
+                let kind = planner.student().kind();
+                let label = student_label(kind, config.modules, None);
+                bar.set_message(format!("{} ({label})", checkpoint.label()));
+                // Each query's rollouts against its demonstrations, matched after it was timed.
+                let matches: Mutex<Vec<Option<DemonstrationMatch>>> =
+                    Mutex::new(vec![None; scenarios.len()]);
+                let inspect = |i: usize, plan: &cgd_sampler::Plan| {
+                    let Some(demos) = &demonstrations else {
+                        return;
+                    };
+                    let rollouts: Vec<&cgd_trajectory::Trajectory> = plan
+                        .rollouts
+                        .iter()
+                        .filter_map(|r| r.trajectory.as_ref())
+                        .collect();
+                    let demos: Vec<&cgd_trajectory::Trajectory> = demos[i].iter().collect();
+                    let found = match_demonstrations(&rollouts, &demos, &scenarios[i].1);
+                    if let Ok(mut all) = matches.lock() {
+                        all[i] = found;
+                    }
                 };
-                let rollouts: Vec<&cgd_trajectory::Trajectory> = plan
-                    .rollouts
-                    .iter()
-                    .filter_map(|r| r.trajectory.as_ref())
+                let outcomes = run_student_row(
+                    &mut planner,
+                    checkpoint,
+                    &scenarios,
+                    false,
+                    &label,
+                    &bar,
+                    &inspect,
+                )?;
+                let queries: Vec<QueryRecord> = outcomes.into_iter().map(|(q, _)| q).collect();
+                let matches: Vec<DemonstrationMatch> = matches
+                    .into_inner()
+                    .unwrap_or_default()
+                    .into_iter()
+                    .flatten()
                     .collect();
-                let demos: Vec<&cgd_trajectory::Trajectory> = demos[i].iter().collect();
-                let found = match_demonstrations(&rollouts, &demos, &scenarios[i].1);
-                if let Ok(mut all) = matches.lock() {
-                    all[i] = found;
-                }
-            };
-            let outcomes = run_student_row(
-                &mut planner,
-                checkpoint,
-                &scenarios,
-                false,
-                &label,
-                &bar,
-                &inspect,
-            )?;
-            let queries: Vec<QueryRecord> = outcomes.into_iter().map(|(q, _)| q).collect();
-            let matches: Vec<DemonstrationMatch> = matches
-                .into_inner()
-                .unwrap_or_default()
-                .into_iter()
-                .flatten()
-                .collect();
-            // empty, hence `None`, unless `demonstrations` was asked for
-            let demonstration_stats = DemonstrationStats::from_matches(&matches);
-            rows.push(CompareRow {
-                checkpoint: checkpoint.clone(),
-                label,
-                kind: match kind {
-                    cgd_models::StudentKind::Ddpm => "ddpm".into(),
-                    cgd_models::StudentKind::Mlp => "mlp".into(),
-                },
-                stats: summarize(&queries),
-                costs: queries.iter().filter_map(|q| q.cost).collect(),
-                queries,
-                demonstrations: demonstration_stats,
-            });
-        }
-        Ok(rows)
-    })??;
+                // empty, hence `None`, unless `demonstrations` was asked for
+                let demonstration_stats = DemonstrationStats::from_matches(&matches);
+                rows.push(CompareRow {
+                    checkpoint: PathBuf::from(checkpoint.label()),
+                    label,
+                    kind: match kind {
+                        cgd_models::StudentKind::Ddpm => "ddpm".into(),
+                        cgd_models::StudentKind::Mlp => "mlp".into(),
+                    },
+                    stats: summarize(&queries),
+                    costs: queries.iter().filter_map(|q| q.cost).collect(),
+                    queries,
+                    demonstrations: demonstration_stats,
+                });
+            }
+            Ok(rows)
+        })??;
     bar.finish_and_clear();
     let mut report = CompareReport {
         config: config.clone(),

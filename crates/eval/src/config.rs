@@ -25,8 +25,11 @@
 //! [rows.sampler]               # optional SamplerConfig overrides (strict)
 //! qp.t_final_raise_factor = 1.2
 //! ```
-//! Relative checkpoint paths are resolved against the working directory (the repository root
-//! when run through `cgd eval`).
+//! A row's `checkpoint` is resolved by `cgd_models::CheckpointSource::resolve`: a path that
+//! exists, relative ones from the working directory, else a shipped name (`checkpoints/ddpm`,
+//! `ddpm`, …) from `./checkpoints/` or the copy compiled into the binary; so the shipped configs
+//! run from the repository root and from anywhere else. `output` is relative to the working
+//! directory.
 
 use std::path::{Path, PathBuf};
 
@@ -218,17 +221,8 @@ impl EvalConfig {
                             "must be at least 1".into(),
                         ));
                     }
-                    let json = cgd_models::checkpoint::checkpoint_json_path(checkpoint);
-                    if !json.is_file() {
-                        return Err(bad(
-                            format!("{prefix}.checkpoint"),
-                            format!(
-                                "no checkpoint at {} ({} does not exist; train one with `cgd train`)",
-                                checkpoint.display(),
-                                json.display()
-                            ),
-                        ));
-                    }
+                    let source = cgd_models::CheckpointSource::resolve(checkpoint)
+                        .map_err(|e| bad(format!("{prefix}.checkpoint"), e.to_string()))?;
                     let sampler = self
                         .sampler_config(i)
                         .ok_or_else(|| bad(format!("{prefix}.kind"), "not a student row".into()))?;
@@ -240,7 +234,7 @@ impl EvalConfig {
                         };
                         bad(field, sampler_reason(&e))
                     })?;
-                    check_row_against_checkpoint(&json, &sampler)
+                    check_row_against_checkpoint(&source, &sampler)
                         .map_err(|(field, reason)| bad(format!("{prefix}.{field}"), reason))?;
                 }
             }
@@ -311,10 +305,11 @@ fn row_error(text: &str, path: &Path) -> Option<EvalError> {
 /// weights are not loaded here) cannot do: DDPM-only settings for an MLP, a start step
 /// beyond the DDPM's denoising steps. The error is the row's field and the reason.
 fn check_row_against_checkpoint(
-    json: &Path,
+    source: &cgd_models::CheckpointSource,
     sampler: &SamplerConfig,
 ) -> Result<(), (String, String)> {
-    let meta = cgd_models::read_checkpoint_meta(json)
+    let meta = source
+        .meta()
         .map_err(|e| ("checkpoint".to_string(), e.to_string()))?;
     let start = [
         sampler.goal_conditioning.start_step,

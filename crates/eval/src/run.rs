@@ -18,7 +18,7 @@ use std::time::Instant;
 
 use cgd_expert::{ExpertConfig, ExpertError};
 use cgd_metrics::{select_best, Evaluation, PlanJson};
-use cgd_models::StudentKind;
+use cgd_models::{CheckpointSource, StudentKind};
 use cgd_sampler::{ModuleSet, PlanStatus, Planner, SamplerConfig};
 use cgd_scenario::{Distribution, DistributionConfig, Scenario};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -528,10 +528,10 @@ pub(crate) fn expert_query(
     Ok((record, Some(plan)))
 }
 
-/// Planners keyed by checkpoint path: each checkpoint is loaded once.
+/// Planners keyed by resolved checkpoint: each checkpoint is loaded once.
 pub(crate) struct PlannerCache {
     device: cgd_models::Device,
-    planners: HashMap<PathBuf, Planner>,
+    planners: HashMap<CheckpointSource, Planner>,
 }
 
 impl PlannerCache {
@@ -545,17 +545,18 @@ impl PlannerCache {
     /// The planner of `checkpoint`, switched to `config`.
     pub(crate) fn get(
         &mut self,
-        checkpoint: &Path,
+        checkpoint: &CheckpointSource,
         config: SamplerConfig,
     ) -> Result<&mut Planner, EvalError> {
-        let context = || format!("checkpoint {}", checkpoint.display());
+        let context = || format!("checkpoint {}", checkpoint.label());
         if !self.planners.contains_key(checkpoint) {
-            let planner = Planner::from_checkpoint(checkpoint, config.clone(), &self.device)
-                .map_err(|source| EvalError::Sampler {
+            let planner = Planner::from_source(checkpoint, config.clone(), &self.device).map_err(
+                |source| EvalError::Sampler {
                     context: context(),
                     source,
-                })?;
-            self.planners.insert(checkpoint.to_path_buf(), planner);
+                },
+            )?;
+            self.planners.insert(checkpoint.clone(), planner);
         }
         let planner = self
             .planners
@@ -575,7 +576,7 @@ impl PlannerCache {
 /// planner per worker built from the same student and envelope.
 pub(crate) fn run_student_row(
     planner: &mut Planner,
-    checkpoint: &Path,
+    checkpoint: &CheckpointSource,
     scenarios: &[(u64, Scenario)],
     parallel: bool,
     label: &str,
@@ -594,7 +595,7 @@ pub(crate) fn run_student_row(
             .collect());
     }
     let envelope = cgd_sampler::envelope::read_envelope(checkpoint).map_err(|reason| {
-        EvalError::Other(format!("checkpoint {}: {reason}", checkpoint.display()))
+        EvalError::Other(format!("checkpoint {}: {reason}", checkpoint.label()))
     })?;
     let student = planner.student().clone();
     let config = planner.config().clone();
@@ -620,7 +621,7 @@ pub(crate) fn run_student_row(
         )
         .collect();
     outcomes.map_err(|source| EvalError::Sampler {
-        context: format!("checkpoint {}", checkpoint.display()),
+        context: format!("checkpoint {}", checkpoint.label()),
         source,
     })
 }
@@ -752,7 +753,13 @@ fn run_rows(
                         reason: "not a valid module list".into(),
                     })?;
                 let modules = sampler.modules();
-                let planner = cache.get(checkpoint, sampler)?;
+                let source =
+                    CheckpointSource::resolve(checkpoint).map_err(|e| EvalError::Config {
+                        path: PathBuf::from("<eval config>"),
+                        field: format!("rows[{index}].checkpoint"),
+                        reason: e.to_string(),
+                    })?;
+                let planner = cache.get(&source, sampler)?;
                 let kind = planner.student().kind();
                 let label = label
                     .clone()
@@ -760,7 +767,7 @@ fn run_rows(
                 bar.set_message(label.clone());
                 let outcomes = run_student_row(
                     planner,
-                    checkpoint,
+                    &source,
                     scenarios,
                     parallel,
                     &label,
@@ -770,7 +777,7 @@ fn run_rows(
                 (
                     label,
                     kind_name(kind).to_string(),
-                    Some(checkpoint.clone()),
+                    Some(PathBuf::from(source.label())),
                     Some(modules),
                     *start_step,
                     outcomes,

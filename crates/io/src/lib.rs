@@ -1,7 +1,8 @@
 //! Writing outputs safely, for every crate that writes files: one atomic writer (a temporary
 //! beside the target, synced, then renamed), an advisory lock per output so that a second
-//! writer is refused at once with the holder named, the SHA-256 of a file, and strict TOML
-//! parsing whose errors are one line naming the file and the field.
+//! writer is refused at once with the holder named, the SHA-256 of a file, strict TOML and
+//! JSON parsing whose errors are one line naming the file and the field, and an error's
+//! causes on one line.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
@@ -37,6 +38,9 @@ pub enum IoError {
     /// A TOML file is malformed or does not fit its type.
     #[error("{0}")]
     Toml(String),
+    /// A JSON text is malformed or does not fit its type.
+    #[error("{0}")]
+    Json(String),
 }
 
 impl IoError {
@@ -299,10 +303,45 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, source: &str) -> R
     })
 }
 
+/// Parses JSON text strictly into `T`; an error is one line: `SOURCE: field `a.b`: message`,
+/// or `SOURCE: message` for a syntax error.
+pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, source: &str) -> Result<T, IoError> {
+    let mut deserializer = serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+        let path = e.path().to_string();
+        let message = one_line(&e.inner().to_string());
+        IoError::Json(if path.is_empty() || path == "." {
+            format!("{source}: {message}")
+        } else {
+            format!("{source}: field `{path}`: {message}")
+        })
+    })
+}
+
 /// Reads and parses a TOML file with [`parse_toml`].
 pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, IoError> {
     let text = std::fs::read_to_string(path).map_err(|e| IoError::io(path, e))?;
     parse_toml(&text, &path.display().to_string())
+}
+
+/// An error and its causes (its `source()` chain) on one line, each cause once: a cause whose
+/// text the message already holds (an error type that prints its source and also returns it)
+/// is skipped; long numbers are shortened ([`one_line`]). What the `cgd` binary prints after
+/// `error: `, and the Python package's exception messages.
+pub fn error_line(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut message = String::new();
+    let mut cause = Some(error);
+    while let Some(e) = cause {
+        let text = e.to_string();
+        if !text.is_empty() && !message.contains(&text) {
+            if !message.is_empty() {
+                message.push_str(": ");
+            }
+            message.push_str(&text);
+        }
+        cause = e.source();
+    }
+    one_line(&message)
 }
 
 /// A message on one line: its lines joined with `; `, and every number written with more than

@@ -1,7 +1,8 @@
 //! What every table measures: the cost J with its terms, collision against every moving
 //! obstacle's box at any instant (the exact test of [`collision`]), dynamic violation,
-//! best-of-N selection, and the plan file (FORMATS.md).
+//! best-of-N selection, the plan file (FORMATS.md) and checking a plan from it (`check`).
 
+pub mod check;
 pub mod collision;
 pub mod plan;
 
@@ -10,6 +11,7 @@ use cgd_trajectory::{sample_times, PiecewisePolynomial, Trajectory};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+pub use check::{check_plan, describe_failure, CheckReport};
 pub use collision::{exact_collision, exact_collision_window, CollisionReport, CollisionWindow};
 pub use plan::{load_plan, parse_plan, save_plan, MetricsJson, PlanJson, TrajectoryJson};
 

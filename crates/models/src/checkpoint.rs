@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::ddpm::DdpmPolicy;
 use crate::error::ModelError;
+use crate::location::CheckpointSource;
 use crate::mlp::{MlpConfig, MlpPolicy};
 use crate::normalizer::Normalizer;
 use crate::scheduler::DdpmSchedulerConfig;
@@ -173,31 +174,66 @@ pub fn read_checkpoint_meta(path: &Path) -> Result<CheckpointMeta, ModelError> {
     parse_checkpoint_meta(&text, &json_path)
 }
 
-/// Parses and checks the text of a `checkpoint.json`; `json_path` names it in errors.
+/// Parses and checks the text of a `checkpoint.json`; `json_path` names it in errors. The
+/// format version is read first, so that a checkpoint from a newer cgd is refused as such
+/// rather than for a field this build does not know.
 pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointMeta, ModelError> {
     let json_path = json_path.to_path_buf();
-    let meta: CheckpointMeta = serde_json::from_str(text).map_err(|source| ModelError::Json {
+    #[derive(Deserialize)]
+    struct Version {
+        format_version: Option<serde_json::Value>,
+    }
+    let version: Version = serde_json::from_str(text).map_err(|source| ModelError::Json {
         path: json_path.clone(),
         source,
     })?;
-    if meta.format_version != CHECKPOINT_FORMAT_VERSION {
-        return Err(ModelError::Checkpoint {
-            path: json_path,
-            reason: format!(
-                "format_version {} (this build reads {CHECKPOINT_FORMAT_VERSION})",
-                meta.format_version
-            ),
-        });
+    let bad = |reason: String| ModelError::Checkpoint {
+        path: json_path.clone(),
+        reason,
+    };
+    match version
+        .format_version
+        .as_ref()
+        .and_then(serde_json::Value::as_u64)
+    {
+        Some(v) if v == u64::from(CHECKPOINT_FORMAT_VERSION) => {}
+        Some(v) if v > u64::from(CHECKPOINT_FORMAT_VERSION) => {
+            return Err(bad(format!(
+                "field `format_version`: {v} is newer than this build of cgd reads \
+                 ({CHECKPOINT_FORMAT_VERSION}): update cgd to load it"
+            )))
+        }
+        _ => {
+            return Err(bad(format!(
+                "field `format_version`: must be {CHECKPOINT_FORMAT_VERSION}, got {}",
+                version
+                    .format_version
+                    .map_or_else(|| "nothing".to_string(), |v| v.to_string())
+            )))
+        }
     }
+    let mut deserializer = serde_json::Deserializer::from_str(text);
+    let meta: CheckpointMeta =
+        serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+            let field = e.path().to_string();
+            if field.is_empty() || field == "." {
+                ModelError::Json {
+                    path: json_path.clone(),
+                    source: e.into_inner(),
+                }
+            } else {
+                bad(format!("field `{field}`: {}", e.into_inner()))
+            }
+        })?;
     let missing = match meta.student_kind {
         StudentKind::Ddpm => meta.unet.is_none().then_some("unet"),
         StudentKind::Mlp => meta.mlp.is_none().then_some("mlp"),
     };
     if let Some(field) = missing {
-        return Err(ModelError::Checkpoint {
-            path: json_path,
-            reason: format!("field `{field}` is missing"),
-        });
+        return Err(bad(format!(
+            "field `{field}` is missing, which a {} student needs",
+            format!("{:?}", meta.student_kind).to_uppercase()
+        )));
     }
     let hashes_ok = meta.files.sha256.values().all(|h| {
         h.len() == 64
@@ -205,15 +241,33 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
                 .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
     });
     if !hashes_ok {
-        return Err(ModelError::Checkpoint {
-            path: json_path,
-            reason: "field `files.sha256`: every hash must be 64 lowercase hex digits".into(),
-        });
+        return Err(bad(
+            "field `files.sha256`: every hash must be 64 lowercase hex digits".into(),
+        ));
     }
     Ok(meta)
 }
 
-/// Loads burnpack weights into `module`, turning every failure into a [`ModelError`] that names the file.
+/// Loads burnpack weights (the bytes of the file `path`) into `module`, turning every failure
+/// into a [`ModelError`] that names the file.
+pub(crate) fn load_weights_bytes<M: Module>(
+    module: M,
+    path: &Path,
+    bytes: &[u8],
+) -> Result<M, ModelError> {
+    let mismatch = |reason: String| ModelError::WeightsMismatch {
+        path: path.to_path_buf(),
+        reason: cgd_io::one_line(&reason),
+    };
+    let record =
+        burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes.to_vec()))
+            .map_err(|e| mismatch(e.to_string()))?;
+    module
+        .try_load_record(record)
+        .map_err(|e| mismatch(e.to_string()))
+}
+
+/// Reads the burnpack weights file `path` into `module`.
 pub(crate) fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, ModelError> {
     if !path.exists() {
         return Err(ModelError::io(
@@ -221,20 +275,12 @@ pub(crate) fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, Model
             std::io::Error::new(std::io::ErrorKind::NotFound, "weights file missing"),
         ));
     }
-    let record =
-        burn::store::ModuleRecord::load(path).map_err(|e| ModelError::WeightsMismatch {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-    module
-        .try_load_record(record)
-        .map_err(|e| ModelError::WeightsMismatch {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })
+    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    load_weights_bytes(module, path, &bytes)
 }
 
-/// Loads the student of a checkpoint (directory or its `checkpoint.json`) for inference on `device`.
+/// Loads the student of a checkpoint directory (or its `checkpoint.json`) for inference on
+/// `device`. Names of shipped checkpoints are resolved by [`CheckpointSource::resolve`], not here.
 pub fn load_student(checkpoint: &Path, device: &Device) -> Result<Student, ModelError> {
     load_student_with_meta(checkpoint, device).map(|(s, _)| s)
 }
@@ -244,22 +290,30 @@ pub fn load_student_with_meta(
     checkpoint: &Path,
     device: &Device,
 ) -> Result<(Student, CheckpointMeta), ModelError> {
-    let json_path = checkpoint_json_path(checkpoint);
-    let meta = read_checkpoint_meta(&json_path)?;
-    let dir = json_path
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
-    let weights = dir.join(&meta.files.inference_weights);
-    meta.files.verify(&dir, &meta.files.inference_weights)?;
-    let student = match meta.student_kind {
+    CheckpointSource::Directory(checkpoint.to_path_buf()).load_student_with_meta(device)
+}
+
+/// Builds the student `meta` describes from the bytes of its inference weights (the file
+/// `weights_path`); `json_path` names its checkpoint.json in errors.
+pub(crate) fn build_student(
+    meta: &CheckpointMeta,
+    json_path: &Path,
+    weights_path: &Path,
+    weights: &[u8],
+    device: &Device,
+) -> Result<Student, ModelError> {
+    Ok(match meta.student_kind {
         StudentKind::Ddpm => {
             let cfg = meta.unet.clone().unwrap_or_default_unet();
             cfg.validate().map_err(|e| ModelError::Checkpoint {
-                path: json_path.clone(),
+                path: json_path.to_path_buf(),
                 reason: e.to_string(),
             })?;
-            let model = load_weights(crate::locked_init(device, |d| cfg.init(d)), &weights)?;
+            let model = load_weights_bytes(
+                crate::locked_init(device, |d| cfg.init(d)),
+                weights_path,
+                weights,
+            )?;
             Student::Ddpm(DdpmPolicy::new(
                 model,
                 cfg,
@@ -271,14 +325,17 @@ pub fn load_student_with_meta(
         StudentKind::Mlp => {
             let cfg = meta.mlp.clone().unwrap_or_else(MlpConfig::new);
             cfg.validate().map_err(|e| ModelError::Checkpoint {
-                path: json_path.clone(),
+                path: json_path.to_path_buf(),
                 reason: e.to_string(),
             })?;
-            let model = load_weights(crate::locked_init(device, |d| cfg.init(d)), &weights)?;
+            let model = load_weights_bytes(
+                crate::locked_init(device, |d| cfg.init(d)),
+                weights_path,
+                weights,
+            )?;
             Student::Mlp(MlpPolicy::new(model, cfg, meta.normalizer.clone())?)
         }
-    };
-    Ok((student, meta))
+    })
 }
 
 trait UnwrapUnet {

@@ -68,6 +68,16 @@ pub enum ModelError {
         /// The file's hash.
         found: String,
     },
+    /// A checkpoint reference names nothing: no such directory, and not a shipped name.
+    #[error("{reference}: no checkpoint: {reason} (give a checkpoint directory, or a shipped checkpoint: {shipped})")]
+    NoCheckpoint {
+        /// What was given.
+        reference: String,
+        /// Why it names nothing.
+        reason: String,
+        /// The shipped names.
+        shipped: String,
+    },
     /// A checkpoint is incomplete or inconsistent.
     #[error("bad checkpoint {path}: {reason}")]
     Checkpoint {

@@ -1,5 +1,6 @@
 //! The students of CGD: a FiLM U-Net DDPM and a Deep-PANTHER multi-head MLP, in Burn, with
-//! their normaliser, scheduler, training loop, checkpoints and fast CPU inference.
+//! their normaliser, scheduler, training loop, checkpoints and fast CPU inference, and the
+//! shipped checkpoints compiled in (`shipped`, resolved by `location`).
 
 pub mod assignment;
 pub mod checkpoint;
@@ -8,10 +9,12 @@ pub mod device;
 pub mod ema;
 pub mod error;
 pub mod layout;
+pub mod location;
 pub mod mlp;
 mod native;
 pub mod normalizer;
 pub mod scheduler;
+pub mod shipped;
 pub mod train;
 pub mod unet;
 
@@ -28,6 +31,7 @@ pub use device::{default_device, training_device, BackendChoice};
 pub use ema::{Ema, EmaConfig};
 pub use error::ModelError;
 pub use layout::{ACTION_DIM, OBSERVATION_DIM};
+pub use location::CheckpointSource;
 pub use mlp::{Mlp, MlpConfig, MlpPolicy};
 pub use normalizer::{ActionBlock, ActionPositionFrame, Normalizer};
 pub use scheduler::{

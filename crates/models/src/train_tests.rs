@@ -290,7 +290,7 @@ fn loading_into_another_architecture_is_a_clear_error() {
     let err = load_student(&json_path, &crate::default_device()).unwrap_err();
     assert!(matches!(err, ModelError::Json { .. }), "{err}");
     let err = load_student(&dir.path().join("missing"), &crate::default_device()).unwrap_err();
-    assert!(matches!(err, ModelError::Io { .. }), "{err}");
+    assert!(matches!(err, ModelError::NoCheckpoint { .. }), "{err}");
 }
 
 #[test]

@@ -127,29 +127,17 @@ mod tests {
 }
 
 /// File name of the envelope, written by `cgd train` beside a checkpoint's `checkpoint.json`.
-pub const ENVELOPE_FILE: &str = "envelope.json";
+pub use cgd_models::shipped::ENVELOPE_FILE;
 
-/// Where the envelope of `checkpoint` (a directory or its checkpoint.json) lives.
-pub fn envelope_path(checkpoint: &std::path::Path) -> std::path::PathBuf {
-    let dir = if checkpoint.is_dir() {
-        checkpoint.to_path_buf()
-    } else {
-        checkpoint
-            .parent()
-            .map(std::path::Path::to_path_buf)
-            .unwrap_or_default()
-    };
-    dir.join(ENVELOPE_FILE)
-}
-
-/// Reads the envelope beside a checkpoint; `Ok(None)` when the checkpoint has none.
-pub fn read_envelope(checkpoint: &std::path::Path) -> Result<Option<ObservationEnvelope>, String> {
-    let path = envelope_path(checkpoint);
-    if !path.exists() {
+/// Reads the envelope of a checkpoint; `Ok(None)` when the checkpoint has none.
+pub fn read_envelope(
+    checkpoint: &cgd_models::CheckpointSource,
+) -> Result<Option<ObservationEnvelope>, String> {
+    let path = checkpoint.file_path(ENVELOPE_FILE);
+    let Some(bytes) = checkpoint.read(ENVELOPE_FILE).map_err(|e| e.to_string())? else {
         return Ok(None);
-    }
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_str(&text)
+    };
+    serde_json::from_slice(&bytes)
         .map(Some)
         .map_err(|e| format!("{}: {e}", path.display()))
 }

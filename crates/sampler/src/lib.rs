@@ -13,6 +13,7 @@
 
 pub mod envelope;
 pub mod guides;
+mod plan_file;
 pub mod qp;
 
 use std::time::Instant;
@@ -223,6 +224,27 @@ impl Default for SamplerConfig {
             inference_steps: None,
             inference_scheduler: None,
         }
+    }
+}
+
+/// The start step `cgd sample` and the Python planner guide a DDPM from when none is given:
+/// the last step, the evaluation's best (EVALUATION.md: Table III's best start step).
+pub const RECOMMENDED_START_STEP: usize = 1;
+
+/// The guides' start step for a student of `kind`: `start_step` when given, none (every step,
+/// the paper's setting) for `all_steps`, else [`RECOMMENDED_START_STEP`] for a DDPM and none
+/// for an MLP. `Err` for `all_steps` asked of an MLP, which has no denoising steps.
+pub fn start_step_for(
+    kind: cgd_models::StudentKind,
+    start_step: Option<usize>,
+    all_steps: bool,
+) -> Result<Option<usize>, &'static str> {
+    let is_ddpm = kind == cgd_models::StudentKind::Ddpm;
+    match (start_step, all_steps) {
+        (Some(step), _) => Ok(Some(step)),
+        (None, true) if !is_ddpm => Err("an MLP has no denoising steps"),
+        (None, true) => Ok(None),
+        (None, false) => Ok(is_ddpm.then_some(RECOMMENDED_START_STEP)),
     }
 }
 
@@ -546,27 +568,37 @@ impl Planner {
         Ok(())
     }
 
-    /// Loads the student of a checkpoint (directory or checkpoint.json) and the training
-    /// envelope recorded beside it.
+    /// Loads the student of a checkpoint reference (a directory, its checkpoint.json, or a
+    /// shipped name: [`cgd_models::CheckpointSource::resolve`]) and its training envelope.
     pub fn from_checkpoint(
         checkpoint: &std::path::Path,
         config: SamplerConfig,
         device: &cgd_models::Device,
     ) -> Result<Self, SamplerError> {
-        let (student, meta) = cgd_models::load_student_with_meta(checkpoint, device)?;
-        let envelope = envelope::read_envelope(checkpoint).map_err(SamplerError::Envelope)?;
+        let source = cgd_models::CheckpointSource::resolve(checkpoint)?;
+        Self::from_source(&source, config, device)
+    }
+
+    /// Loads the student of a resolved checkpoint and the training envelope recorded beside it.
+    pub fn from_source(
+        source: &cgd_models::CheckpointSource,
+        config: SamplerConfig,
+        device: &cgd_models::Device,
+    ) -> Result<Self, SamplerError> {
+        let (student, meta) = source.load_student_with_meta(device)?;
+        let envelope = envelope::read_envelope(source).map_err(SamplerError::Envelope)?;
         let mut load_warnings = Vec::new();
         if envelope.is_none() {
             load_warnings.push(format!(
                 "{}: missing: out-of-distribution warnings are off for this checkpoint",
-                envelope::envelope_path(checkpoint).display()
+                source.file_path(envelope::ENVELOPE_FILE).display()
             ));
         }
         if meta.files.unhashed() {
             load_warnings.push(format!(
                 "{}: records no SHA-256 of its weight files (an older checkpoint): their \
                  integrity is not checked",
-                cgd_models::checkpoint::checkpoint_json_path(checkpoint).display()
+                source.json_path().display()
             ));
         }
         let mut planner = Self::new(student, config)?.with_envelope(envelope);

@@ -215,6 +215,17 @@ fn default_episodes() -> usize {
     20
 }
 
+/// Most episodes per row a run may be asked for (`--episodes`, Python's `episodes=`).
+pub const MAX_EPISODES: usize = 100_000;
+
+/// `episodes` when it is in `1..=MAX_EPISODES`, else why not.
+pub fn checked_episodes(episodes: usize) -> Result<usize, String> {
+    if episodes == 0 || episodes > MAX_EPISODES {
+        return Err(format!("must be in 1..={MAX_EPISODES}, got {episodes}"));
+    }
+    Ok(episodes)
+}
+
 fn default_output() -> PathBuf {
     PathBuf::from("results/sim")
 }
@@ -389,11 +400,8 @@ impl SimConfig {
                 if *rollouts == Some(0) {
                     return Err(bad(&field("rollouts"), "must be at least 1".into()));
                 }
-                if !checkpoint.exists() {
-                    return Err(bad(
-                        &field("checkpoint"),
-                        format!("{} does not exist", checkpoint.display()),
-                    ));
+                if let Err(e) = cgd_models::CheckpointSource::resolve(checkpoint) {
+                    return Err(bad(&field("checkpoint"), e.to_string()));
                 }
             }
         }

@@ -197,18 +197,23 @@ fn resolve_rows(config: &SimConfig) -> Result<Vec<Row>, SimError> {
                     sampler_config.rollouts = *n;
                 }
                 let context = || format!("rows[{i}]: checkpoint {}", checkpoint.display());
-                let planner = Planner::from_checkpoint(checkpoint, sampler_config.clone(), &device)
+                let source = cgd_models::CheckpointSource::resolve(checkpoint).map_err(|e| {
+                    SimError::Planner {
+                        context: format!("rows[{i}].checkpoint"),
+                        reason: e.to_string(),
+                    }
+                })?;
+                let planner = Planner::from_source(&source, sampler_config.clone(), &device)
                     .map_err(|e| SimError::Planner {
                         context: context(),
                         reason: e.to_string(),
                     })?;
-                let envelope =
-                    cgd_sampler::envelope::read_envelope(checkpoint).map_err(|reason| {
-                        SimError::Planner {
-                            context: context(),
-                            reason,
-                        }
-                    })?;
+                let envelope = cgd_sampler::envelope::read_envelope(&source).map_err(|reason| {
+                    SimError::Planner {
+                        context: context(),
+                        reason,
+                    }
+                })?;
                 let name = match planner.student() {
                     Student::Ddpm(_) => "DDPM",
                     Student::Mlp(_) => "MLP",
@@ -221,7 +226,7 @@ fn resolve_rows(config: &SimConfig) -> Result<Vec<Row>, SimError> {
                     label: label.clone().unwrap_or(default_label),
                     slug: String::new(),
                     kind: "student",
-                    checkpoint: Some(checkpoint.clone()),
+                    checkpoint: Some(PathBuf::from(source.label())),
                     modules: Some(set.label()),
                     start_step: *start_step,
                     maker: Maker::Student {
