@@ -361,7 +361,7 @@ mod tests {
             (
                 None,
                 r#"{"rolouts": 3}"#,
-                "Planner options: unknown field `rolouts`",
+                "Planner options: field `rolouts`: unknown field `rolouts`",
             ),
             (None, r#"{"rollouts": 0}"#, "rollouts: "),
             (

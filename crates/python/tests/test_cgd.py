@@ -23,8 +23,8 @@ def outside_the_repository(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
 
-@pytest.fixture(scope="module")
-def ddpm():
+@pytest.fixture
+def ddpm(outside_the_repository):
     return cgd.Planner()
 
 
@@ -150,7 +150,7 @@ def test_bad_checkpoints_are_one_line_value_errors(tmp_path):
 
 
 @pytest.mark.parametrize("call, wanted", [
-    (lambda: cgd.Planner(rolouts=3), "Planner options: unknown field `rolouts`"),
+    (lambda: cgd.Planner(rolouts=3), "Planner options: field `rolouts`: unknown field `rolouts`"),
     (lambda: cgd.Planner(rollouts=0), "rollouts: "),
     (lambda: cgd.Planner(rollouts=-1), "Planner options: field `rollouts`: invalid value"),
     (lambda: cgd.Planner("mlp", start_step=2), "start_step: applies to a DDPM student only"),
