@@ -1,5 +1,7 @@
-//! What every end-to-end test of the `cgd` binary uses: running it, reading its answer, and
-//! checking a refusal.
+//! What every end-to-end test of the `cgd` binary uses: running it (from the repository root,
+//! or from another directory), reading its answer, and checking a refusal.
+// Each test binary uses part of this module.
+#![allow(dead_code)]
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -8,6 +10,15 @@ use std::process::{Command, Output};
 pub fn cgd(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_cgd"))
         .args(args)
+        .output()
+        .expect("the cgd binary runs")
+}
+
+/// Runs the built `cgd` with `args` in the directory `cwd`.
+pub fn cgd_in(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cgd"))
+        .args(args)
+        .current_dir(cwd)
         .output()
         .expect("the cgd binary runs")
 }

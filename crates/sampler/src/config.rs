@@ -195,6 +195,27 @@ impl Default for SamplerConfig {
     }
 }
 
+/// The start step `cgd sample` and the Python planner guide a DDPM from when none is given:
+/// the last step, the evaluation's best (EVALUATION.md: Table III's best start step).
+pub const RECOMMENDED_START_STEP: usize = 1;
+
+/// The guides' start step for a student of `kind`: `start_step` when given, none (every step,
+/// the paper's setting) for `all_steps`, else [`RECOMMENDED_START_STEP`] for a DDPM and none
+/// for an MLP. `Err` for `all_steps` asked of an MLP, which has no denoising steps.
+pub fn start_step_for(
+    kind: cgd_models::StudentKind,
+    start_step: Option<usize>,
+    all_steps: bool,
+) -> Result<Option<usize>, &'static str> {
+    let is_ddpm = kind == cgd_models::StudentKind::Ddpm;
+    match (start_step, all_steps) {
+        (Some(step), _) => Ok(Some(step)),
+        (None, true) if !is_ddpm => Err("an MLP has no denoising steps"),
+        (None, true) => Ok(None),
+        (None, false) => Ok(is_ddpm.then_some(RECOMMENDED_START_STEP)),
+    }
+}
+
 impl SamplerConfig {
     /// Switches modules on and off; `start_step` (paper numbering) applies to the three guides.
     pub fn with_modules(mut self, modules: ModuleSet, start_step: Option<usize>) -> Self {

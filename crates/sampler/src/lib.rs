@@ -13,12 +13,14 @@
 pub mod config;
 pub mod envelope;
 pub mod guides;
+mod plan_file;
 pub mod planner;
 pub mod qp;
 pub mod results;
 
 pub use config::{
-    ModuleSet, ModuleSwitch, SafeConfig, SamplerConfig, MAX_INFERENCE_STEPS, MAX_ROLLOUTS,
+    start_step_for, ModuleSet, ModuleSwitch, SafeConfig, SamplerConfig, MAX_INFERENCE_STEPS,
+    MAX_ROLLOUTS, RECOMMENDED_START_STEP,
 };
 pub use envelope::ObservationEnvelope;
 pub use guides::{CollisionGuideConfig, TfGuide, TfGuideConfig};

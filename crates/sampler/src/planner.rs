@@ -141,27 +141,37 @@ impl Planner {
         Ok(())
     }
 
-    /// Loads the student of a checkpoint (directory or checkpoint.json) and the training
-    /// envelope recorded beside it.
+    /// Loads the student of a checkpoint reference (a directory, its checkpoint.json, or a
+    /// shipped name: [`cgd_models::CheckpointSource::resolve`]) and its training envelope.
     pub fn from_checkpoint(
         checkpoint: &std::path::Path,
         config: SamplerConfig,
         device: &cgd_models::Device,
     ) -> Result<Self, SamplerError> {
-        let (student, meta) = cgd_models::load_student_with_meta(checkpoint, device)?;
-        let envelope = envelope::read_envelope(checkpoint).map_err(SamplerError::Envelope)?;
+        let source = cgd_models::CheckpointSource::resolve(checkpoint)?;
+        Self::from_source(&source, config, device)
+    }
+
+    /// Loads the student of a resolved checkpoint and the training envelope recorded beside it.
+    pub fn from_source(
+        source: &cgd_models::CheckpointSource,
+        config: SamplerConfig,
+        device: &cgd_models::Device,
+    ) -> Result<Self, SamplerError> {
+        let (student, meta) = source.load_student_with_meta(device)?;
+        let envelope = envelope::read_envelope(source).map_err(SamplerError::Envelope)?;
         let mut load_warnings = Vec::new();
         if envelope.is_none() {
             load_warnings.push(format!(
                 "{}: missing: out-of-distribution warnings are off for this checkpoint",
-                envelope::envelope_path(checkpoint).display()
+                source.file_path(envelope::ENVELOPE_FILE).display()
             ));
         }
         if meta.files.unhashed() {
             load_warnings.push(format!(
                 "{}: records no SHA-256 of its weight files (an older checkpoint): their \
                  integrity is not checked",
-                cgd_models::checkpoint::checkpoint_json_path(checkpoint).display()
+                source.json_path().display()
             ));
         }
         let mut planner = Self::new(student, config)?.with_envelope(envelope);
