@@ -2,7 +2,8 @@
 //! beside the target, synced, then renamed), an advisory lock per output so that a second
 //! writer is refused at once with the holder named, the SHA-256 of a file, strict TOML and
 //! JSON parsing whose errors are one line naming the file and the field, and an error's
-//! causes on one line.
+//! causes on one line. One file, just over 600 lines with its tests: every helper here is a
+//! few lines, and they share the one error type.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};

@@ -1,10 +1,9 @@
 //! The exact continuous-time collision test of a trajectory's position spline against one moving
 //! obstacle box ([`exact_collision`]), the [`CollisionReport`] it returns, and how reports of
 //! several obstacles combine ([`CollisionReport::merge`]). The polynomial helper it runs on
-//! lives in [`poly`].
-//!
-//! One file, though over 600 lines: about half is its property tests against sampled checks,
-//! which need the private interval and candidate helpers; the method itself is one algorithm.
+//! lives in [`poly`]. One file, though over 600 lines: about half is its property tests
+//! against sampled checks, which need the private interval and candidate helpers; the method
+//! itself is one algorithm.
 //!
 //! # Method
 //!

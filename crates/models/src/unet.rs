@@ -1,5 +1,7 @@
 //! FiLM-conditioned 1D temporal U-Net (diffusion_policy's `ConditionalUnet1D`), in Burn, plus
-//! a plain-Rust mirror of its forward pass for the CPU inference hot path.
+//! a plain-Rust mirror of its forward pass for the CPU inference hot path. One file, though
+//! over 600 lines: the mirror must match the modules layer for layer; the restructuring issue
+//! (#13, branch `topology`) replaces the mirror with one topology run by both engines.
 //!
 //! # Tensor layout
 //! The 22 action numbers live on a control-point axis of [`UNET_HORIZON`] = 8 slots with

@@ -1,4 +1,6 @@
-//! The minimum-deviation QP (the paper's eq. 3), on clarabel:
+//! The minimum-deviation QP (the paper's eq. 3), on clarabel; one file, though over 600 lines
+//! with its tests, because the row layout, assembly and the t_f attempts share its private
+//! buffers:
 //! `min ½‖x − x_nn‖²_Q  s.t.  A_dyn(t_f) q(x) <= b_dyn` (Q diagonal: one weight for the
 //! position points, a larger one for the final point q7, one for yaw) over the free position
 //! control points q3..q7 and the free yaw control points y2..y7, with the start state pinned
@@ -11,9 +13,7 @@
 //! position segment, the rows `n·b ≥ d + margin` on the segment's 4 Bézier control points
 //! (linear in the free points; `n`, `d` from [`PlaneFinder`], refreshed at every t_f tried).
 //! Its solution is collision-free at every instant by construction, relative to the
-//! obstacles' predicted paths, and the planes are its [`Certificate`]. One file, over 600
-//! lines with its tests: the row layout, assembly and the t_f attempts share the QP's private
-//! buffers.
+//! obstacles' predicted paths, and the planes are its [`Certificate`].
 
 use cgd_qp::{FixedPatternQp, Settings, Solution, Status as SolverStatus};
 use cgd_safety::hull::{bezier_matrix, pinned_part};
@@ -499,13 +499,8 @@ impl MinimumDeviationQp {
         start: &InitialState,
         target: &Action,
     ) -> Result<QpOutcome, SamplerError> {
-        if self.obstacles != 0 {
-            return Err(SamplerError::Qp(
-                "this QP was laid out with plane rows: use project_safe".into(),
-            ));
-        }
         let attempts = self.raise_schedule(false);
-        self.project_with(start, target, None, &attempts)
+        self.project_plain_over(start, target, &attempts)
     }
 
     /// Projects `target` onto the dynamically feasible set at exactly its t_f (no raise).
@@ -514,12 +509,23 @@ impl MinimumDeviationQp {
         start: &InitialState,
         target: &Action,
     ) -> Result<QpOutcome, SamplerError> {
+        self.project_plain_over(start, target, &[(0, 1.0)])
+    }
+
+    /// The dynamic-limits QP over `attempts`; refused for a QP laid out with plane rows.
+    fn project_plain_over(
+        &mut self,
+        start: &InitialState,
+        target: &Action,
+        attempts: &[(usize, f64)],
+    ) -> Result<QpOutcome, SamplerError> {
         if self.obstacles != 0 {
             return Err(SamplerError::Qp(
-                "this QP was laid out with plane rows: use project_safe_exactly".into(),
+                "this QP was laid out with plane rows: use project_safe or project_safe_exactly"
+                    .into(),
             ));
         }
-        self.project_with(start, target, None, &[(0, 1.0)])
+        self.project_with(start, target, None, attempts)
     }
 
     /// The safe QP: projects `target` onto the set that is dynamically feasible and beyond
