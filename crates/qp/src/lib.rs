@@ -282,7 +282,16 @@ mod tests {
                     panic!("a box is always feasible: {solution:?}");
                 };
                 for i in 0..n {
-                    prop_assert!((x[i] - c[i].min(b[i])).abs() < 1e-5, "{x:?} {c:?} {b:?}");
+                    // Where the bound is active with a zero multiplier (c = u, degenerate), an
+                    // interior-point method's error is the square root of its gap tolerance
+                    // (≈ 1e-4 at clarabel's 1e-8), not the gap itself: tolerance per case.
+                    let degenerate = (c[i] - b[i]).abs() < 1e-2;
+                    let tolerance = if degenerate { 1e-3 } else { 1e-5 };
+                    prop_assert!(
+                        (x[i] - c[i].min(b[i])).abs() < tolerance,
+                        "{x:?} {c:?} {b:?}"
+                    );
+                    prop_assert!(x[i] <= b[i] + 1e-6, "bound violated: {x:?} {b:?}");
                 }
             }
             prop_assert_eq!(qp.setups(), if reuse { 1 } else { 2 });
