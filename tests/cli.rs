@@ -743,6 +743,10 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
             vec!["--start-step", "99", "5 denoising steps"],
         ),
         (
+            vec!["sample", "--scenario", s, "--threads", "0", "--out", q],
+            vec!["--threads", "1..=64"],
+        ),
+        (
             vec![
                 "sample",
                 "--checkpoint",
@@ -896,6 +900,25 @@ fn sample_defaults_to_the_best_start_step_and_writes_beside_its_plan() {
     assert!(o.status.success(), "{}", stderr(&o));
     let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(printed["start_step"], 1, "{printed}");
+    // two worker threads plan the same trajectory as one
+    let two = dir.path().join("two.json");
+    let o = cgd(&[
+        "sample",
+        "--checkpoint",
+        "checkpoints/ddpm",
+        "--threads",
+        "2",
+        "--out",
+        path(&two),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let threaded: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let cost = |v: &serde_json::Value| v["metrics"]["cost"].as_f64().unwrap();
+    assert!(
+        (cost(&threaded) - cost(&printed)).abs() <= 1e-6 * cost(&printed).abs(),
+        "{threaded} vs {printed}"
+    );
     for derived in ["sub/plan-a.png", "sub/plan-a.mcap"] {
         assert!(
             dir.path().join(derived).exists(),

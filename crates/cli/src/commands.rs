@@ -66,6 +66,7 @@ pub fn run(command: Command) -> Result<(), Failure> {
             all_steps,
             inference_steps,
             scheduler,
+            threads,
             config,
             out,
             plot,
@@ -104,6 +105,9 @@ pub fn run(command: Command) -> Result<(), Failure> {
             }
             if let Some(kind) = scheduler {
                 sampler.inference_scheduler = Some(kind.into());
+            }
+            if let Some(threads) = threads {
+                sampler.threads = threads;
             }
             sample(SampleArgs {
                 checkpoint: &checkpoint,
@@ -502,6 +506,9 @@ fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
             }
             cgd_sampler::SamplerError::Config { field, reason } if field == "rollouts" => {
                 anyhow!("--rollouts: {reason}")
+            }
+            cgd_sampler::SamplerError::Config { field, reason } if field == "threads" => {
+                anyhow!("--threads: {reason}")
             }
             // the checkpoint's own files (weights missing or changed)
             cgd_sampler::SamplerError::Model(e) => {

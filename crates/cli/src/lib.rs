@@ -195,6 +195,10 @@ pub enum Command {
         /// DDPM only: sample with this scheduler instead of the checkpoint's.
         #[arg(long, value_enum)]
         scheduler: Option<InferenceScheduler>,
+        /// Worker threads for one query's rollouts (their QP and metrics run in parallel),
+        /// 1 to 64; the config's `threads` (default 1, what the tables time) when absent.
+        #[arg(long)]
+        threads: Option<usize>,
         /// Sampler config (TOML) with module parameters; the flags above override it.
         #[arg(long)]
         config: Option<PathBuf>,

@@ -8,7 +8,7 @@ use cgd_expert::ExpertConfig;
 use cgd_scenario::{Distribution, DistributionConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::shard::{shard_path, Shard};
+use crate::shard::{shard_path, DatasetPart, Shard};
 use crate::DatasetError;
 
 /// Everything that defines a data set. Two configs that differ only in `threads` or `output`
@@ -307,6 +307,45 @@ fn check_distribution_numbers(
         }
     }
     Ok(())
+}
+
+/// Reading a part from a config identity lives here, beside the config it parses (the
+/// shard module, which the config uses, stays free of it).
+impl DatasetPart {
+    /// The part a config identity (`config_toml`) describes. An identity this build cannot
+    /// parse (an older config layout) is its own whole data set, `fallback_name` of
+    /// `fallback_scenarios`.
+    pub fn from_identity(text: &str, fallback_name: &str, fallback_scenarios: usize) -> Self {
+        match DatasetConfig::parse(text, "config_toml") {
+            Ok(config) => {
+                let comments: String = text
+                    .lines()
+                    .filter(|l| l.starts_with('#'))
+                    .map(|l| format!("{l}\n"))
+                    .collect();
+                let whole = DatasetConfig {
+                    shard: None,
+                    ..config.clone()
+                };
+                let set_identity = match whole.identity_toml() {
+                    Ok(t) => format!("{t}{comments}"),
+                    Err(_) => text.to_string(),
+                };
+                Self {
+                    name: config.name,
+                    set_identity,
+                    scenarios: config.scenarios,
+                    shard: config.shard,
+                }
+            }
+            Err(_) => Self {
+                name: fallback_name.to_string(),
+                set_identity: text.to_string(),
+                scenarios: fallback_scenarios,
+                shard: None,
+            },
+        }
+    }
 }
 
 #[cfg(test)]

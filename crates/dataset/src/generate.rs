@@ -38,9 +38,7 @@ use crate::DatasetError;
 /// The expert as the generator sees it (tests pass a fake one).
 pub type Planner<'a> = dyn Fn(&Scenario) -> Result<ExpertOutcome, ExpertError> + Sync + 'a;
 
-/// Channel-metadata key holding the generating config's identity (see
-/// [`DatasetConfig::identity_toml`]); a partial file is resumed only when it matches.
-pub const CONFIG_KEY: &str = "config_toml";
+pub use crate::record::CONFIG_KEY;
 
 const NANOS_PER_SECOND: u64 = 1_000_000_000;
 

@@ -7,7 +7,7 @@ use std::path::Path;
 use cgd_scenario::Distribution;
 
 use crate::config::DatasetConfig;
-use crate::generate::CONFIG_KEY;
+use crate::record::CONFIG_KEY;
 use crate::record::{
     ScenarioMessage, ScenarioRecord, DEMONSTRATIONS_TOPIC, SCHEMA_NAME, SCHEMA_VERSION,
 };

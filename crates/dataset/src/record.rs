@@ -10,6 +10,10 @@ use serde_json::{json, Value};
 
 use crate::DatasetError;
 
+/// Channel-metadata key holding the generating config's identity (see
+/// [`crate::DatasetConfig::identity_toml`]); a partial file is resumed only when it matches.
+pub const CONFIG_KEY: &str = "config_toml";
+
 /// Name of the `/demonstrations` schema.
 pub const SCHEMA_NAME: &str = "cgd.ScenarioDemonstrations";
 /// Version of the message layout; readers refuse newer versions.

@@ -18,7 +18,6 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::config::DatasetConfig;
 use crate::DatasetError;
 
 /// Shard `index` of `count` (`index < count`), numbered from 0.
@@ -184,41 +183,6 @@ pub struct DatasetPart {
 }
 
 impl DatasetPart {
-    /// The part a config identity (`config_toml`) describes. An identity this build cannot
-    /// parse (an older config layout) is its own whole data set, `fallback_name` of
-    /// `fallback_scenarios`.
-    pub fn from_identity(text: &str, fallback_name: &str, fallback_scenarios: usize) -> Self {
-        match DatasetConfig::parse(text, "config_toml") {
-            Ok(config) => {
-                let comments: String = text
-                    .lines()
-                    .filter(|l| l.starts_with('#'))
-                    .map(|l| format!("{l}\n"))
-                    .collect();
-                let whole = DatasetConfig {
-                    shard: None,
-                    ..config.clone()
-                };
-                let set_identity = match whole.identity_toml() {
-                    Ok(t) => format!("{t}{comments}"),
-                    Err(_) => text.to_string(),
-                };
-                Self {
-                    name: config.name,
-                    set_identity,
-                    scenarios: config.scenarios,
-                    shard: config.shard,
-                }
-            }
-            Err(_) => Self {
-                name: fallback_name.to_string(),
-                set_identity: text.to_string(),
-                scenarios: fallback_scenarios,
-                shard: None,
-            },
-        }
-    }
-
     /// The scenario indices this file holds.
     pub fn scenario_range(&self) -> Range<u64> {
         match self.shard {

@@ -19,9 +19,8 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::output::{csv_line, csv_number, fmt_ms, fmt_opt, markdown_table};
-use crate::run::{
-    on_one_thread, progress_bar, run_student_row, sample_scenarios, student_label, write_json,
-};
+use crate::query::{run_student_row, student_label};
+use crate::run::{on_one_thread, progress_bar, sample_scenarios, write_json};
 use crate::stats::{match_demonstrations, summarize, DemonstrationMatch, QueryRecord, RowStats};
 use crate::{write_file, EvalError};
 

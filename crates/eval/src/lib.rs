@@ -17,6 +17,8 @@
 pub mod compare;
 pub mod config;
 pub mod output;
+pub mod query;
+pub mod report;
 pub mod run;
 pub mod stats;
 
@@ -25,7 +27,8 @@ mod tests;
 
 pub use compare::{compare, CompareConfig, CompareReport, CompareRow};
 pub use config::{EvalConfig, RowConfig};
-pub use run::{run_eval, EvalReport, RowReport};
+pub use report::{EvalReport, RowReport};
+pub use run::run_eval;
 pub use stats::{mode_count, summarize, QueryRecord, QueryStatus, RowStats};
 
 use std::path::PathBuf;

@@ -8,8 +8,9 @@
 
 use std::path::{Path, PathBuf};
 
-use cgd_models::{Example, MlpConfig, OptimizerConfig, StudentKind, TrainConfig, UnetConfig};
+use cgd_models::{MlpConfig, StudentKind, UnetConfig};
 use cgd_scenario::{observation, Distribution, DistributionConfig, Obstacle, Scenario};
+use cgd_train::{Example, OptimizerConfig, TrainConfig};
 use cgd_trajectory::{Action, InitialState, Limits, Trajectory};
 use nalgebra::Vector3;
 
@@ -89,14 +90,14 @@ fn failures_without_a_trajectory_count_only_as_failures() {
 fn a_rows_sampler_seed_offsets_every_querys_noise_seed() {
     // Seed 0 (the default) keeps the scenario's seed, so default tables are unchanged.
     for scenario_seed in [0, 1, 99, 1000, u64::MAX] {
-        assert_eq!(run::query_noise_seed(0, scenario_seed), scenario_seed);
+        assert_eq!(query::query_noise_seed(0, scenario_seed), scenario_seed);
     }
     // Other sampler seeds give other noise on the same scenarios, and no two of 100 scenarios
     // share a noise seed across sampler seeds 0..5.
     let mut seen = std::collections::HashSet::new();
     for sampler_seed in 0..5 {
         for scenario_seed in 0..100 {
-            assert!(seen.insert(run::query_noise_seed(sampler_seed, scenario_seed)));
+            assert!(seen.insert(query::query_noise_seed(sampler_seed, scenario_seed)));
         }
     }
 }
@@ -509,7 +510,7 @@ fn train_tiny(kind: StudentKind, dir: &Path) {
         ..Default::default()
     };
     let device = cgd_models::default_device();
-    if let Err(e) = cgd_models::train(
+    if let Err(e) = cgd_train::train(
         kind,
         &config,
         &examples(10),

@@ -4,8 +4,8 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use crate::init::seeded_init;
 use crate::mlp::MlpConfig;
-use crate::train::seeded_init;
 use crate::unet::UnetConfig;
 
 #[allow(deprecated)]

@@ -1,30 +1,45 @@
-//! Checkpoints on disk and loading a trained student.
+//! The checkpoint folder: the one module that names, writes and reads its files, and loads a
+//! trained student from it (docs/formats.md#checkpoints).
 //!
 //! A checkpoint directory holds, per completed epoch `E` (older ones are removed):
 //! `model-eEEEE.bpk` (training weights), `inference-eEEEE.bpk` (what inference loads: the EMA
 //! weights for the DDPM, the trained weights for the MLP), `optimizer-eEEEE.bpk` (AdamW state)
 //! and `checkpoint.json`, written last (temp file + rename) as the commit marker naming them
 //! and recording each one's SHA-256: a weight file whose bytes differ is refused on load
-//! (checkpoints written before the hashes were recorded load without the check).
+//! (checkpoints written before the hashes were recorded load without the check). Beside them:
+//! `envelope.json` (the training data's observation ranges), `losses.csv` (one row per
+//! epoch) and `losses.png` (the same as a picture, drawn by the trainer).
+//!
+//! Inference reads `checkpoint.json` through [`CheckpointMeta`], a view of what it needs
+//! (format version, kind, network, scheduler, normaliser, files, provenance) that ignores the
+//! training record beside it (`train_config`, `losses`, ...): renaming a training field cannot
+//! break loading a checkpoint. The trainer (cgd-train) writes its record with
+//! [`write_checkpoint_json`] and reads it back with [`read_checkpoint_record`].
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 use burn::tensor::Device;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::ddpm::DdpmPolicy;
+use crate::envelope::ObservationEnvelope;
 use crate::error::ModelError;
-use crate::location::CheckpointSource;
 use crate::mlp::{MlpConfig, MlpPolicy};
 use crate::normalizer::Normalizer;
 use crate::scheduler::DdpmSchedulerConfig;
-use crate::train::{EpochReport, StudentKind, TrainConfig};
 use crate::unet::UnetConfig;
 
 /// Name of the commit-marker file.
 pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+/// Name of the training envelope beside `checkpoint.json`.
+pub const ENVELOPE_FILE: &str = "envelope.json";
+/// Name of the per-epoch loss table.
+pub const LOSSES_CSV: &str = "losses.csv";
+/// Name of the loss curve picture.
+pub const LOSSES_PNG: &str = "losses.png";
 /// Version of the checkpoint layout.
 pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
 
@@ -99,9 +114,35 @@ impl CheckpointFiles {
     }
 }
 
-/// Everything `checkpoint.json` records.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+/// Which student.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StudentKind {
+    /// FiLM U-Net diffusion policy.
+    Ddpm,
+    /// Multi-head MLP (Deep-PANTHER).
+    Mlp,
+}
+
+/// What one epoch reports (also one row of `losses.csv`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+pub struct EpochReport {
+    /// 0-based epoch.
+    pub epoch: usize,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Validation loss (none without validation data).
+    pub valid_loss: Option<f64>,
+    /// Learning rate of the epoch's last step.
+    pub lr: f64,
+    /// Wall time of the epoch (s).
+    pub wall_s: f64,
+}
+
+/// What inference reads of `checkpoint.json`: everything but the training record, which it
+/// ignores (see the module's doc).
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CheckpointMeta {
     /// Layout version.
     pub format_version: u32,
@@ -115,20 +156,22 @@ pub struct CheckpointMeta {
     pub scheduler: DdpmSchedulerConfig,
     /// Normaliser.
     pub normalizer: Normalizer,
-    /// The whole training configuration.
-    pub train_config: TrainConfig,
     /// Hash of the data set the student was trained on.
     pub dataset_hash: String,
     /// Completed epochs.
     pub epoch: usize,
-    /// Optimisation steps made.
-    pub global_step: u64,
-    /// EMA updates made (DDPM).
-    pub ema_updates: u64,
-    /// One report per completed epoch.
-    pub losses: Vec<EpochReport>,
     /// The weight files.
     pub files: CheckpointFiles,
+}
+
+/// `checkpoint.json` as written: the inference view and, flattened beside it, the trainer's
+/// own record (`T`), whose fields the inference view ignores.
+#[derive(Serialize)]
+struct CheckpointRecordOut<'a, T: Serialize> {
+    #[serde(flatten)]
+    meta: &'a CheckpointMeta,
+    #[serde(flatten)]
+    training: &'a T,
 }
 
 /// A loaded student.
@@ -248,6 +291,116 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
     Ok(meta)
 }
 
+/// Reads a `checkpoint.json` (or the one in a directory) as the inference view plus the
+/// trainer's record `T`, both checked: a malformed record is refused naming its field.
+pub fn read_checkpoint_record<T: DeserializeOwned>(
+    path: &Path,
+) -> Result<(CheckpointMeta, T), ModelError> {
+    let json_path = checkpoint_json_path(path);
+    let text = std::fs::read_to_string(&json_path).map_err(|e| ModelError::io(&json_path, e))?;
+    let meta = parse_checkpoint_meta(&text, &json_path)?;
+    let mut deserializer = serde_json::Deserializer::from_str(&text);
+    let training: T = serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+        let field = e.path().to_string();
+        ModelError::Checkpoint {
+            path: json_path.clone(),
+            reason: format!("field `{field}`: {}", e.into_inner()),
+        }
+    })?;
+    Ok((meta, training))
+}
+
+/// Writes `dir/checkpoint.json` atomically, the commit marker of a checkpoint: `meta` with the
+/// trainer's record `training` flattened beside it (their field names must differ).
+pub fn write_checkpoint_json<T: Serialize>(
+    dir: &Path,
+    meta: &CheckpointMeta,
+    training: &T,
+) -> Result<PathBuf, ModelError> {
+    let json_path = dir.join(CHECKPOINT_FILE);
+    let record = CheckpointRecordOut { meta, training };
+    let json = serde_json::to_vec_pretty(&record).map_err(|source| ModelError::Json {
+        path: json_path.clone(),
+        source,
+    })?;
+    write_atomic(&json_path, &json)?;
+    Ok(json_path)
+}
+
+/// The file name of epoch `epoch`'s weights of one kind (`model`, `inference`, `optimizer`).
+pub fn weight_file_name(prefix: &str, epoch: usize) -> String {
+    format!("{prefix}-e{epoch:04}.bpk")
+}
+
+/// The three weight file names of epoch `epoch`, without hashes yet.
+pub fn epoch_files(epoch: usize) -> CheckpointFiles {
+    CheckpointFiles::new(
+        weight_file_name("model", epoch),
+        weight_file_name("inference", epoch),
+        weight_file_name("optimizer", epoch),
+    )
+}
+
+/// Saves `module`'s weights (burnpack) to `path`.
+pub fn write_weights<M: Module>(module: M, path: &Path) -> Result<(), ModelError> {
+    module
+        .save_file(path)
+        .map_err(|e| ModelError::io(path, std::io::Error::other(e.to_string())))
+}
+
+/// Writes `dir/losses.csv` atomically: one row per epoch report.
+pub fn write_losses_csv(dir: &Path, reports: &[EpochReport]) -> Result<(), ModelError> {
+    let mut text = String::from("epoch,train_loss,valid_loss,lr,wall_s\n");
+    for r in reports {
+        let valid = r.valid_loss.map(|v| format!("{v:.9}")).unwrap_or_default();
+        text.push_str(&format!(
+            "{},{:.9},{},{:e},{:.3}\n",
+            r.epoch, r.train_loss, valid, r.lr, r.wall_s
+        ));
+    }
+    write_atomic(&dir.join(LOSSES_CSV), text.as_bytes())
+}
+
+/// Removes the weight files of earlier epochs from `dir`, keeping those `keep` names.
+pub fn remove_stale_weights(dir: &Path, keep: &CheckpointFiles) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().to_string();
+        let ours = ["model-e", "inference-e", "optimizer-e"]
+            .iter()
+            .any(|p| name.starts_with(p))
+            && name.ends_with(".bpk");
+        if ours
+            && name != keep.model_weights
+            && name != keep.inference_weights
+            && name != keep.optimizer_state
+        {
+            // a file that will not go is harmless: checkpoint.json names the live ones
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}
+
+/// Writes `dir/envelope.json` atomically.
+pub fn write_envelope(dir: &Path, envelope: &ObservationEnvelope) -> Result<(), ModelError> {
+    let path = dir.join(ENVELOPE_FILE);
+    let json = serde_json::to_vec_pretty(envelope).map_err(|source| ModelError::Json {
+        path: path.clone(),
+        source,
+    })?;
+    write_atomic(&path, &json)
+}
+
+/// Parses the bytes of an `envelope.json` (read from the file `path`, named in errors).
+pub fn parse_envelope(bytes: &[u8], path: &Path) -> Result<ObservationEnvelope, ModelError> {
+    serde_json::from_slice(bytes).map_err(|source| ModelError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 /// Loads burnpack weights (the bytes of the file `path`) into `module`, turning every failure
 /// into a [`ModelError`] that names the file.
 pub(crate) fn load_weights_bytes<M: Module>(
@@ -268,7 +421,7 @@ pub(crate) fn load_weights_bytes<M: Module>(
 }
 
 /// Reads the burnpack weights file `path` into `module`.
-pub(crate) fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, ModelError> {
+pub fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, ModelError> {
     if !path.exists() {
         return Err(ModelError::io(
             path,
@@ -277,20 +430,6 @@ pub(crate) fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, Model
     }
     let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
     load_weights_bytes(module, path, &bytes)
-}
-
-/// Loads the student of a checkpoint directory (or its `checkpoint.json`) for inference on
-/// `device`. Names of shipped checkpoints are resolved by [`CheckpointSource::resolve`], not here.
-pub fn load_student(checkpoint: &Path, device: &Device) -> Result<Student, ModelError> {
-    load_student_with_meta(checkpoint, device).map(|(s, _)| s)
-}
-
-/// [`load_student`] plus the checkpoint's metadata (data set hash, epoch, training config).
-pub fn load_student_with_meta(
-    checkpoint: &Path,
-    device: &Device,
-) -> Result<(Student, CheckpointMeta), ModelError> {
-    CheckpointSource::Directory(checkpoint.to_path_buf()).load_student_with_meta(device)
 }
 
 /// Builds the student `meta` describes from the bytes of its inference weights (the file
@@ -372,31 +511,38 @@ mod tests {
                 proptest::prop_assert!(e.contains("m/checkpoint.json"), "{}", e);
             }
         }
+    }
 
-        /// Random mutations of the shipped training config (its `[train]` table) never panic.
-        #[test]
-        fn mutated_train_configs_are_accepted_or_refused(
-            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
-        ) {
-            #[derive(Deserialize)]
-            #[allow(dead_code)]
-            struct Run {
-                #[serde(default)]
-                train: TrainConfig,
-            }
-            let text = include_str!("../../../configs/ddpm.toml");
-            let mutated = cgd_io::mutate(text, &operations);
-            match cgd_io::parse_toml::<Run>(&mutated, "m.toml") {
-                Ok(run) => {
-                    let _ = run.train.validate();
-                }
-                Err(e) => {
-                    let e = e.to_string();
-                    proptest::prop_assert!(e.starts_with("m.toml"), "{}", e);
-                    proptest::prop_assert_eq!(e.lines().count(), 1, "{}", e);
-                }
-            }
+    #[test]
+    fn inference_ignores_the_training_record_but_not_its_own_fields() {
+        let text = include_str!("../../../checkpoints/ddpm/checkpoint.json");
+        let json = Path::new("m/checkpoint.json");
+        let mut value: serde_json::Value = serde_json::from_str(text).unwrap();
+        // a training field renamed by a later cgd, and one removed: still loads
+        value["train_config"]["renamed_in_a_later_version"] = serde_json::json!(1);
+        value.as_object_mut().unwrap().remove("losses");
+        value["some_new_training_counter"] = serde_json::json!(7);
+        let meta = parse_checkpoint_meta(&value.to_string(), json).unwrap();
+        assert_eq!(meta.student_kind, StudentKind::Ddpm);
+        // the trainer's record is read back through the same module
+        let dir = tempfile::tempdir().unwrap();
+        #[derive(Serialize, Deserialize, PartialEq, Debug)]
+        struct Record {
+            global_step: u64,
         }
+        write_checkpoint_json(dir.path(), &meta, &Record { global_step: 12 }).unwrap();
+        let (back, record): (CheckpointMeta, Record) = read_checkpoint_record(dir.path()).unwrap();
+        assert_eq!(record, Record { global_step: 12 });
+        assert_eq!(back.files, meta.files);
+        // what inference needs is still checked, naming the field
+        value["unet"]["down_dims"] = serde_json::json!("wide");
+        let e = parse_checkpoint_meta(&value.to_string(), json)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("m/checkpoint.json") && e.contains("unet.down_dims"),
+            "{e}"
+        );
     }
 
     #[test]

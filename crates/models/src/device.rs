@@ -1,4 +1,5 @@
-//! Backend selection: the crate takes a `&Device` everywhere; these helpers pick one.
+//! Backend selection: the crate takes a `&Device` everywhere; these helpers pick one. (The
+//! trainer derives its autodiff device from the one given: cgd-train.)
 
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
@@ -30,9 +31,4 @@ impl BackendChoice {
             BackendChoice::Ndarray => Device::ndarray(),
         }
     }
-}
-
-/// The training device derived from an inference device (autodiff enabled).
-pub fn training_device(device: &Device) -> Device {
-    device.clone().autodiff()
 }

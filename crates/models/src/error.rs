@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-/// Everything that can go wrong while building, running, training, saving or loading a student.
+/// Everything that can go wrong while building, running, saving or loading a student.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// A configuration value is out of range or inconsistent.
@@ -92,12 +92,6 @@ pub enum ModelError {
         /// Where.
         stage: String,
         /// The backend's message.
-        reason: String,
-    },
-    /// The training data cannot be used.
-    #[error("invalid training data: {reason}")]
-    Data {
-        /// What is wrong.
         reason: String,
     },
 }

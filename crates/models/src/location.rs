@@ -18,7 +18,10 @@ use std::path::{Component, Path, PathBuf};
 
 use burn::tensor::Device;
 
-use crate::checkpoint::{checkpoint_json_path, CheckpointMeta, Student, CHECKPOINT_FILE};
+use crate::checkpoint::{
+    checkpoint_json_path, parse_envelope, CheckpointMeta, Student, CHECKPOINT_FILE, ENVELOPE_FILE,
+};
+use crate::envelope::ObservationEnvelope;
 use crate::error::ModelError;
 use crate::shipped::{shipped, shipped_names, ShippedCheckpoint};
 
@@ -199,6 +202,30 @@ fn shipped_name(reference: &Path) -> Option<&'static ShippedCheckpoint> {
     }
 }
 
+/// Loads the student of a checkpoint directory (or its `checkpoint.json`) for inference on
+/// `device`. Names of shipped checkpoints are resolved by [`CheckpointSource::resolve`], not here.
+pub fn load_student(checkpoint: &Path, device: &Device) -> Result<Student, ModelError> {
+    load_student_with_meta(checkpoint, device).map(|(s, _)| s)
+}
+
+/// [`load_student`] plus the checkpoint's metadata (data set hash, epoch, training config).
+pub fn load_student_with_meta(
+    checkpoint: &Path,
+    device: &Device,
+) -> Result<(Student, CheckpointMeta), ModelError> {
+    CheckpointSource::Directory(checkpoint.to_path_buf()).load_student_with_meta(device)
+}
+
+/// Reads the envelope of a checkpoint (a folder or a shipped one); `Ok(None)` when it has none.
+pub fn read_envelope(
+    checkpoint: &CheckpointSource,
+) -> Result<Option<ObservationEnvelope>, ModelError> {
+    match checkpoint.read(ENVELOPE_FILE)? {
+        Some(bytes) => parse_envelope(&bytes, &checkpoint.file_path(ENVELOPE_FILE)).map(Some),
+        None => Ok(None),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -256,7 +283,7 @@ mod tests {
             let (student, meta) = embedded.load_student_with_meta(&device).unwrap();
             assert_eq!(student.kind(), meta.student_kind, "{}", s.name);
             assert!(embedded
-                .read(crate::shipped::ENVELOPE_FILE)
+                .read(crate::checkpoint::ENVELOPE_FILE)
                 .unwrap()
                 .is_some());
             assert!(embedded.read("model-e0001.bpk").unwrap().is_none());

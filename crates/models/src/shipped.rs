@@ -26,15 +26,12 @@ impl ShippedCheckpoint {
     pub fn file(&self, name: &str) -> Option<&'static [u8]> {
         match name {
             crate::checkpoint::CHECKPOINT_FILE => Some(self.checkpoint_json.as_bytes()),
-            ENVELOPE_FILE => Some(self.envelope_json.as_bytes()),
+            crate::checkpoint::ENVELOPE_FILE => Some(self.envelope_json.as_bytes()),
             n if n == self.inference_weights_file => Some(self.inference_weights),
             _ => None,
         }
     }
 }
-
-/// File name of a checkpoint's training envelope (written by `cgd train`, read by the sampler).
-pub const ENVELOPE_FILE: &str = "envelope.json";
 
 macro_rules! shipped {
     ($name:literal, $weights:literal) => {

@@ -661,7 +661,7 @@ impl NativeUnet {
 }
 
 /// Checks the observation length the network was built for.
-pub(crate) fn check_observation_dim(config: &UnetConfig) -> Result<(), ModelError> {
+pub fn check_observation_dim(config: &UnetConfig) -> Result<(), ModelError> {
     if config.observation_dim != OBSERVATION_DIM || config.action_channels != UNET_CHANNELS {
         return Err(ModelError::config(
             "unet.observation_dim / unet.action_channels",

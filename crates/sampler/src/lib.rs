@@ -8,21 +8,20 @@
 //!
 //! Data flow: scenario → observation → student → guided sampler → trajectories → metrics.
 //! Files: `config` (what the sampler does, defaults in one place), `planner` (the planner and
-//! its one query), `results` (what a query returns), `guides`, `qp`, `envelope`.
+//! its one query), `results` (what a query returns), `guides`, `qp` (the training envelope lives with the checkpoint, in cgd-models).
 
 pub mod config;
-pub mod envelope;
 pub mod guides;
 mod plan_file;
 pub mod planner;
 pub mod qp;
 pub mod results;
 
+pub use cgd_models::ObservationEnvelope;
 pub use config::{
     start_step_for, ModuleSet, ModuleSwitch, SafeConfig, SamplerConfig, MAX_INFERENCE_STEPS,
     MAX_ROLLOUTS, RECOMMENDED_START_STEP,
 };
-pub use envelope::ObservationEnvelope;
 pub use guides::{CollisionGuideConfig, TfGuide, TfGuideConfig};
 pub use planner::Planner;
 pub use qp::{MinimumDeviationQp, QpConfig, QpOutcome};

@@ -15,8 +15,8 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::{
-    envelope, guides, MinimumDeviationQp, ModuleTiming, ObservationEnvelope, Plan, PlanStatus,
-    QpConfig, Rollout, RolloutStatus, SamplerConfig, SamplerError, TfGuide,
+    guides, MinimumDeviationQp, ModuleTiming, ObservationEnvelope, Plan, PlanStatus, QpConfig,
+    Rollout, RolloutStatus, SamplerConfig, SamplerError, TfGuide,
 };
 
 /// The planner a robot's code keeps: built once from a student, then `plan` per query.
@@ -159,12 +159,15 @@ impl Planner {
         device: &cgd_models::Device,
     ) -> Result<Self, SamplerError> {
         let (student, meta) = source.load_student_with_meta(device)?;
-        let envelope = envelope::read_envelope(source).map_err(SamplerError::Envelope)?;
+        let envelope =
+            cgd_models::read_envelope(source).map_err(|e| SamplerError::Envelope(e.to_string()))?;
         let mut load_warnings = Vec::new();
         if envelope.is_none() {
             load_warnings.push(format!(
                 "{}: missing: out-of-distribution warnings are off for this checkpoint",
-                source.file_path(envelope::ENVELOPE_FILE).display()
+                source
+                    .file_path(cgd_models::checkpoint::ENVELOPE_FILE)
+                    .display()
             ));
         }
         if meta.files.unhashed() {

@@ -170,9 +170,9 @@ fn nan_network_is_reported_never_passed_off() {
     let device = default_device();
     let config = UnetConfig::new();
     let model = cgd_models::seeded_init(&device, 13, |d| config.init(d));
-    let params = cgd_models::ema::read_parameters(&model).unwrap();
+    let params = cgd_models::parameters::read_parameters(&model).unwrap();
     let nan: Vec<Vec<f32>> = params.iter().map(|p| vec![f32::NAN; p.len()]).collect();
-    let model = cgd_models::ema::write_parameters(model, &nan, &device).unwrap();
+    let model = cgd_models::parameters::write_parameters(model, &nan, &device).unwrap();
     let policy = DdpmPolicy::new(
         model,
         config,

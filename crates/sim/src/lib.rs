@@ -13,6 +13,7 @@ pub mod episode;
 pub mod flight;
 pub mod frame;
 pub mod plot;
+pub mod rows;
 pub mod run;
 pub mod summary;
 pub mod world;

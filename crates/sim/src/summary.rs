@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Clock, SimConfig};
 use crate::episode::{EpisodeRecord, Outcome};
-use crate::run::Row;
+use crate::rows::Row;
 
 /// One row's numbers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

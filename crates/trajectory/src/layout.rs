@@ -44,4 +44,9 @@ pub const ACT_YAW: usize = ACT_POSITION + POSITION_VALUES;
 pub const ACT_T_FINAL: usize = ACT_YAW + FREE_YAW_POINTS;
 
 // The shipped checkpoints were trained on exactly these sizes.
-const _: () = assert!(OBSERVATION_DIM == 43 && ACTION_DIM == 22 && ACT_T_FINAL == ACTION_DIM - 1);
+const _: () = assert!(
+    OBSERVATION_DIM == 43
+        && ACTION_DIM == 22
+        && ACT_T_FINAL == ACTION_DIM - 1
+        && ACT_T_FINAL == crate::trajectory::Action::T_FINAL_INDEX
+);

@@ -173,7 +173,8 @@ impl Action {
     /// `[i, i + 1, i + 2]`).
     pub const FINAL_POSITION_INDEX: usize = 3 * (FREE_POSITION_POINTS - 1);
     pub const FIRST_YAW_INDEX: usize = 3 * FREE_POSITION_POINTS;
-    pub const T_FINAL_INDEX: usize = crate::layout::ACT_T_FINAL;
+    /// Index of t_final_s, the last value.
+    pub const T_FINAL_INDEX: usize = ACTION_DIM - 1;
 
     /// Flat layout shared with the students: position point-major, yaw, t_final_s.
     pub fn to_flat(&self) -> [f64; ACTION_DIM] {

@@ -2,11 +2,12 @@
 //! distance) seen in its training data. A query outside it still plans, with a warning that
 //! names the out-of-range field.
 
-use cgd_scenario::observation::{
-    OBS_ACCELERATION, OBS_BOX_SIZE, OBS_GOAL, OBS_OBSTACLE_POINTS, OBS_VELOCITY, OBS_YAW_RATE,
-};
-use cgd_scenario::OBSERVATION_DIM;
 use serde::{Deserialize, Serialize};
+
+use crate::layout::{
+    OBSERVATION_DIM, OBS_ACCELERATION, OBS_BOX_SIZE, OBS_GOAL, OBS_OBSTACLE_POINTS, OBS_VELOCITY,
+    OBS_YAW_RATE,
+};
 
 /// Per-value minimum and maximum over a training set.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -122,20 +123,4 @@ mod tests {
         assert_eq!(observation_field(13), "obstacle.path.control_points[1].x");
         assert_eq!(observation_field(42), "obstacle.inflated_size.z");
     }
-}
-
-/// File name of the envelope, written by `cgd train` beside a checkpoint's `checkpoint.json`.
-pub use cgd_models::shipped::ENVELOPE_FILE;
-
-/// Reads the envelope of a checkpoint; `Ok(None)` when the checkpoint has none.
-pub fn read_envelope(
-    checkpoint: &cgd_models::CheckpointSource,
-) -> Result<Option<ObservationEnvelope>, String> {
-    let path = checkpoint.file_path(ENVELOPE_FILE);
-    let Some(bytes) = checkpoint.read(ENVELOPE_FILE).map_err(|e| e.to_string())? else {
-        return Ok(None);
-    };
-    serde_json::from_slice(&bytes)
-        .map(Some)
-        .map_err(|e| format!("{}: {e}", path.display()))
 }

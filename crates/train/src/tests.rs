@@ -1,10 +1,24 @@
 //! Training, checkpoint and resume tests (tiny models, seconds).
 
-use super::*;
-use crate::checkpoint::{load_student, load_student_with_meta};
-use crate::ddpm::DdpmPolicy;
-use crate::layout::{ACT_FINAL_POSITION, ACT_T_FINAL, ACT_YAW, OBS_GOAL};
-use crate::Student;
+use std::path::Path;
+
+use cgd_models::checkpoint::{
+    load_weights, read_checkpoint_meta, read_checkpoint_record, write_weights, CHECKPOINT_FILE,
+};
+use cgd_models::layout::{
+    observation_goal_m, ACTION_DIM, ACT_FINAL_POSITION, ACT_T_FINAL, ACT_YAW, OBSERVATION_DIM,
+    OBS_GOAL,
+};
+use cgd_models::{load_student, load_student_with_meta};
+use cgd_models::{
+    locked_init, seeded_init, DdpmPolicy, DdpmSchedulerConfig, EpochReport, MlpConfig, MlpPolicy,
+    ModelError, Normalizer, Student, StudentKind, UnetConfig,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::data::prepare;
+use crate::*;
 
 /// Scenarios whose demonstrations are a simple function of the goal: a straight line, and a
 /// second mode bent to one side.
@@ -81,7 +95,7 @@ fn run(
         "hash-1",
         dir,
         resume,
-        &crate::default_device(),
+        &cgd_models::default_device(),
         &mut |_| {},
     )
     .unwrap()
@@ -126,7 +140,7 @@ fn mlp_training_loss_drops() {
     let first = s.reports[0].train_loss;
     let last = s.reports.last().unwrap().train_loss;
     assert!(last < 0.7 * first, "mlp loss {first} -> {last}");
-    let student = load_student(dir.path(), &crate::default_device()).unwrap();
+    let student = load_student(dir.path(), &cgd_models::default_device()).unwrap();
     assert_eq!(student.kind(), StudentKind::Mlp);
     let Student::Mlp(p) = student else {
         panic!("wrong kind")
@@ -140,13 +154,13 @@ fn mlp_training_loss_drops() {
 
 #[test]
 fn save_then_load_gives_identical_outputs() {
-    let device = crate::default_device();
+    let device = cgd_models::default_device();
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny_config(1);
     let model = seeded_init(&device, 5, |d| cfg.unet.init(d));
     let path = dir.path().join("u.bpk");
-    save_module(model.clone(), &path).unwrap();
-    let loaded = load_weights(crate::locked_init(&device, |d| cfg.unet.init(d)), &path).unwrap();
+    write_weights(model.clone(), &path).unwrap();
+    let loaded = load_weights(locked_init(&device, |d| cfg.unet.init(d)), &path).unwrap();
     let p1 = DdpmPolicy::new(
         model,
         cfg.unet.clone(),
@@ -174,8 +188,8 @@ fn save_then_load_gives_identical_outputs() {
 
     let mlp = seeded_init(&device, 6, |d| cfg.mlp.init(d));
     let path = dir.path().join("m.bpk");
-    save_module(mlp.clone(), &path).unwrap();
-    let loaded = load_weights(crate::locked_init(&device, |d| cfg.mlp.init(d)), &path).unwrap();
+    write_weights(mlp.clone(), &path).unwrap();
+    let loaded = load_weights(locked_init(&device, |d| cfg.mlp.init(d)), &path).unwrap();
     let q1 = MlpPolicy::new(mlp, cfg.mlp.clone(), cfg.normalizer.clone()).unwrap();
     let q2 = MlpPolicy::new(loaded, cfg.mlp.clone(), cfg.normalizer.clone()).unwrap();
     assert_eq!(q1.predict(&obs).unwrap(), q2.predict(&obs).unwrap());
@@ -196,11 +210,14 @@ fn assert_same_run(a: &TrainSummary, b: &TrainSummary, dir_a: &Path, dir_b: &Pat
         );
         assert_eq!(x.lr, y.lr);
     }
-    let device = crate::default_device();
+    let device = cgd_models::default_device();
     let (sa, ma) = load_student_with_meta(dir_a, &device).unwrap();
     let (sb, mb) = load_student_with_meta(dir_b, &device).unwrap();
     assert_eq!(ma.epoch, mb.epoch);
-    assert_eq!(ma.global_step, mb.global_step);
+    let (_, ra): (_, TrainingRecord) = read_checkpoint_record(dir_a).unwrap();
+    let (_, rb): (_, TrainingRecord) = read_checkpoint_record(dir_b).unwrap();
+    assert_eq!(ra.global_step, rb.global_step);
+    assert_eq!(ra.ema_updates, rb.ema_updates);
     let obs = vec![0.2; OBSERVATION_DIM];
     let out = |s: &Student| match s {
         Student::Ddpm(p) => p
@@ -233,7 +250,7 @@ fn interrupted_then_resumed(kind: StudentKind) {
             "hash-1",
             dir_b.path(),
             false,
-            &crate::default_device(),
+            &cgd_models::default_device(),
             &mut kill_after_two,
         );
     }));
@@ -252,10 +269,10 @@ fn interrupted_then_resumed(kind: StudentKind) {
         "hash-2",
         dir_b.path(),
         true,
-        &crate::default_device(),
+        &cgd_models::default_device(),
         &mut |_| {},
     );
-    assert!(matches!(err, Err(ModelError::Checkpoint { .. })));
+    assert!(matches!(err, Err(TrainError::Checkpoint { .. })), "{err:?}");
 }
 
 #[test]
@@ -278,7 +295,7 @@ fn loading_into_another_architecture_is_a_clear_error() {
     let mut value: serde_json::Value = serde_json::from_str(&text).unwrap();
     value["unet"]["down_dims"] = serde_json::json!([8, 24]);
     std::fs::write(&json_path, serde_json::to_string(&value).unwrap()).unwrap();
-    let err = load_student(dir.path(), &crate::default_device()).unwrap_err();
+    let err = load_student(dir.path(), &cgd_models::default_device()).unwrap_err();
     let msg = err.to_string();
     assert!(matches!(err, ModelError::WeightsMismatch { .. }), "{msg}");
     assert!(
@@ -287,9 +304,9 @@ fn loading_into_another_architecture_is_a_clear_error() {
     );
 
     std::fs::write(&json_path, "{ not json").unwrap();
-    let err = load_student(&json_path, &crate::default_device()).unwrap_err();
+    let err = load_student(&json_path, &cgd_models::default_device()).unwrap_err();
     assert!(matches!(err, ModelError::Json { .. }), "{err}");
-    let err = load_student(&dir.path().join("missing"), &crate::default_device()).unwrap_err();
+    let err = load_student(&dir.path().join("missing"), &cgd_models::default_device()).unwrap_err();
     assert!(matches!(err, ModelError::NoCheckpoint { .. }), "{err}");
 }
 
@@ -330,7 +347,7 @@ fn a_ddpm_clip_range_that_leaves_demonstrations_outside_is_refused_by_field() {
         "hash-1",
         dir.path(),
         false,
-        &crate::default_device(),
+        &cgd_models::default_device(),
         &mut |_| {},
     )
     .unwrap_err()
@@ -340,7 +357,7 @@ fn a_ddpm_clip_range_that_leaves_demonstrations_outside_is_refused_by_field() {
     // 30 of the 360 yaw values, at most 3.9 rad: the message says what would cover them.
     assert!(error.contains("30 of 360"), "{error}");
     assert!(error.contains("3.900 rad"), "{error}");
-    assert!(!dir.path().join(crate::checkpoint::CHECKPOINT_FILE).exists());
+    assert!(!dir.path().join(CHECKPOINT_FILE).exists());
 
     // The default range (±1.5π) covers it; an MLP (no clipping) and a DDPM without clipping
     // train on the narrow range.

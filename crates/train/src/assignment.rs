@@ -14,8 +14,9 @@
 use pathfinding::kuhn_munkres::kuhn_munkres_min;
 use pathfinding::matrix::Matrix;
 
-use crate::error::ModelError;
-use crate::layout::{ACTION_DIM, ACT_POSITION, POSITION_VALUES};
+use cgd_models::layout::{ACTION_DIM, ACT_POSITION, POSITION_VALUES};
+
+use crate::error::TrainError;
 
 /// Position MSE below which two demonstrations count as the same one.
 pub const REPEAT_THRESHOLD: f32 = 1e-7;
@@ -55,9 +56,9 @@ pub fn distinct_demonstrations(demonstrations: &[Vec<f32>], heads: usize) -> Vec
 
 /// Optimal assignment of rows to distinct columns of `cost` (`rows ≤ cols`, row-major):
 /// returns the column of each row.
-pub fn assign(cost: &[f32], rows: usize, cols: usize) -> Result<Vec<usize>, ModelError> {
+pub fn assign(cost: &[f32], rows: usize, cols: usize) -> Result<Vec<usize>, TrainError> {
     if rows > cols || cost.len() != rows * cols {
-        return Err(ModelError::input(
+        return Err(TrainError::input(
             "assignment cost matrix",
             format!("{rows}×{cols} with {} values", cost.len()),
         ));
@@ -77,7 +78,7 @@ pub fn assign(cost: &[f32], rows: usize, cols: usize) -> Result<Vec<usize>, Mode
         })
         .collect();
     let matrix = Matrix::from_vec(rows, cols, values)
-        .map_err(|e| ModelError::input("assignment cost matrix", format!("{e:?}")))?;
+        .map_err(|e| TrainError::input("assignment cost matrix", format!("{e:?}")))?;
     let (_, columns) = kuhn_munkres_min(&matrix);
     Ok(columns)
 }
@@ -88,9 +89,9 @@ pub fn match_demonstrations(
     demonstrations: &[Vec<f32>],
     head_outputs: &[f32],
     heads: usize,
-) -> Result<Vec<(usize, usize)>, ModelError> {
+) -> Result<Vec<(usize, usize)>, TrainError> {
     if head_outputs.len() != heads * ACTION_DIM {
-        return Err(ModelError::input(
+        return Err(TrainError::input(
             "head outputs",
             format!("expected {} values", heads * ACTION_DIM),
         ));

@@ -1,13 +1,14 @@
 //! Exponential moving average of a module's weights (diffusion_policy's `EMAModel`): decay
 //! `1 - (1 + step / inv_gamma)^(-power)` clamped to `[min_decay, max_decay]`, zero on the
-//! first update. Burn has no EMA helper: a [`ModuleVisitor`] reads the weights and a
-//! [`ModuleMapper`] writes the averages into a copy.
+//! first update. Burn has no EMA helper: the weights are read and the averages written
+//! through [`cgd_models::parameters`].
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::module::Module;
+use burn::tensor::Device;
+use cgd_models::parameters::{read_parameters, write_parameters};
 use serde::{Deserialize, Serialize};
 
-use crate::error::ModelError;
+use crate::error::TrainError;
 
 /// EMA hyper-parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -50,102 +51,6 @@ impl EmaConfig {
     }
 }
 
-struct Reader {
-    values: Vec<Vec<f32>>,
-    error: Option<String>,
-}
-
-impl ModuleVisitor for Reader {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        match param.val().try_into_vec_as::<f32>() {
-            Ok(v) => self.values.push(v),
-            Err(e) => {
-                self.error.get_or_insert(format!("{e:?}"));
-                self.values.push(Vec::new());
-            }
-        }
-    }
-}
-
-/// Reads every float parameter of `module`, in visiting order.
-pub fn read_parameters<M: Module>(module: &M) -> Result<Vec<Vec<f32>>, ModelError> {
-    let mut reader = Reader {
-        values: Vec::new(),
-        error: None,
-    };
-    module.visit(&mut reader);
-    match reader.error {
-        Some(reason) => Err(ModelError::TensorRead {
-            stage: "reading parameters".into(),
-            reason,
-        }),
-        None => Ok(reader.values),
-    }
-}
-
-struct Writer<'a> {
-    values: &'a [Vec<f32>],
-    index: usize,
-    device: Device,
-    error: Option<String>,
-}
-
-impl ModuleMapper for Writer<'_> {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let i = self.index;
-        self.index += 1;
-        let Some(values) = self.values.get(i) else {
-            self.error
-                .get_or_insert(format!("no value for parameter {i}"));
-            return param;
-        };
-        let device = self.device.clone();
-        let mut bad = None;
-        let mapped = param.map(|t| {
-            let shape = t.shape();
-            if shape.num_elements() != values.len() {
-                bad = Some(format!(
-                    "parameter {i}: {} values for shape {:?}",
-                    values.len(),
-                    shape
-                ));
-                return t;
-            }
-            Tensor::from_data(TensorData::new(values.clone(), shape), &device)
-        });
-        if let Some(b) = bad {
-            self.error.get_or_insert(b);
-        }
-        mapped
-    }
-}
-
-/// Writes `values` (as from [`read_parameters`]) into `module`'s float parameters on `device`.
-pub fn write_parameters<M: Module>(
-    module: M,
-    values: &[Vec<f32>],
-    device: &Device,
-) -> Result<M, ModelError> {
-    let mut writer = Writer {
-        values,
-        index: 0,
-        device: device.clone(),
-        error: None,
-    };
-    let out = module.map(&mut writer);
-    if writer.index != values.len() && writer.error.is_none() {
-        writer.error = Some(format!(
-            "module has {} parameters, {} values given",
-            writer.index,
-            values.len()
-        ));
-    }
-    match writer.error {
-        Some(reason) => Err(ModelError::input("parameter values", reason)),
-        None => Ok(out),
-    }
-}
-
 /// The running average.
 #[derive(Debug, Clone)]
 pub struct Ema {
@@ -156,7 +61,7 @@ pub struct Ema {
 
 impl Ema {
     /// Starts from the module's current weights.
-    pub fn new<M: Module>(config: EmaConfig, module: &M) -> Result<Self, ModelError> {
+    pub fn new<M: Module>(config: EmaConfig, module: &M) -> Result<Self, TrainError> {
         Ok(Self {
             config,
             values: read_parameters(module)?,
@@ -179,11 +84,13 @@ impl Ema {
     }
 
     /// Folds the module's current weights into the average.
-    pub fn update<M: Module>(&mut self, module: &M) -> Result<(), ModelError> {
+    pub fn update<M: Module>(&mut self, module: &M) -> Result<(), TrainError> {
         let decay = self.config.decay(self.updates) as f32;
         let current = read_parameters(module)?;
         if current.len() != self.values.len() {
-            return Err(ModelError::input("ema update", "parameter count changed"));
+            return Err(TrainError::Data {
+                reason: "ema update: the parameter count changed".into(),
+            });
         }
         for (avg, cur) in self.values.iter_mut().zip(current) {
             for (a, c) in avg.iter_mut().zip(cur) {
@@ -195,15 +102,15 @@ impl Ema {
     }
 
     /// A copy of `module` holding the averaged weights, on `device`.
-    pub fn apply<M: Module>(&self, module: M, device: &Device) -> Result<M, ModelError> {
-        write_parameters(module, &self.values, device)
+    pub fn apply<M: Module>(&self, module: M, device: &Device) -> Result<M, TrainError> {
+        Ok(write_parameters(module, &self.values, device)?)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mlp::MlpConfig;
+    use cgd_models::MlpConfig;
 
     #[test]
     fn decay_warm_up_and_average() {
@@ -213,10 +120,10 @@ mod tests {
         assert!((c.decay(2) - (1.0 - 2f64.powf(-0.75))).abs() < 1e-12);
         assert!(c.decay(10_000_000) <= 0.9999);
 
-        let device = crate::default_device();
+        let device = cgd_models::default_device();
         let cfg = MlpConfig::new().with_hidden_sizes(vec![4]).with_heads(1);
-        let a = crate::locked_init(&device, |d| cfg.init(d));
-        let b = crate::locked_init(&device, |d| cfg.init(d));
+        let a = cgd_models::locked_init(&device, |d| cfg.init(d));
+        let b = cgd_models::locked_init(&device, |d| cfg.init(d));
         let mut ema = Ema::new(c.clone(), &a).unwrap();
         ema.update(&b).unwrap(); // decay 0: copy of b
         let vb = read_parameters(&b).unwrap();
