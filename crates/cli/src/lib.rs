@@ -2,7 +2,12 @@
 //! sample, eval, compare, simulate). Errors are handled once, here: bad input prints one line naming the
 //! file and the field and exits with 2; a plan that collides or violates a limit exits with 1.
 
+mod check;
 mod commands;
+mod expert;
+mod sample;
+mod shared;
+mod simulate;
 mod train;
 
 use std::path::PathBuf;

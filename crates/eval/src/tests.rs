@@ -3,8 +3,8 @@
 //! scenarios, checkpoints trained here in about a second) of `run_eval` and `compare`.
 //!
 //! One file, though over 600 lines: the crate's tests share the fixtures defined here (record
-//! builders, the blocked scenario, the tiny training helper); they split with `run.rs` in the
-//! restructuring issue (#13).
+//! builders, the blocked scenario, the tiny training helper), and most of them drive `run_eval`
+//! or `compare` end to end, across the query, report and run modules at once.
 
 use std::path::{Path, PathBuf};
 

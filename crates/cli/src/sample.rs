@@ -1,0 +1,160 @@
+//! `cgd sample`: one query of a student through the guided sampler, written as a plan with
+//! its plot and Foxglove scene beside it (all or none).
+
+use std::path::Path;
+
+use anyhow::{anyhow, Context};
+use cgd_metrics::describe_failure;
+use cgd_models::Device;
+use cgd_sampler::{PlanStatus, Planner, SamplerConfig};
+use cgd_scenario::Scenario;
+use cgd_trajectory::Trajectory;
+
+use crate::shared::print_evaluation;
+use crate::Failure;
+
+pub(crate) struct SampleArgs<'a> {
+    pub(crate) checkpoint: &'a cgd_models::CheckpointSource,
+    pub(crate) scenario: &'a Scenario,
+    pub(crate) sampler: SamplerConfig,
+    pub(crate) out: &'a Path,
+    pub(crate) plot: &'a Path,
+    pub(crate) mcap: &'a Path,
+    pub(crate) device: Device,
+    pub(crate) json: bool,
+}
+
+pub(crate) fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
+    let mut planner = Planner::from_source(args.checkpoint, args.sampler.clone(), &args.device)
+        .map_err(|e| match e {
+            // these two always come from the command line (they override the config's)
+            cgd_sampler::SamplerError::Config { field, reason }
+                if field.ends_with("start_step") =>
+            {
+                anyhow!("--start-step: {reason}")
+            }
+            cgd_sampler::SamplerError::Config { field, reason } if field == "rollouts" => {
+                anyhow!("--rollouts: {reason}")
+            }
+            cgd_sampler::SamplerError::Config { field, reason } if field == "threads" => {
+                anyhow!("--threads: {reason}")
+            }
+            // the checkpoint's own files (weights missing or changed)
+            cgd_sampler::SamplerError::Model(e) => {
+                anyhow!("--checkpoint: {}", cgd_io::error_line(&e))
+            }
+            e => anyhow::Error::from(e),
+        })?;
+    for w in planner.load_warnings() {
+        eprintln!("warning: {w}");
+    }
+    let modules = args.sampler.modules();
+    let plan = planner
+        .plan_seeded(args.scenario, args.sampler.seed)
+        .map_err(anyhow::Error::from)?;
+    for w in &plan.warnings {
+        eprintln!("warning: {w}");
+    }
+    let t = &plan.timing;
+    let label = args.checkpoint.label();
+    let (Some(best), Some(plan_file)) = (
+        plan.best_rollout(),
+        planner.plan_file(&plan, args.scenario, &label),
+    ) else {
+        return Err(Failure::Outcome(format!(
+            "no trajectory: every rollout failed ({})",
+            plan.warnings.join("; ")
+        )));
+    };
+    let Some(evaluation) = best.evaluation.as_ref() else {
+        return Err(Failure::Outcome(
+            "the chosen rollout has no trajectory".into(),
+        ));
+    };
+    let status = plan.status.name();
+    // Every output goes to a temporary first; they replace the targets together, only when
+    // all three were written.
+    let mut staged = cgd_io::StagedOutputs::new();
+    let stage = |staged: &mut cgd_io::StagedOutputs, target: &Path| {
+        staged
+            .stage(target)
+            .with_context(|| format!("{}: cannot write beside it", target.display()))
+    };
+    let out_tmp = stage(&mut staged, args.out)?;
+    let plot_tmp = stage(&mut staged, args.plot)?;
+    let mcap_tmp = stage(&mut staged, args.mcap)?;
+    cgd_metrics::save_plan(&out_tmp, &plan_file)
+        .map_err(|e| anyhow!("{}: {}", args.out.display(), e))?;
+    let trajectories: Vec<Trajectory> = plan
+        .rollouts
+        .iter()
+        .filter_map(|r| r.trajectory.clone())
+        .collect();
+    let highlight = plan
+        .rollouts
+        .iter()
+        .take(plan.best.unwrap_or(0))
+        .filter(|r| r.trajectory.is_some())
+        .count();
+    cgd_viz::plot_trajectories(
+        &plot_tmp,
+        args.scenario,
+        &trajectories,
+        Some(highlight),
+        &format!(
+            "cgd sample: {} rollouts, modules {}",
+            trajectories.len(),
+            modules.label()
+        ),
+    )
+    .map_err(|e| anyhow!("{}: {}", args.plot.display(), e))?;
+    cgd_viz::write_plan_mcap(&mcap_tmp, &plan_file, &trajectories, Some(highlight))
+        .map_err(|e| anyhow!("{}: {}", args.mcap.display(), e))?;
+    staged.commit().map_err(anyhow::Error::from)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&plan_file).map_err(anyhow::Error::from)?
+        );
+    } else {
+        println!(
+            "{} rollouts, modules {}, status {status}",
+            plan.rollouts.len(),
+            modules.label()
+        );
+        print_evaluation(evaluation);
+        let certified = plan
+            .rollouts
+            .iter()
+            .filter(|r| r.certificate.is_some())
+            .count();
+        println!(
+            "min clearance {:.4} m; certificate {} ({certified} of {} rollouts certified by the safe QP)",
+            evaluation.safety.min_clearance_m,
+            if best.certificate.is_some() {
+                "written (cgd check verifies it)"
+            } else {
+                "absent"
+            },
+            plan.rollouts.len()
+        );
+        println!(
+            "time {:.2} ms: network {:.2}, goal {:.3}, t_f guide {:.3}, collision guide {:.3}, QP {:.2}, metrics {:.2}",
+            t.total_ms, t.network_ms, t.goal_ms, t.tf_guide_ms, t.collision_guide_ms, t.qp_ms, t.metrics_ms
+        );
+        println!(
+            "wrote {}, {}, {}",
+            args.out.display(),
+            args.plot.display(),
+            args.mcap.display()
+        );
+    }
+    match plan.status {
+        PlanStatus::Feasible => Ok(()),
+        _ => Err(Failure::Outcome(format!(
+            "no feasible rollout: the best one {} (kept in {}, marked status `{status}`)",
+            describe_failure(evaluation),
+            args.out.display()
+        ))),
+    }
+}

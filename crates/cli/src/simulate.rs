@@ -1,0 +1,80 @@
+//! `cgd simulate`: the config, the flags over it, the closed-loop run, the table.
+
+use std::path::Path;
+
+use anyhow::anyhow;
+
+use crate::{ClockArg, Failure, PredictionArg};
+
+pub(crate) struct SimulateArgs<'a> {
+    pub(crate) config: &'a Path,
+    pub(crate) rows: Vec<String>,
+    pub(crate) episodes: Option<usize>,
+    pub(crate) seed: Option<u64>,
+    pub(crate) period: Option<f64>,
+    pub(crate) prediction: Option<PredictionArg>,
+    pub(crate) clock: Option<ClockArg>,
+    pub(crate) out: Option<std::path::PathBuf>,
+    pub(crate) resume: bool,
+    pub(crate) plot: bool,
+    pub(crate) mcap: bool,
+    pub(crate) record_queries: bool,
+    pub(crate) progress: bool,
+}
+
+/// `cgd simulate`: the config, the flags over it, the run, the table.
+pub(crate) fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
+    let mut config = cgd_sim::SimConfig::load(args.config).map_err(anyhow::Error::from)?;
+    if let Some(n) = args.episodes {
+        config.episodes =
+            cgd_sim::config::checked_episodes(n).map_err(|e| anyhow!("--episodes: {e}"))?;
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(p) = args.period {
+        if !(p.is_finite() && p > 0.0) {
+            return Err(
+                anyhow!("--period (loop.period_s): must be positive and finite, got {p}").into(),
+            );
+        }
+        config.loop_.period_s = p;
+    }
+    if let Some(p) = args.prediction {
+        config.loop_.prediction = match p {
+            PredictionArg::Exact => cgd_sim::Prediction::Exact,
+            PredictionArg::ConstantVelocity => cgd_sim::Prediction::ConstantVelocity,
+        };
+    }
+    if let Some(c) = args.clock {
+        config.loop_.clock = match c {
+            ClockArg::Frozen => cgd_sim::Clock::Frozen,
+            ClockArg::Wall => cgd_sim::Clock::Wall,
+        };
+    }
+    if args.record_queries {
+        config.loop_.record_queries = true;
+    }
+    config.validate(args.config).map_err(anyhow::Error::from)?;
+    for w in config.warnings() {
+        eprintln!("warning: {w}");
+    }
+    let out = args.out.unwrap_or_else(|| config.output.clone());
+    let _lock = cgd_io::OutputLock::for_dir(&out).map_err(anyhow::Error::from)?;
+    let report = cgd_sim::run_simulation(
+        &config,
+        &out,
+        &cgd_sim::RunOptions {
+            resume: args.resume,
+            progress: args.progress,
+            rows: args.rows,
+            plot: args.plot,
+            mcap: args.mcap,
+            config_name: args.config.display().to_string(),
+        },
+    )
+    .map_err(anyhow::Error::from)?;
+    println!("{}", report.markdown());
+    println!("wrote {}", out.display());
+    Ok(())
+}
