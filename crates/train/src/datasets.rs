@@ -14,11 +14,10 @@ fn dataset_error(e: cgd_dataset::DatasetError) -> TrainError {
     TrainError::Dataset(e.to_string())
 }
 
-/// One data-set file read for training: its examples and observations, its part of which
+/// One data-set file read for training: its examples, its part of which
 /// data set, and its SHA-256.
 struct FileExamples {
     examples: Vec<Example>,
-    observations: Vec<Vec<f64>>,
     part: Option<cgd_dataset::DatasetPart>,
     hash: String,
 }
@@ -59,7 +58,6 @@ fn read_examples(path: &Path, allow_truncated: bool) -> Result<FileExamples, Tra
     }
     let part = dataset.part();
     let mut examples = Vec::new();
-    let mut observations = Vec::new();
     for record in dataset.records {
         if record.demonstrations.is_empty() {
             continue;
@@ -74,11 +72,9 @@ fn read_examples(path: &Path, allow_truncated: bool) -> Result<FileExamples, Tra
             demonstrations,
             costs: record.demonstrations.iter().map(|d| d.cost).collect(),
         });
-        observations.push(record.observation);
     }
     Ok(FileExamples {
         examples,
-        observations,
         part,
         hash: cgd_dataset::file_hash(path).map_err(dataset_error)?,
     })
@@ -89,13 +85,13 @@ fn read_examples(path: &Path, allow_truncated: bool) -> Result<FileExamples, Tra
 /// refused). The shards of one data set must be all there, each once (a missing, repeated or
 /// overlapping shard is refused); they are read in scenario order at the place of the first,
 /// so that N shards train exactly as the unsharded file. `max_scenarios` keeps the first
-/// solved scenarios in that order. Returns the examples, their observations and the data
+/// solved scenarios in that order. Returns the examples and the data
 /// sets' hash (their SHA-256s joined by `+`, in reading order).
 pub fn examples_from_datasets(
     entries: &[PathBuf],
     max_scenarios: Option<usize>,
     allow_truncated: bool,
-) -> Result<(Vec<Example>, Vec<Vec<f64>>, String), TrainError> {
+) -> Result<(Vec<Example>, String), TrainError> {
     let files = cgd_dataset::expand_dataset_paths(entries)
         .map_err(|e| TrainError::Dataset(format!("field `datasets`: {e}")))?;
     let mut read = Vec::with_capacity(files.len());
@@ -122,7 +118,6 @@ pub fn examples_from_datasets(
         .map_err(|e| TrainError::Dataset(format!("field `datasets`: {e}")))?;
     let mut slots: Vec<Option<FileExamples>> = read.into_iter().map(Some).collect();
     let mut examples = Vec::new();
-    let mut observations = Vec::new();
     let mut hashes = Vec::new();
     for i in order {
         let Some(file) = slots[i].take() else {
@@ -130,16 +125,14 @@ pub fn examples_from_datasets(
         };
         hashes.push(file.hash);
         examples.extend(file.examples);
-        observations.extend(file.observations);
     }
     if let Some(m) = max_scenarios {
         examples.truncate(m);
-        observations.truncate(m);
     }
     if examples.is_empty() {
         return Err(TrainError::Dataset(format!(
             "field `datasets`: no solved scenario in {files:?}"
         )));
     }
-    Ok((examples, observations, hashes.join("+")))
+    Ok((examples, hashes.join("+")))
 }

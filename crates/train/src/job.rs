@@ -1,6 +1,6 @@
 //! A whole training job as `cgd train` runs it: a run config (data sets, output folder, the
-//! student's training config) → examples → checks → the training envelope → the epochs, with
-//! the loss curve drawn beside each checkpoint. A library caller gets the same folder.
+//! student's training config) → examples → checks → [`crate::train`] (the envelope, then the
+//! epochs), with the loss curve drawn beside each checkpoint.
 //!
 //! Nothing is written before everything was checked: the config, every data set (present,
 //! whole unless `allow_truncated`, its shards complete), the trainer's own checks, and the
@@ -11,8 +11,8 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::Device;
-use cgd_models::checkpoint::{read_checkpoint_record, write_envelope, CHECKPOINT_FILE, LOSSES_PNG};
-use cgd_models::{EpochReport, ObservationEnvelope, StudentKind};
+use cgd_models::checkpoint::{read_checkpoint_record, CHECKPOINT_FILE, LOSSES_PNG};
+use cgd_models::{EpochReport, StudentKind};
 use serde::Deserialize;
 
 use crate::config::TrainConfig;
@@ -98,7 +98,7 @@ pub fn run_job(
 ) -> Result<TrainSummary, TrainError> {
     run.validate()?;
     check_output_folder(output, options.resume, options.overwrite)?;
-    let (examples, observations, dataset_hash) =
+    let (examples, dataset_hash) =
         examples_from_datasets(&run.datasets, run.max_scenarios, options.allow_truncated)?;
     check_training(
         run.student,
@@ -108,10 +108,6 @@ pub fn run_job(
         output,
         options.resume,
     )?;
-    let envelope = ObservationEnvelope::from_observations(observations.iter().map(|o| &o[..]))
-        .ok_or_else(|| TrainError::Data {
-            reason: "empty training set".into(),
-        })?;
 
     // Everything checked: from here on the folder is ours alone.
     let _lock = cgd_io::OutputLock::for_dir(output).map_err(|e| TrainError::Output {
@@ -126,8 +122,6 @@ pub fn run_job(
             std::fs::remove_file(&json).map_err(|e| TrainError::io(&json, e))?;
         }
     }
-    std::fs::create_dir_all(output).map_err(|e| TrainError::io(output, e))?;
-    write_envelope(output, &envelope)?;
     on_start(&JobStart {
         scenarios: examples.len(),
         demonstrations: examples.iter().map(|e| e.demonstrations.len()).sum(),

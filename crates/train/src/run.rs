@@ -1,5 +1,6 @@
 //! The training loop of both students: a custom, resumable, deterministic loop (AdamW, linear
-//! warm-up + cosine learning rate, EMA for the DDPM, a checkpoint and `losses.csv` per epoch),
+//! warm-up + cosine learning rate, EMA for the DDPM, the envelope, then a checkpoint and
+//! `losses.csv` per epoch),
 //! written as named steps: [`Trainer::start`] (fresh weights, or the checkpoint a resume
 //! continues), [`Trainer::train_epoch`], [`Trainer::validate`], [`Trainer::save_epoch`].
 //!
@@ -25,12 +26,13 @@ use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use cgd_models::checkpoint::{
-    epoch_files, load_weights, remove_stale_weights, write_checkpoint_json, write_losses_csv,
-    write_weights, CheckpointMeta, CHECKPOINT_FILE, CHECKPOINT_FORMAT_VERSION,
+    epoch_files, load_weights, remove_stale_weights, write_checkpoint_json, write_envelope,
+    write_losses_csv, write_weights, CheckpointMeta, CHECKPOINT_FILE, CHECKPOINT_FORMAT_VERSION,
 };
 use cgd_models::parameters::read_parameters;
 use cgd_models::{
-    seeded_init, DdpmPolicy, DiffusionScheduler, EpochReport, FilmUnet, Mlp, MlpPolicy, StudentKind,
+    seeded_init, DdpmPolicy, DiffusionScheduler, EpochReport, FilmUnet, Mlp, MlpPolicy,
+    ObservationEnvelope, StudentKind,
 };
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -401,7 +403,8 @@ impl<'a> Trainer<'a> {
     }
 }
 
-/// Trains a student on `examples`, writing checkpoints to `out_dir`; with `resume`, continues
+/// Trains a student on `examples`, writing to `out_dir` the training envelope (the range of
+/// every observation value trained on) and a checkpoint per epoch; with `resume`, continues
 /// from the last complete checkpoint there (a fresh start when there is none). `device` is
 /// the inference device; training runs on its autodiff twin. `on_epoch` sees each report
 /// after its checkpoint is written.
@@ -424,6 +427,16 @@ pub fn train(
     )?;
     check_clip_coverage(kind, config, &data)?;
     std::fs::create_dir_all(out_dir).map_err(|e| TrainError::io(out_dir, e))?;
+    // the training envelope beside the checkpoint: every folder this writes is complete
+    let observations: Vec<Vec<f64>> = examples
+        .iter()
+        .map(|e| e.observation.iter().map(|&v| f64::from(v)).collect())
+        .collect();
+    let envelope = ObservationEnvelope::from_observations(observations.iter().map(|o| &o[..]))
+        .ok_or_else(|| TrainError::Data {
+            reason: "no examples".into(),
+        })?;
+    write_envelope(out_dir, &envelope)?;
     let (train_idx, valid_idx) =
         split_indices(examples.len(), config.validation_fraction, config.seed);
     let demonstrations_used = data.demonstrations.iter().map(Vec::len).sum();

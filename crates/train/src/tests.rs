@@ -150,6 +150,15 @@ fn mlp_training_loss_drops() {
         .normalize_observation(&data[0].observation)
         .unwrap();
     assert_eq!(p.predict(&obs).unwrap().len(), 3 * ACTION_DIM);
+    // the library's own run leaves a complete folder: the envelope covers what it trained on
+    let source = cgd_models::CheckpointSource::Directory(dir.path().to_path_buf());
+    let envelope = cgd_models::read_envelope(&source).unwrap().unwrap();
+    let trained_on: Vec<f64> = data[0].observation.iter().map(|&v| f64::from(v)).collect();
+    assert!(
+        envelope.check(&trained_on).is_empty(),
+        "{:?}",
+        envelope.check(&trained_on)
+    );
 }
 
 #[test]
