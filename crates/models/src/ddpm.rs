@@ -1,22 +1,25 @@
 //! The DDPM student at inference: a trained [`FilmUnet`], its scheduler and normaliser, with
 //! the denoising loop exposed one step at a time so the sampler can interleave its guides.
 //!
-//! Two engines compute the network: [`Engine::Native`] (default; the plain-Rust mirror, fastest
-//! on one CPU thread) and [`Engine::Burn`] (the Burn module on the policy's device, the path to
-//! a GPU backend). Both give the same numbers to about 1e-5.
+//! Two engines compute the network, both running `topology`'s one U-Net: [`Engine::Native`]
+//! (default; the host kernels, fastest on one CPU thread) and [`Engine::Burn`] (the Burn
+//! module on the policy's device, the path to a GPU backend). Both give the same numbers to
+//! about 1e-5.
 
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
 use crate::error::ModelError;
+use crate::host_ops::{FilmTable, HostWorkspace};
 use crate::layout::{ACTION_DIM, OBSERVATION_DIM};
 use crate::normalizer::Normalizer;
 use crate::scheduler::{DdpmSchedulerConfig, DiffusionScheduler, Scheduler};
 use crate::unet::{
-    action_to_cell, actions_to_cells, sinusoidal_embedding, FilmTable, FilmUnet, NativeUnet,
-    UnetConfig, UnetWorkspace, UNET_CHANNELS, UNET_HORIZON,
+    action_to_cell, actions_to_cells, sinusoidal_embedding, FilmUnet, UnetConfig, UNET_CHANNELS,
+    UNET_HORIZON,
 };
+use crate::unet_host::HostUnet;
 
 /// How the network is evaluated at inference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -37,7 +40,7 @@ pub struct DenoiseState {
     pub rollouts: usize,
     observation: Vec<f32>,
     film: Vec<FilmTable>,
-    workspace: UnetWorkspace,
+    workspace: HostWorkspace,
     eps: Vec<f32>,
     noise: Vec<f32>,
     invalid: Option<String>,
@@ -47,7 +50,7 @@ pub struct DenoiseState {
 #[derive(Debug, Clone)]
 pub struct DdpmPolicy {
     model: FilmUnet,
-    native: NativeUnet,
+    native: HostUnet,
     unet_config: UnetConfig,
     scheduler: DiffusionScheduler,
     normalizer: Normalizer,
@@ -68,7 +71,7 @@ impl DdpmPolicy {
         crate::unet::check_observation_dim(&unet_config)?;
         normalizer.validate()?;
         let scheduler = scheduler_config.build()?;
-        let native = NativeUnet::from_burn(&model)?;
+        let native = HostUnet::from_burn(&model)?;
         Ok(Self {
             model,
             native,
@@ -157,7 +160,7 @@ impl DdpmPolicy {
             rollouts,
             observation: observation_normalized.to_vec(),
             film: Vec::new(),
-            workspace: UnetWorkspace::default(),
+            workspace: HostWorkspace::default(),
             eps: vec![0.0; rollouts * ACTION_DIM],
             noise: vec![0.0; rollouts * ACTION_DIM],
             invalid: None,

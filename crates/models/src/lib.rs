@@ -3,11 +3,13 @@
 //! shipped checkpoints compiled in (`shipped`, resolved by `location`).
 
 pub mod assignment;
+pub mod burn_ops;
 pub mod checkpoint;
 pub mod ddpm;
 pub mod device;
 pub mod ema;
 pub mod error;
+mod host_ops;
 pub mod layout;
 pub mod location;
 pub mod mlp;
@@ -15,8 +17,10 @@ mod native;
 pub mod normalizer;
 pub mod scheduler;
 pub mod shipped;
+pub mod topology;
 pub mod train;
 pub mod unet;
+mod unet_host;
 
 #[cfg(test)]
 mod backend_tests;

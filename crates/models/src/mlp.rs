@@ -1,16 +1,20 @@
-//! The Deep-PANTHER-style MLP student: observation → `heads × ACTION_DIM` (tanh, normalised),
-//! with a plain-Rust forward for inference.
+//! The Deep-PANTHER-style MLP student: observation → `heads × ACTION_DIM` (tanh, normalised).
+//! The Burn module and the inference policy; both run the one architecture,
+//! [`crate::topology::mlp_run`], the module over Burn tensors and the policy over the host
+//! kernels with the layers' weights copied out once.
 
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use crate::burn_ops::BurnOps;
 use crate::error::ModelError;
+use crate::host_ops::{HostOps, HostWorkspace};
 use crate::layout::{ACTION_DIM, OBSERVATION_DIM};
 use crate::native::NativeLinear;
 use crate::normalizer::Normalizer;
+use crate::topology::mlp_run;
 
 /// Hyper-parameters of the MLP student.
 #[derive(Config, Debug, PartialEq)]
@@ -73,13 +77,8 @@ pub struct Mlp {
 impl Mlp {
     /// `[batch, 43]` → `[batch, heads · 22]` in (-1, 1).
     pub fn forward(&self, observation: Tensor<2>) -> Tensor<2> {
-        let last = self.layers.len().saturating_sub(1);
-        let mut x = observation;
-        for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(x);
-            x = if i < last { relu(x) } else { x.tanh() };
-        }
-        x
+        let layers: Vec<&Linear> = self.layers.iter().collect();
+        mlp_run(&mut BurnOps::new(), &layers, observation)
     }
 
     /// Number of heads.
@@ -147,18 +146,9 @@ impl MlpPolicy {
                 ),
             ));
         }
-        let mut a = observation_normalized.to_vec();
-        let mut b = Vec::new();
-        let last = self.layers.len().saturating_sub(1);
-        for (i, layer) in self.layers.iter().enumerate() {
-            layer.forward(&a, 1, &mut b);
-            if i < last {
-                b.iter_mut().for_each(|v| *v = v.max(0.0));
-            } else {
-                b.iter_mut().for_each(|v| *v = v.tanh());
-            }
-            std::mem::swap(&mut a, &mut b);
-        }
+        let mut workspace = HostWorkspace::default();
+        let mut ops = HostOps::new(&mut workspace, 1, &[]);
+        let a = mlp_run(&mut ops, &self.layers, observation_normalized.to_vec());
         if a.iter().any(|v| !v.is_finite()) {
             return Err(ModelError::NonFinite {
                 stage: "mlp forward".into(),
@@ -170,30 +160,70 @@ impl MlpPolicy {
 
 #[cfg(test)]
 mod tests {
+    use std::path::Path;
+
     use super::*;
     use burn::tensor::TensorData;
 
-    #[test]
-    fn native_predict_matches_burn() {
+    /// Largest |host − Burn| of the heads for a few observations.
+    fn max_host_burn_difference(policy: &MlpPolicy) -> f32 {
         let device = crate::default_device();
-        let cfg = MlpConfig::new()
-            .with_hidden_sizes(vec![16, 12])
-            .with_heads(3);
-        let model = crate::locked_init(&device, |d| cfg.init(d));
-        let obs: Vec<f32> = (0..43).map(|i| (i as f32 * 0.7).sin()).collect();
-        let burn_out = model
-            .forward(Tensor::<2>::from_data(
-                TensorData::new(obs.clone(), [1, 43]),
-                &device,
-            ))
-            .try_into_vec_as::<f32>()
-            .unwrap();
-        let p = MlpPolicy::new(model, cfg, Normalizer::default()).unwrap();
-        let out = p.predict(&obs).unwrap();
-        assert_eq!(out.len(), 3 * ACTION_DIM);
-        for (a, b) in out.iter().zip(&burn_out) {
-            assert!((a - b).abs() < 1e-5);
+        let mut worst = 0.0f32;
+        for k in 0..3 {
+            let obs: Vec<f32> = (0..OBSERVATION_DIM)
+                .map(|i| (i as f32 * 0.7 + k as f32).sin())
+                .collect();
+            let burn_out = policy
+                .model()
+                .forward(Tensor::<2>::from_data(
+                    TensorData::new(obs.clone(), [1, OBSERVATION_DIM]),
+                    &device,
+                ))
+                .try_into_vec_as::<f32>()
+                .unwrap();
+            let out = policy.predict(&obs).unwrap();
+            assert_eq!(out.len(), policy.heads() * ACTION_DIM);
+            assert_eq!(out.len(), burn_out.len());
+            for (a, b) in out.iter().zip(&burn_out) {
+                worst = worst.max((a - b).abs());
+            }
         }
-        assert!(p.predict(&obs[..40]).is_err());
+        worst
+    }
+
+    #[test]
+    fn host_predict_matches_burn() {
+        let device = crate::default_device();
+        for cfg in [
+            MlpConfig::new(),
+            MlpConfig::new()
+                .with_hidden_sizes(vec![16, 12])
+                .with_heads(3),
+            MlpConfig::new().with_hidden_sizes(vec![]).with_heads(1),
+        ] {
+            let model = crate::seeded_init(&device, 5, |d| cfg.init(d));
+            let p = MlpPolicy::new(model, cfg.clone(), Normalizer::default()).unwrap();
+            let worst = max_host_burn_difference(&p);
+            assert!(
+                worst < 1e-5,
+                "{:?}: host and Burn differ by {worst}",
+                cfg.hidden_sizes
+            );
+            assert!(p.predict(&[0.0; 40]).is_err());
+        }
+    }
+
+    #[test]
+    fn host_predict_matches_burn_for_the_shipped_checkpoint() {
+        let source = crate::CheckpointSource::resolve(Path::new("embedded:mlp")).unwrap();
+        let (student, _) = source
+            .load_student_with_meta(&crate::default_device())
+            .unwrap();
+        let crate::Student::Mlp(policy) = student else {
+            panic!("the shipped mlp checkpoint holds an MLP student");
+        };
+        assert_eq!(policy.config(), &MlpConfig::new());
+        let worst = max_host_burn_difference(&policy);
+        assert!(worst < 1e-5, "shipped MLP: host and Burn differ by {worst}");
     }
 }

@@ -1,15 +1,16 @@
 //! Plain-Rust CPU kernels that mirror the Burn layers, for the single-threaded inference hot
 //! path (a denoising step for 8 rollouts has to fit in about 2 ms, far below Burn's per-op
-//! floor times the U-Net's few hundred ops). The weights are copied out of the Burn modules,
-//! so the Burn forward (training, any device) and this one compute the same function; the
-//! tests check that they agree.
+//! floor times the U-Net's few hundred ops). Each layer's weights, and its kernel size,
+//! stride and padding, are read out of the Burn module (`from_burn`), so the Burn forward
+//! (training, any device) and this one compute the same function; `host_ops` runs them as the
+//! host engine of `topology`, and its tests check each kernel against the Burn op it mirrors.
 //!
 //! Activations are channel-major: `[channel][batch][position]`, so that a convolution is one
 //! im2col plus one row-axpy matrix product with long contiguous inner loops.
 
 use burn::module::Param;
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
-use burn::nn::{GroupNorm, Linear};
+use burn::nn::{GroupNorm, Linear, PaddingConfig1d};
 use burn::tensor::Tensor;
 
 use crate::error::ModelError;
@@ -161,6 +162,17 @@ impl NativeLinear {
     }
 }
 
+/// The host kernels compute ungrouped, undilated convolutions only.
+fn check_plain_conv(dilation: usize, groups: usize, what: &str) -> Result<(), ModelError> {
+    if dilation != 1 || groups != 1 {
+        return Err(ModelError::config(
+            what,
+            format!("the host engine needs dilation 1 and groups 1, got {dilation} and {groups}"),
+        ));
+    }
+    Ok(())
+}
+
 /// A 1D convolution (`groups = 1`, dilation 1); weight `[c_out][c_in·k]`.
 #[derive(Debug, Clone)]
 pub(crate) struct NativeConv1d {
@@ -168,14 +180,36 @@ pub(crate) struct NativeConv1d {
     pub c_out: usize,
     pub kernel: usize,
     pub stride: usize,
-    pub padding: usize,
+    pub pad_left: usize,
+    pub pad_right: usize,
     pub weight: Vec<f32>,
     pub bias: Vec<f32>,
 }
 
 impl NativeConv1d {
-    pub fn from_burn(conv: &Conv1d, padding: usize, what: &str) -> Result<Self, ModelError> {
+    /// Copies a Burn convolution: weights, kernel size, stride and (explicit or valid) padding.
+    pub fn from_burn(conv: &Conv1d, what: &str) -> Result<Self, ModelError> {
+        check_plain_conv(conv.dilation, conv.groups, what)?;
+        let (pad_left, pad_right) = match conv.padding {
+            PaddingConfig1d::Valid => (0, 0),
+            PaddingConfig1d::Explicit(left, right) => (left, right),
+            PaddingConfig1d::Same => {
+                return Err(ModelError::config(
+                    what,
+                    "the host engine needs explicit or valid padding, got `Same`",
+                ))
+            }
+        };
         let [c_out, c_in, kernel] = conv.weight.val().dims();
+        if kernel != conv.kernel_size {
+            return Err(ModelError::config(
+                what,
+                format!(
+                    "weight has kernel {kernel}, layer says {}",
+                    conv.kernel_size
+                ),
+            ));
+        }
         let weight = param_values(&conv.weight, what)?;
         let bias = match &conv.bias {
             Some(b) => param_values(b, what)?,
@@ -186,14 +220,15 @@ impl NativeConv1d {
             c_out,
             kernel,
             stride: conv.stride,
-            padding,
+            pad_left,
+            pad_right,
             weight,
             bias,
         })
     }
 
     pub fn out_len(&self, h_in: usize) -> usize {
-        (h_in + 2 * self.padding - self.kernel) / self.stride + 1
+        (h_in + self.pad_left + self.pad_right - self.kernel) / self.stride + 1
     }
 
     /// `input` is `[c_in][batch][h_in]`; `out` becomes `[c_out][batch][h_out]`.
@@ -208,7 +243,7 @@ impl NativeConv1d {
         let h_out = self.out_len(h_in);
         let n = batch * h_out;
         out.resize(self.c_out * n, 0.0);
-        if self.kernel == 1 && self.stride == 1 && self.padding == 0 {
+        if self.kernel == 1 && self.stride == 1 && self.pad_left == 0 && self.pad_right == 0 {
             matmul_rows(&self.weight, self.c_in, input, n, &self.bias, out);
             return h_out;
         }
@@ -220,7 +255,7 @@ impl NativeConv1d {
                 for b in 0..batch {
                     let src = &input[(ci * batch + b) * h_in..(ci * batch + b + 1) * h_in];
                     for t in 0..h_out {
-                        let pos = (t * self.stride + kk) as isize - self.padding as isize;
+                        let pos = (t * self.stride + kk) as isize - self.pad_left as isize;
                         row[b * h_out + t] = if pos >= 0 && (pos as usize) < h_in {
                             src[pos as usize]
                         } else {
@@ -235,7 +270,8 @@ impl NativeConv1d {
     }
 }
 
-/// A 1D transposed convolution (`groups = 1`); weight rearranged to `[c_out·k][c_in]`.
+/// A 1D transposed convolution (`groups = 1`, dilation 1); weight rearranged to
+/// `[c_out·k][c_in]`.
 #[derive(Debug, Clone)]
 pub(crate) struct NativeConvTranspose1d {
     pub c_in: usize,
@@ -243,14 +279,26 @@ pub(crate) struct NativeConvTranspose1d {
     pub kernel: usize,
     pub stride: usize,
     pub padding: usize,
+    pub padding_out: usize,
     pub weight_ok: Vec<f32>,
     pub bias: Vec<f32>,
     zero_bias: Vec<f32>,
 }
 
 impl NativeConvTranspose1d {
+    /// Copies a Burn transposed convolution: weights, kernel size, stride and paddings.
     pub fn from_burn(conv: &ConvTranspose1d, what: &str) -> Result<Self, ModelError> {
+        check_plain_conv(conv.dilation, conv.groups, what)?;
         let [c_in, c_out, kernel] = conv.weight.val().dims();
+        if kernel != conv.kernel_size {
+            return Err(ModelError::config(
+                what,
+                format!(
+                    "weight has kernel {kernel}, layer says {}",
+                    conv.kernel_size
+                ),
+            ));
+        }
         let w = param_values(&conv.weight, what)?;
         let mut weight_ok = vec![0.0; c_out * kernel * c_in];
         for ci in 0..c_in {
@@ -270,6 +318,7 @@ impl NativeConvTranspose1d {
             kernel,
             stride: conv.stride,
             padding: conv.padding,
+            padding_out: conv.padding_out,
             weight_ok,
             bias,
             zero_bias: vec![0.0; c_out * kernel],
@@ -285,7 +334,7 @@ impl NativeConvTranspose1d {
         scratch: &mut Vec<f32>,
         out: &mut Vec<f32>,
     ) -> usize {
-        let h_out = (h_in - 1) * self.stride + self.kernel - 2 * self.padding;
+        let h_out = (h_in - 1) * self.stride + self.kernel + self.padding_out - 2 * self.padding;
         let n_in = batch * h_in;
         let rows = self.c_out * self.kernel;
         scratch.resize(rows * n_in, 0.0);

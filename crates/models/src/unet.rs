@@ -1,7 +1,8 @@
-//! FiLM-conditioned 1D temporal U-Net (diffusion_policy's `ConditionalUnet1D`), in Burn, plus
-//! a plain-Rust mirror of its forward pass for the CPU inference hot path. One file, though
-//! over 600 lines: the mirror must match the modules layer for layer; the restructuring issue
-//! (#13, branch `topology`) replaces the mirror with one topology run by both engines.
+//! FiLM-conditioned 1D temporal U-Net (diffusion_policy's `ConditionalUnet1D`) as Burn modules:
+//! its config, the layers, and the action ↔ cell layout. The architecture itself is written
+//! once, in `topology` ([`crate::topology::unet_run`]); [`FilmUnet::forward`] runs it over Burn
+//! tensors, and the CPU inference hot path (`unet_host`) runs it over the host kernels with
+//! weights copied out of these modules.
 //!
 //! # Tensor layout
 //! The 22 action numbers live on a control-point axis of [`UNET_HORIZON`] = 8 slots with
@@ -19,6 +20,7 @@
 //! forward takes `[batch, channel, slot]`.
 //!
 //! # Network
+//! (The code of this arrangement is `topology`'s; what follows is its summary.)
 //! Condition = `[step MLP(sinusoidal(t)), observation encoder(obs)]`; step MLP is
 //! Linear(d, 4d) → Mish → Linear(4d, d), the observation encoder Linear(43, e) → Mish →
 //! Linear(e, e). Each level holds two conditional residual blocks (Conv1d → GroupNorm → Mish,
@@ -32,13 +34,14 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
-use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor};
 
+use crate::burn_ops::{BurnLayers, BurnOps};
 use crate::error::ModelError;
 use crate::layout::{ACTION_DIM, OBSERVATION_DIM};
-use crate::native::{
-    mish_in_place, NativeConv1d, NativeConvTranspose1d, NativeGroupNorm, NativeLinear,
+use crate::topology::{
+    unet_condition, unet_observation_encoding, unet_run, ConvBlockLayers, DownLevelLayers,
+    ResBlockLayers, UnetLayers, UpLevelLayers,
 };
 
 /// Slots on the control-point axis.
@@ -229,8 +232,11 @@ impl ConvBlock {
         }
     }
 
-    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(self.norm.forward(self.conv.forward(x)))
+    fn layers(&self) -> ConvBlockLayers<BurnLayers<'_>> {
+        ConvBlockLayers {
+            conv: &self.conv,
+            norm: &self.norm,
+        }
     }
 }
 
@@ -262,18 +268,13 @@ impl ResBlock {
         }
     }
 
-    fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> Tensor<3> {
-        let c = self.out_channels;
-        let out = self.block0.forward(x.clone());
-        let embed = self.film.forward(mish(cond));
-        let scale = embed.clone().narrow(1, 0, c).unsqueeze_dim::<3>(2);
-        let bias = embed.narrow(1, c, c).unsqueeze_dim::<3>(2);
-        let out = self.block1.forward(out * scale + bias);
-        let res = match &self.residual {
-            Some(conv) => conv.forward(x),
-            None => x,
-        };
-        out + res
+    fn layers(&self) -> ResBlockLayers<BurnLayers<'_>> {
+        ResBlockLayers {
+            block0: self.block0.layers(),
+            block1: self.block1.layers(),
+            film: &self.film,
+            residual: self.residual.as_ref(),
+        }
     }
 }
 
@@ -311,15 +312,41 @@ pub struct FilmUnet {
 }
 
 impl FilmUnet {
+    /// The layers, borrowed, in the form [`crate::topology`] runs.
+    pub fn layers(&self) -> UnetLayers<BurnLayers<'_>> {
+        UnetLayers {
+            step_mlp: [&self.step_mlp0, &self.step_mlp1],
+            observation_mlp: [&self.obs_mlp0, &self.obs_mlp1],
+            down: self
+                .down
+                .iter()
+                .map(|level| DownLevelLayers {
+                    res0: level.res0.layers(),
+                    res1: level.res1.layers(),
+                    downsample: level.downsample.as_ref(),
+                })
+                .collect(),
+            mid: [self.mid0.layers(), self.mid1.layers()],
+            up: self
+                .up
+                .iter()
+                .map(|level| UpLevelLayers {
+                    res0: level.res0.layers(),
+                    res1: level.res1.layers(),
+                    upsample: level.upsample.as_ref(),
+                })
+                .collect(),
+            final_block: self.final_block.layers(),
+            final_conv: &self.final_conv,
+        }
+    }
+
     /// The FiLM condition `[step MLP(step embedding), observation encoder(obs)]`, `[batch, cond]`.
     pub fn condition(&self, step_embedding: Tensor<2>, observation: Tensor<2>) -> Tensor<2> {
-        let s = self
-            .step_mlp1
-            .forward(mish(self.step_mlp0.forward(step_embedding)));
-        let o = self
-            .obs_mlp1
-            .forward(mish(self.obs_mlp0.forward(observation)));
-        Tensor::cat(vec![s, o], 1)
+        let layers = self.layers();
+        let mut ops = BurnOps::new();
+        let encoding = unet_observation_encoding(&layers, &mut ops, observation);
+        unet_condition(&layers, &mut ops, step_embedding, encoding)
     }
 
     /// Predicts the noise. `x`: `[batch, channels, horizon]`; `step_embedding`: sinusoidal
@@ -330,333 +357,18 @@ impl FilmUnet {
         step_embedding: Tensor<2>,
         observation: Tensor<2>,
     ) -> Tensor<3> {
-        let cond = self.condition(step_embedding, observation);
-        let mut x = x;
-        let mut skips = Vec::with_capacity(self.down.len());
-        for level in &self.down {
-            x = level.res0.forward(x, cond.clone());
-            x = level.res1.forward(x, cond.clone());
-            skips.push(x.clone());
-            if let Some(down) = &level.downsample {
-                x = down.forward(x);
-            }
-        }
-        x = self.mid0.forward(x, cond.clone());
-        x = self.mid1.forward(x, cond.clone());
-        for level in &self.up {
-            if let Some(skip) = skips.pop() {
-                x = Tensor::cat(vec![x, skip], 1);
-            }
-            x = level.res0.forward(x, cond.clone());
-            x = level.res1.forward(x, cond.clone());
-            if let Some(up) = &level.upsample {
-                x = up.forward(x);
-            }
-        }
-        self.final_conv.forward(self.final_block.forward(x))
+        unet_run(
+            &self.layers(),
+            &mut BurnOps::new(),
+            x,
+            step_embedding,
+            observation,
+        )
     }
 
     /// Width of the step embedding this network expects.
     pub fn step_embedding_dim(&self) -> usize {
         self.step_embedding_dim
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Native mirror
-// ---------------------------------------------------------------------------------------------
-
-#[derive(Debug, Clone)]
-struct NativeConvBlock {
-    conv: NativeConv1d,
-    norm: NativeGroupNorm,
-}
-
-impl NativeConvBlock {
-    fn from_burn(b: &ConvBlock, k: usize, what: &str) -> Result<Self, ModelError> {
-        Ok(Self {
-            conv: NativeConv1d::from_burn(&b.conv, k / 2, what)?,
-            norm: NativeGroupNorm::from_burn(&b.norm, what)?,
-        })
-    }
-}
-
-#[derive(Debug, Clone)]
-struct NativeResBlock {
-    block0: NativeConvBlock,
-    block1: NativeConvBlock,
-    film: NativeLinear,
-    residual: Option<NativeConv1d>,
-    out_channels: usize,
-}
-
-impl NativeResBlock {
-    fn from_burn(b: &ResBlock, k: usize, what: &str) -> Result<Self, ModelError> {
-        Ok(Self {
-            block0: NativeConvBlock::from_burn(&b.block0, k, what)?,
-            block1: NativeConvBlock::from_burn(&b.block1, k, what)?,
-            film: NativeLinear::from_burn(&b.film, what)?,
-            residual: match &b.residual {
-                Some(c) => Some(NativeConv1d::from_burn(c, 0, what)?),
-                None => None,
-            },
-            out_channels: b.out_channels,
-        })
-    }
-}
-
-/// Scratch buffers of the native forward, reused across calls.
-#[derive(Debug, Default, Clone)]
-pub struct UnetWorkspace {
-    cur: Vec<f32>,
-    next: Vec<f32>,
-    t1: Vec<f32>,
-    col: Vec<f32>,
-    res: Vec<f32>,
-    skips: Vec<Vec<f32>>,
-    skip_h: Vec<usize>,
-    cond_tmp: Vec<f32>,
-    cond_tmp2: Vec<f32>,
-}
-
-/// FiLM scale and bias of every residual block for one condition: `blocks[i] = [scale (c), bias (c)]`.
-#[derive(Debug, Clone, Default)]
-pub struct FilmTable {
-    blocks: Vec<Vec<f32>>,
-}
-
-/// The plain-Rust copy of a [`FilmUnet`] (inference only, one condition per call).
-#[derive(Debug, Clone)]
-pub struct NativeUnet {
-    step_mlp0: NativeLinear,
-    step_mlp1: NativeLinear,
-    obs_mlp0: NativeLinear,
-    obs_mlp1: NativeLinear,
-    down: Vec<(NativeResBlock, NativeResBlock, Option<NativeConv1d>)>,
-    mid: [NativeResBlock; 2],
-    up: Vec<(
-        NativeResBlock,
-        NativeResBlock,
-        Option<NativeConvTranspose1d>,
-    )>,
-    final_block: NativeConvBlock,
-    final_conv: NativeConv1d,
-    step_embedding_dim: usize,
-    action_channels: usize,
-}
-
-impl NativeUnet {
-    /// Copies the weights out of a Burn U-Net.
-    pub fn from_burn(net: &FilmUnet) -> Result<Self, ModelError> {
-        let k = net.kernel_size;
-        let mut down = Vec::new();
-        for (i, l) in net.down.iter().enumerate() {
-            let what = format!("unet.down[{i}]");
-            down.push((
-                NativeResBlock::from_burn(&l.res0, k, &what)?,
-                NativeResBlock::from_burn(&l.res1, k, &what)?,
-                match &l.downsample {
-                    Some(c) => Some(NativeConv1d::from_burn(c, 1, &what)?),
-                    None => None,
-                },
-            ));
-        }
-        let mut up = Vec::new();
-        for (i, l) in net.up.iter().enumerate() {
-            let what = format!("unet.up[{i}]");
-            up.push((
-                NativeResBlock::from_burn(&l.res0, k, &what)?,
-                NativeResBlock::from_burn(&l.res1, k, &what)?,
-                match &l.upsample {
-                    Some(c) => Some(NativeConvTranspose1d::from_burn(c, &what)?),
-                    None => None,
-                },
-            ));
-        }
-        let final_conv = NativeConv1d::from_burn(&net.final_conv, 0, "unet.final_conv")?;
-        Ok(Self {
-            step_mlp0: NativeLinear::from_burn(&net.step_mlp0, "unet.step_mlp0")?,
-            step_mlp1: NativeLinear::from_burn(&net.step_mlp1, "unet.step_mlp1")?,
-            obs_mlp0: NativeLinear::from_burn(&net.obs_mlp0, "unet.obs_mlp0")?,
-            obs_mlp1: NativeLinear::from_burn(&net.obs_mlp1, "unet.obs_mlp1")?,
-            down,
-            mid: [
-                NativeResBlock::from_burn(&net.mid0, k, "unet.mid0")?,
-                NativeResBlock::from_burn(&net.mid1, k, "unet.mid1")?,
-            ],
-            up,
-            final_block: NativeConvBlock::from_burn(&net.final_block, k, "unet.final_block")?,
-            action_channels: final_conv.c_out,
-            final_conv,
-            step_embedding_dim: net.step_embedding_dim,
-        })
-    }
-
-    fn blocks(&self) -> impl Iterator<Item = &NativeResBlock> {
-        self.down
-            .iter()
-            .flat_map(|(a, b, _)| [a, b])
-            .chain(self.mid.iter())
-            .chain(self.up.iter().flat_map(|(a, b, _)| [a, b]))
-    }
-
-    /// The observation encoder output for one normalised observation.
-    pub fn encode_observation(&self, observation: &[f32], ws: &mut UnetWorkspace) -> Vec<f32> {
-        let mut out = Vec::new();
-        self.obs_mlp0.forward(observation, 1, &mut ws.cond_tmp);
-        mish_in_place(&mut ws.cond_tmp);
-        self.obs_mlp1.forward(&ws.cond_tmp, 1, &mut out);
-        out
-    }
-
-    /// FiLM table for diffusion step `timestep` and an encoded observation.
-    pub fn film_table(
-        &self,
-        timestep: f32,
-        observation_encoding: &[f32],
-        ws: &mut UnetWorkspace,
-    ) -> FilmTable {
-        let d = self.step_embedding_dim;
-        let mut emb = vec![0.0; d];
-        sinusoidal_embedding(timestep, d, &mut emb);
-        self.step_mlp0.forward(&emb, 1, &mut ws.cond_tmp);
-        mish_in_place(&mut ws.cond_tmp);
-        self.step_mlp1.forward(&ws.cond_tmp, 1, &mut ws.cond_tmp2);
-        let mut cond = ws.cond_tmp2.clone();
-        cond.extend_from_slice(observation_encoding);
-        mish_in_place(&mut cond);
-        let blocks = self
-            .blocks()
-            .map(|b| {
-                let mut out = Vec::new();
-                b.film.forward(&cond, 1, &mut out);
-                out
-            })
-            .collect();
-        FilmTable { blocks }
-    }
-
-    fn res_forward(
-        block: &NativeResBlock,
-        film: &[f32],
-        input: &[f32],
-        batch: usize,
-        h: usize,
-        out: &mut Vec<f32>,
-        t1: &mut Vec<f32>,
-        col: &mut Vec<f32>,
-        res: &mut Vec<f32>,
-    ) {
-        let c = block.out_channels;
-        block.block0.conv.forward(input, batch, h, col, t1);
-        block.block0.norm.forward_in_place(t1, batch, h);
-        mish_in_place(t1);
-        let n = batch * h;
-        for ch in 0..c {
-            let (s, b) = (film[ch], film[c + ch]);
-            for v in &mut t1[ch * n..(ch + 1) * n] {
-                *v = *v * s + b;
-            }
-        }
-        block.block1.conv.forward(t1, batch, h, col, out);
-        block.block1.norm.forward_in_place(out, batch, h);
-        mish_in_place(out);
-        match &block.residual {
-            Some(conv) => {
-                conv.forward(input, batch, h, col, res);
-                for (o, r) in out.iter_mut().zip(res.iter()) {
-                    *o += r;
-                }
-            }
-            None => {
-                for (o, r) in out.iter_mut().zip(input.iter()) {
-                    *o += r;
-                }
-            }
-        }
-    }
-
-    /// Predicts the noise for `batch` rows of normalised actions (`batch × 22`) that share one
-    /// condition; writes `batch × 22` values into `eps`.
-    pub fn forward(
-        &self,
-        actions: &[f32],
-        batch: usize,
-        film: &FilmTable,
-        ws: &mut UnetWorkspace,
-        eps: &mut [f32],
-    ) {
-        let h0 = UNET_HORIZON;
-        let c0 = self.action_channels;
-        // [channel][batch][slot]
-        ws.cur.clear();
-        ws.cur.resize(c0 * batch * h0, 0.0);
-        for b in 0..batch {
-            for i in 0..ACTION_DIM {
-                let (c, s) = action_to_cell(i);
-                ws.cur[(c * batch + b) * h0 + s] = actions[b * ACTION_DIM + i];
-            }
-        }
-        let mut h = h0;
-        let mut bi = 0;
-        let levels = self.down.len();
-        if ws.skips.len() < levels {
-            ws.skips.resize(levels, Vec::new());
-            ws.skip_h.resize(levels, 0);
-        }
-        let UnetWorkspace {
-            cur,
-            next,
-            t1,
-            col,
-            res,
-            skips,
-            skip_h,
-            ..
-        } = ws;
-        for (li, (r0, r1, down)) in self.down.iter().enumerate() {
-            Self::res_forward(r0, &film.blocks[bi], cur, batch, h, next, t1, col, res);
-            Self::res_forward(r1, &film.blocks[bi + 1], next, batch, h, cur, t1, col, res);
-            bi += 2;
-            skips[li].clear();
-            skips[li].extend_from_slice(cur);
-            skip_h[li] = h;
-            if let Some(d) = down {
-                h = d.forward(cur, batch, h, col, next);
-                std::mem::swap(cur, next);
-            }
-        }
-        for r in &self.mid {
-            Self::res_forward(r, &film.blocks[bi], cur, batch, h, next, t1, col, res);
-            std::mem::swap(cur, next);
-            bi += 1;
-        }
-        let mut skip_index = levels;
-        for (r0, r1, up) in &self.up {
-            if skip_index > 0 {
-                skip_index -= 1;
-                // Channel concatenation is row stacking in channel-major layout.
-                cur.extend_from_slice(&skips[skip_index]);
-            }
-            Self::res_forward(r0, &film.blocks[bi], cur, batch, h, next, t1, col, res);
-            Self::res_forward(r1, &film.blocks[bi + 1], next, batch, h, cur, t1, col, res);
-            bi += 2;
-            if let Some(u) = up {
-                h = u.forward(cur, batch, h, col, next);
-                std::mem::swap(cur, next);
-            }
-        }
-        let fb = &self.final_block;
-        fb.conv.forward(cur, batch, h, col, next);
-        fb.norm.forward_in_place(next, batch, h);
-        mish_in_place(next);
-        self.final_conv.forward(next, batch, h, col, cur);
-        for b in 0..batch {
-            for i in 0..ACTION_DIM {
-                let (c, s) = action_to_cell(i);
-                eps[b * ACTION_DIM + i] = cur[(c * batch + b) * h + s];
-            }
-        }
     }
 }
 
@@ -716,48 +428,6 @@ mod tests {
                 let o = Tensor::<2>::zeros([batch, 43], &device);
                 let y = net.forward(x, e, o);
                 assert_eq!(y.dims(), [batch, 4, horizon]);
-            }
-        }
-    }
-
-    #[test]
-    fn native_forward_matches_burn() {
-        let device = crate::default_device();
-        let cfg = tiny();
-        let net = crate::locked_init(&device, |d| cfg.init(d));
-        let native = NativeUnet::from_burn(&net).unwrap();
-        let batch = 3;
-        let actions: Vec<f32> = (0..batch * ACTION_DIM)
-            .map(|i| ((i * 7919) % 97) as f32 / 48.0 - 1.0)
-            .collect();
-        let obs: Vec<f32> = (0..43).map(|i| (i as f32 * 0.3).sin()).collect();
-        let t = 37.0;
-        let mut ws = UnetWorkspace::default();
-        let enc = native.encode_observation(&obs, &mut ws);
-        let film = native.film_table(t, &enc, &mut ws);
-        let mut eps = vec![0.0; batch * ACTION_DIM];
-        native.forward(&actions, batch, &film, &mut ws, &mut eps);
-
-        let mut cells = vec![0.0; batch * 32];
-        actions_to_cells(&actions, batch, &mut cells);
-        let x = Tensor::<3>::from_data(TensorData::new(cells, [batch, 4, 8]), &device);
-        let mut emb = vec![0.0; cfg.step_embedding_dim];
-        sinusoidal_embedding(t, cfg.step_embedding_dim, &mut emb);
-        let e = Tensor::<2>::from_data(
-            TensorData::new(emb.repeat(batch), [batch, cfg.step_embedding_dim]),
-            &device,
-        );
-        let o = Tensor::<2>::from_data(TensorData::new(obs.repeat(batch), [batch, 43]), &device);
-        let y = net.forward(x, e, o).try_into_vec_as::<f32>().unwrap();
-        for b in 0..batch {
-            for i in 0..ACTION_DIM {
-                let (c, s) = action_to_cell(i);
-                let want = y[b * 32 + c * 8 + s];
-                let got = eps[b * ACTION_DIM + i];
-                assert!(
-                    (want - got).abs() < 1e-4,
-                    "b {b} i {i}: burn {want} native {got}"
-                );
             }
         }
     }
