@@ -100,4 +100,8 @@ impl UnetOps for BurnOps<'_> {
     fn duplicate(&mut self, x: &Tensor<3>) -> Tensor<3> {
         x.clone()
     }
+
+    fn release(&mut self, x: Tensor<3>) {
+        drop(x);
+    }
 }

@@ -291,6 +291,10 @@ impl UnetOps for HostOps<'_> {
             positions: x.positions,
         }
     }
+
+    fn release(&mut self, x: HostAct) {
+        self.free(x);
+    }
 }
 
 #[cfg(test)]

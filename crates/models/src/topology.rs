@@ -84,6 +84,9 @@ pub trait UnetOps: VectorOps {
     fn concat_channels(&mut self, a: Self::Act, b: Self::Act) -> Self::Act;
     /// A copy of `x` that outlives it (a skip connection).
     fn duplicate(&mut self, x: &Self::Act) -> Self::Act;
+    /// Ends `x`'s life once the last op that reads it has run (the host engine reuses its
+    /// buffer for the next output, which keeps the working set small).
+    fn release(&mut self, x: Self::Act);
 }
 
 /// Conv1d → GroupNorm → Mish.
@@ -300,12 +303,17 @@ fn res_block<O: UnetOps>(
 ) -> O::Act {
     let h = conv_block(ops, &block.block0, &x);
     let h = ops.film(&block.film, film, h);
-    let h = conv_block(ops, &block.block1, &h);
+    let out = conv_block(ops, &block.block1, &h);
+    ops.release(h);
     let residual = match &block.residual {
-        Some(conv) => ops.conv(conv, &x),
+        Some(conv) => {
+            let r = ops.conv(conv, &x);
+            ops.release(x);
+            r
+        }
         None => x,
     };
-    ops.add(h, residual)
+    ops.add(out, residual)
 }
 
 /// The U-Net's trunk on `x` (`[batch, action channels, horizon]`): per level two residual
@@ -329,7 +337,9 @@ pub fn unet_trunk<O: UnetOps>(
             skips.push(ops.duplicate(&x));
         }
         if let Some(downsample) = &level.downsample {
-            x = ops.conv(downsample, &x);
+            let y = ops.conv(downsample, &x);
+            ops.release(x);
+            x = y;
         }
     }
     let [mid0, mid1] = &net.mid;
@@ -342,11 +352,16 @@ pub fn unet_trunk<O: UnetOps>(
         x = res_block(ops, &level.res0, x, film);
         x = res_block(ops, &level.res1, x, film);
         if let Some(upsample) = &level.upsample {
-            x = ops.conv_transpose(upsample, &x);
+            let y = ops.conv_transpose(upsample, &x);
+            ops.release(x);
+            x = y;
         }
     }
-    let x = conv_block(ops, &net.final_block, &x);
-    ops.conv(&net.final_conv, &x)
+    let h = conv_block(ops, &net.final_block, &x);
+    ops.release(x);
+    let y = ops.conv(&net.final_conv, &h);
+    ops.release(h);
+    y
 }
 
 /// The whole U-Net: the noise predicted for `x` at the diffusion step whose sinusoidal
