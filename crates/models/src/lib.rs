@@ -3,11 +3,13 @@
 //! reader and writer), and the shipped checkpoints compiled in (`shipped`, resolved by
 //! `location`). Training lives in cgd-train, which builds on this crate.
 
+pub mod burn_ops;
 pub mod checkpoint;
 pub mod ddpm;
 pub mod device;
 pub mod envelope;
 pub mod error;
+mod host_ops;
 pub mod init;
 pub mod layout;
 pub mod location;
@@ -17,7 +19,9 @@ pub mod normalizer;
 pub mod parameters;
 pub mod scheduler;
 pub mod shipped;
+pub mod topology;
 pub mod unet;
+mod unet_host;
 
 #[cfg(test)]
 mod backend_tests;
