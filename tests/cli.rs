@@ -900,7 +900,8 @@ fn sample_defaults_to_the_best_start_step_and_writes_beside_its_plan() {
     assert!(o.status.success(), "{}", stderr(&o));
     let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(printed["start_step"], 1, "{printed}");
-    // two worker threads plan the same trajectory as one
+    // two worker threads plan the same trajectory as one (to 1e-4: which worker solves which
+    // rollout varies, and each worker's solver equilibrates from its own first problem)
     let two = dir.path().join("two.json");
     let o = cgd(&[
         "sample",
@@ -916,7 +917,7 @@ fn sample_defaults_to_the_best_start_step_and_writes_beside_its_plan() {
     let threaded: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let cost = |v: &serde_json::Value| v["metrics"]["cost"].as_f64().unwrap();
     assert!(
-        (cost(&threaded) - cost(&printed)).abs() <= 1e-6 * cost(&printed).abs(),
+        (cost(&threaded) - cost(&printed)).abs() <= 1e-4 * cost(&printed).abs(),
         "{threaded} vs {printed}"
     );
     for derived in ["sub/plan-a.png", "sub/plan-a.mcap"] {
