@@ -319,11 +319,7 @@ pub fn write_checkpoint_json<T: Serialize>(
 ) -> Result<PathBuf, ModelError> {
     let json_path = dir.join(CHECKPOINT_FILE);
     let record = CheckpointRecordOut { meta, training };
-    let json = serde_json::to_vec_pretty(&record).map_err(|source| ModelError::Json {
-        path: json_path.clone(),
-        source,
-    })?;
-    write_atomic(&json_path, &json)?;
+    cgd_io::write_json_atomically(&json_path, &record, cgd_io::JsonLayout::Pretty)?;
     Ok(json_path)
 }
 
@@ -386,11 +382,11 @@ pub fn remove_stale_weights(dir: &Path, keep: &CheckpointFiles) {
 /// Writes `dir/envelope.json` atomically.
 pub fn write_envelope(dir: &Path, envelope: &ObservationEnvelope) -> Result<(), ModelError> {
     let path = dir.join(ENVELOPE_FILE);
-    let json = serde_json::to_vec_pretty(envelope).map_err(|source| ModelError::Json {
-        path: path.clone(),
-        source,
-    })?;
-    write_atomic(&path, &json)
+    Ok(cgd_io::write_json_atomically(
+        &path,
+        envelope,
+        cgd_io::JsonLayout::Pretty,
+    )?)
 }
 
 /// Parses the bytes of an `envelope.json` (read from the file `path`, named in errors).

@@ -45,6 +45,10 @@ pub enum ModelError {
         #[source]
         source: serde_json::Error,
     },
+    /// A file could not be written through the workspace's atomic writer (cgd-io); the
+    /// message names it.
+    #[error(transparent)]
+    Write(#[from] cgd_io::IoError),
     /// A weights file could not be read or does not fit the recorded architecture.
     #[error(
         "weights file {path} does not match the architecture recorded in the checkpoint: {reason}"
