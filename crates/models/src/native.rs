@@ -173,6 +173,17 @@ fn check_plain_conv(dilation: usize, groups: usize, what: &str) -> Result<(), Mo
     Ok(())
 }
 
+/// Refuses a layer whose weight's kernel length differs from the kernel size it records.
+fn check_kernel(weight_kernel: usize, layer_kernel: usize, what: &str) -> Result<(), ModelError> {
+    if weight_kernel != layer_kernel {
+        return Err(ModelError::config(
+            what,
+            format!("weight has kernel {weight_kernel}, layer says {layer_kernel}"),
+        ));
+    }
+    Ok(())
+}
+
 /// A 1D convolution (`groups = 1`, dilation 1); weight `[c_out][c_in·k]`.
 #[derive(Debug, Clone)]
 pub(crate) struct NativeConv1d {
@@ -201,15 +212,7 @@ impl NativeConv1d {
             }
         };
         let [c_out, c_in, kernel] = conv.weight.val().dims();
-        if kernel != conv.kernel_size {
-            return Err(ModelError::config(
-                what,
-                format!(
-                    "weight has kernel {kernel}, layer says {}",
-                    conv.kernel_size
-                ),
-            ));
-        }
+        check_kernel(kernel, conv.kernel_size, what)?;
         let weight = param_values(&conv.weight, what)?;
         let bias = match &conv.bias {
             Some(b) => param_values(b, what)?,
@@ -290,15 +293,7 @@ impl NativeConvTranspose1d {
     pub fn from_burn(conv: &ConvTranspose1d, what: &str) -> Result<Self, ModelError> {
         check_plain_conv(conv.dilation, conv.groups, what)?;
         let [c_in, c_out, kernel] = conv.weight.val().dims();
-        if kernel != conv.kernel_size {
-            return Err(ModelError::config(
-                what,
-                format!(
-                    "weight has kernel {kernel}, layer says {}",
-                    conv.kernel_size
-                ),
-            ));
-        }
+        check_kernel(kernel, conv.kernel_size, what)?;
         let w = param_values(&conv.weight, what)?;
         let mut weight_ok = vec![0.0; c_out * kernel * c_in];
         for ci in 0..c_in {

@@ -91,6 +91,23 @@ struct Validated {
     inference: Net,
 }
 
+/// The configuration checked, the examples normalised and checked, and the DDPM's clipping
+/// coverage checked: what both [`check_training`] and [`train`] start from.
+fn checked_data(
+    kind: StudentKind,
+    config: &TrainConfig,
+    examples: &[Example],
+) -> Result<Prepared, TrainError> {
+    config.validate()?;
+    let data = prepare(
+        examples,
+        &config.normalizer,
+        config.max_demonstration_cost_ratio,
+    )?;
+    check_clip_coverage(kind, config, &data)?;
+    Ok(data)
+}
+
 /// Everything [`train`] checks before it writes anything: the configuration, the examples,
 /// the DDPM's clipping coverage and, with `resume`, that the checkpoint in `out_dir` (if any)
 /// is one this run can continue. A caller that writes files of its own beside the
@@ -103,13 +120,7 @@ pub fn check_training(
     out_dir: &Path,
     resume: bool,
 ) -> Result<(), TrainError> {
-    config.validate()?;
-    let data = prepare(
-        examples,
-        &config.normalizer,
-        config.max_demonstration_cost_ratio,
-    )?;
-    check_clip_coverage(kind, config, &data)?;
+    checked_data(kind, config, examples)?;
     if resume {
         resume_meta(kind, config, dataset_hash, out_dir)?;
     }
@@ -419,13 +430,7 @@ pub fn train(
     device: &Device,
     on_epoch: &mut dyn FnMut(&EpochReport),
 ) -> Result<TrainSummary, TrainError> {
-    config.validate()?;
-    let data = prepare(
-        examples,
-        &config.normalizer,
-        config.max_demonstration_cost_ratio,
-    )?;
-    check_clip_coverage(kind, config, &data)?;
+    let data = checked_data(kind, config, examples)?;
     std::fs::create_dir_all(out_dir).map_err(|e| TrainError::io(out_dir, e))?;
     // the training envelope beside the checkpoint: every folder this writes is complete
     let observations: Vec<Vec<f64>> = examples
