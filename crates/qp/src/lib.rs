@@ -2,7 +2,8 @@
 //! whose sparsity pattern is fixed when it is made. The first solve sets the solver up; later
 //! solves overwrite its data in place (`update_P/q/A/b`), so the symbolic factorisation is
 //! reused. The expert's position and yaw QPs and the sampler's minimum-deviation QP all solve
-//! through it; each keeps its own solver settings.
+//! through it; each keeps its own solver settings. `screened` solves a diagonal-weighted
+//! projection on the rows that can be active only, with the same exact answer.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -10,6 +11,9 @@ use clarabel::solver::{
 };
 
 pub use clarabel::solver::{DefaultSettings as Settings, SolverStatus as Status};
+
+mod screened;
+pub use screened::{Projection, ScreenedProjection, ScreeningStats};
 
 /// Why a solve could not even start.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -225,21 +229,26 @@ impl FixedPatternQp {
         };
         solver.solve();
         self.iterations = solver.solution.iterations as usize;
-        let status = solver.solution.status;
-        Ok(match status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                let x = solver.solution.x.clone();
-                if x.iter().all(|v| v.is_finite()) {
-                    Solution::Solved { x, status }
-                } else {
-                    Solution::Failed { status }
-                }
+        Ok(solution_of(solver))
+    }
+}
+
+/// A finished solver's outcome as a [`Solution`].
+fn solution_of(solver: &DefaultSolver<f64>) -> Solution {
+    let status = solver.solution.status;
+    match status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => {
+            let x = solver.solution.x.clone();
+            if x.iter().all(|v| v.is_finite()) {
+                Solution::Solved { x, status }
+            } else {
+                Solution::Failed { status }
             }
-            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-                Solution::Infeasible { status }
-            }
-            _ => Solution::Failed { status },
-        })
+        }
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            Solution::Infeasible { status }
+        }
+        _ => Solution::Failed { status },
     }
 }
 

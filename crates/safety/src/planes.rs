@@ -16,12 +16,34 @@ pub const SEGMENTS: usize = 7;
 /// Number of Fibonacci-sphere normals added to the 26 cube normals.
 const FIBONACCI_DIRECTIONS: usize = 400;
 
+/// How many candidate normals [`directions`] holds.
+pub const DIRECTIONS: usize = 26 + FIBONACCI_DIRECTIONS;
+
+/// [`directions`] as one array per coordinate.
+struct DirectionTable {
+    x: [f64; DIRECTIONS],
+    y: [f64; DIRECTIONS],
+    z: [f64; DIRECTIONS],
+}
+
+fn direction_table() -> &'static DirectionTable {
+    static TABLE: std::sync::OnceLock<DirectionTable> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let normals = directions();
+        DirectionTable {
+            x: std::array::from_fn(|k| normals[k].x),
+            y: std::array::from_fn(|k| normals[k].y),
+            z: std::array::from_fn(|k| normals[k].z),
+        }
+    })
+}
+
 /// The candidate plane normals: every non-zero vector in {−1, 0, 1}³, normalised, then a
 /// Fibonacci sphere (about 6° apart).
 pub fn directions() -> &'static [Vector3<f64>] {
-    static DIRECTIONS: std::sync::OnceLock<Vec<Vector3<f64>>> = std::sync::OnceLock::new();
-    DIRECTIONS.get_or_init(|| {
-        let mut out = Vec::with_capacity(26 + FIBONACCI_DIRECTIONS);
+    static NORMALS: std::sync::OnceLock<Vec<Vector3<f64>>> = std::sync::OnceLock::new();
+    NORMALS.get_or_init(|| {
+        let mut out = Vec::with_capacity(DIRECTIONS);
         for x in -1i32..=1 {
             for y in -1i32..=1 {
                 for z in -1i32..=1 {
@@ -127,26 +149,69 @@ pub fn best_direction(
     margin_m: f64,
     allowed: Option<&[bool]>,
 ) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports the feature the function was compiled for (checked
+            // above). Only wider vectors: Rust never fuses a multiply and an add on its own,
+            // so every value rounds as in the plain build.
+            return unsafe { best_direction_avx2(points, pinned, obstacle, margin_m, allowed) };
+        }
+    }
+    best_direction_body(points, pinned, obstacle, margin_m, allowed)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn best_direction_avx2(
+    points: &[Vector3<f64>],
+    pinned: usize,
+    obstacle: &AxisBox,
+    margin_m: f64,
+    allowed: Option<&[bool]>,
+) -> usize {
+    best_direction_body(points, pinned, obstacle, margin_m, allowed)
+}
+
+#[inline(always)]
+fn best_direction_body(
+    points: &[Vector3<f64>],
+    pinned: usize,
+    obstacle: &AxisBox,
+    margin_m: f64,
+    allowed: Option<&[bool]>,
+) -> usize {
     let pinned = pinned.min(points.len());
+    let table = direction_table();
+    // Per normal, structure of arrays so that each pass below runs over all the normals at
+    // once (vectorised); each value is computed in the order `Vector3::dot` uses, so the
+    // choice is the same as a plain loop's to the last bit.
+    let mut support = [0.0f64; DIRECTIONS];
+    let (c, h) = (&obstacle.center, &obstacle.half_size);
+    for k in 0..DIRECTIONS {
+        support[k] = (table.x[k] * c.x + table.y[k] * c.y + table.z[k] * c.z)
+            + (table.x[k].abs() * h.x + table.y[k].abs() * h.y + table.z[k].abs() * h.z);
+    }
+    let mut pinned_separation = [f64::INFINITY; DIRECTIONS];
+    let mut all_separation = [f64::INFINITY; DIRECTIONS];
+    for (i, p) in points.iter().enumerate() {
+        for k in 0..DIRECTIONS {
+            let s = (table.x[k] * p.x + table.y[k] * p.y + table.z[k] * p.z) - support[k];
+            all_separation[k] = all_separation[k].min(s);
+            if i < pinned {
+                pinned_separation[k] = pinned_separation[k].min(s);
+            }
+        }
+    }
     let mut best = (0usize, f64::NEG_INFINITY);
-    for (k, n) in directions().iter().enumerate() {
+    for k in 0..DIRECTIONS {
         if allowed.is_some_and(|a| !a.get(k).copied().unwrap_or(true)) {
             continue;
         }
-        let support = obstacle.support(n);
-        let mut pinned_separation = f64::INFINITY;
-        let mut all_separation = f64::INFINITY;
-        for (i, p) in points.iter().enumerate() {
-            let s = n.dot(p) - support;
-            if i < pinned {
-                pinned_separation = pinned_separation.min(s);
-            }
-            all_separation = all_separation.min(s);
-        }
-        let score = if pinned_separation >= margin_m {
-            all_separation
+        let score = if pinned_separation[k] >= margin_m {
+            all_separation[k]
         } else {
-            -1e6 + pinned_separation
+            -1e6 + pinned_separation[k]
         };
         if score > best.1 {
             best = (k, score);
@@ -212,6 +277,59 @@ mod tests {
                 let d = (p - swept.center).abs() - swept.half_size;
                 assert!(d.max() <= 1e-12, "t {t}: {d:?}");
             }
+        }
+    }
+
+    /// The choice as a plain loop over the normals makes it (`Vector3` arithmetic).
+    fn best_direction_reference(
+        points: &[Vector3<f64>],
+        pinned: usize,
+        obstacle: &AxisBox,
+        margin_m: f64,
+        allowed: Option<&[bool]>,
+    ) -> usize {
+        let mut best = (0usize, f64::NEG_INFINITY);
+        for (k, n) in directions().iter().enumerate() {
+            if allowed.is_some_and(|a| !a[k]) {
+                continue;
+            }
+            let support = obstacle.support(n);
+            let separations: Vec<f64> = points.iter().map(|p| n.dot(p) - support).collect();
+            let pinned_separation = separations[..pinned]
+                .iter()
+                .fold(f64::INFINITY, |a, &b| a.min(b));
+            let all_separation = separations.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+            let score = if pinned_separation >= margin_m {
+                all_separation
+            } else {
+                -1e6 + pinned_separation
+            };
+            if score > best.1 {
+                best = (k, score);
+            }
+        }
+        best.0
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+        #[test]
+        fn best_direction_matches_the_plain_loop(
+            values in proptest::collection::vec(-3.0f64..3.0, 18),
+            pinned in 0usize..5,
+            margin_m in 0.0f64..0.3,
+            every_third_allowed in proptest::bool::ANY,
+        ) {
+            let v = |i: usize| Vector3::new(values[i], values[i + 1], values[i + 2]);
+            let points = [v(0), v(3), v(6), v(9)];
+            let obstacle = AxisBox { center: v(12), half_size: v(15).abs() * 0.5 };
+            let allowed: Vec<bool> = (0..DIRECTIONS).map(|k| k % 3 == 0).collect();
+            let allowed = every_third_allowed.then_some(allowed.as_slice());
+            let pinned = pinned.min(4);
+            proptest::prop_assert_eq!(
+                best_direction(&points, pinned, &obstacle, margin_m, allowed),
+                best_direction_reference(&points, pinned, &obstacle, margin_m, allowed)
+            );
         }
     }
 

@@ -133,6 +133,28 @@ fn bench(c: &mut Criterion) {
             )
         })
         .collect();
+    {
+        let (mut solves, mut iterations, mut safe_solves, mut safe_iterations) = (0, 0, 0, 0);
+        let mut probe = MinimumDeviationQp::with_planes(QpConfig::default(), &limits, 1);
+        for (i, a) in &targets {
+            let plain = qp.project(&scenarios[*i].start, a).expect("qp");
+            solves += plain.solves;
+            iterations += plain.iterations;
+            let safe = probe
+                .project_safe(&scenarios[*i].start, a, &finders[*i])
+                .expect("safe qp");
+            safe_solves += safe.solves;
+            safe_iterations += safe.iterations;
+        }
+        let n = targets.len().max(1) as f64;
+        eprintln!(
+            "QP per trajectory: {:.2} solves, {:.1} interior-point iterations; safe QP: {:.2} solves, {:.1} iterations",
+            solves as f64 / n,
+            iterations as f64 / n,
+            safe_solves as f64 / n,
+            safe_iterations as f64 / n
+        );
+    }
     let mut safe_qp = MinimumDeviationQp::with_planes(QpConfig::default(), &limits, 1);
     let mut k = 0usize;
     c.bench_function(

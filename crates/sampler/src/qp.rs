@@ -5,9 +5,9 @@
 //! position points, a larger one for the final point q7, one for yaw) over the free position
 //! control points q3..q7 and the free yaw control points y2..y7, with the start state pinned
 //! (q0..q2, y0, y1 follow from it) and the stop kept (q8 = q9 = q7, y8 = y7). Rows whose free
-//! coefficients are all zero are constants: checked, not sent to the solver. The sparsity
-//! pattern does not depend on t_f, so one solver is built per limit set and reused with
-//! `update_A/b/q` (its symbolic factorisation is kept).
+//! coefficients are all zero are constants: checked, not sent to the solver. The solver sees
+//! only the rows that can be active ([`ScreenedProjection`]: the rows the target violates or
+//! nearly reaches, more if its answer breaks any other row), with the same exact minimiser.
 //!
 //! The safe QP ([`MinimumDeviationQp::project_safe`]) adds, for every obstacle and every
 //! position segment, the rows `n·b ≥ d + margin` on the segment's 4 Bézier control points
@@ -15,7 +15,7 @@
 //! Its solution is collision-free at every instant by construction, relative to the
 //! obstacles' predicted paths, and the planes are its [`Certificate`].
 
-use cgd_qp::{FixedPatternQp, Settings, Solution, Status as SolverStatus};
+use cgd_qp::{Projection, ScreenedProjection, Settings, Solution, Status as SolverStatus};
 use cgd_safety::hull::{bezier_matrix, pinned_part};
 use cgd_safety::{Certificate, ChosenPlane, PlaneFinder, BEZIER_HULL, SEGMENTS};
 use cgd_trajectory::{
@@ -117,6 +117,8 @@ pub struct QpOutcome {
     pub feasible: bool,
     pub solver_status: String,
     pub solves: usize,
+    /// Interior-point iterations over all of its solves.
+    pub iterations: usize,
     /// The safe QP only: the planes its solution keeps (present only when it solved).
     pub certificate: Option<Certificate>,
 }
@@ -149,8 +151,12 @@ pub struct MinimumDeviationQp {
     x_target: Vec<f64>,
     /// Scratch: A x_target.
     ax: Vec<f64>,
-    /// The solver, set up at the first solve and updated in place after.
-    qp: FixedPatternQp,
+    /// Q's diagonal in solver order.
+    weights: Vec<f64>,
+    /// The solver of the rows that can be active.
+    projection: ScreenedProjection,
+    /// Interior-point iterations of the last solve.
+    last_iterations: usize,
 }
 
 const N_VARIABLES: usize = 3 * FREE_POSITION_POINTS + FREE_YAW_POINTS;
@@ -318,19 +324,7 @@ impl MinimumDeviationQp {
             colptr.push(rowval.len());
         }
         let n_rows = rows.len() + plane_rows.len();
-        let p_entries: Vec<(usize, usize)> = (0..N_VARIABLES).map(|i| (i, i)).collect();
-        let a_entries: Vec<(usize, usize)> = (0..N_VARIABLES)
-            .flat_map(|col| (colptr[col]..colptr[col + 1]).map(move |k| (k, col)))
-            .map(|(k, col)| (rowval[k], col))
-            .collect();
-        let qp = FixedPatternQp::new(
-            N_VARIABLES,
-            n_rows,
-            &p_entries,
-            &a_entries,
-            settings(),
-            true,
-        );
+        let weights = (0..N_VARIABLES).map(|i| weight_of(&config, i)).collect();
         Self {
             config,
             limits: *limits,
@@ -351,7 +345,9 @@ impl MinimumDeviationQp {
             q: vec![0.0; N_VARIABLES],
             x_target: vec![0.0; N_VARIABLES],
             ax: Vec::with_capacity(n_rows),
-            qp,
+            weights,
+            projection: ScreenedProjection::new(settings()),
+            last_iterations: 0,
         }
     }
 
@@ -476,21 +472,21 @@ impl MinimumDeviationQp {
         self.ax.iter().zip(&self.b).all(|(a, b)| a <= b)
     }
 
-    /// Number of solver set-ups so far (one per limit set while the reuse works).
-    pub fn setups(&self) -> usize {
-        self.qp.setups()
-    }
-
-    /// One solve of the assembled data (P is sent only for the first set-up).
+    /// One solve of the assembled data.
     fn solve_once(&mut self) -> Result<Solution, SamplerError> {
-        let p_diag: Option<Vec<f64>> = (self.qp.setups() == 0).then(|| {
-            (0..N_VARIABLES)
-                .map(|i| weight_of(&self.config, i))
-                .collect()
-        });
-        self.qp
-            .solve(p_diag.as_deref(), &self.q, &self.nzval, &self.b)
-            .map_err(|e| SamplerError::Qp(e.to_string()))
+        let solution = self
+            .projection
+            .solve(&Projection {
+                weights: &self.weights,
+                target: &self.x_target,
+                colptr: &self.colptr,
+                rowval: &self.rowval,
+                nzval: &self.nzval,
+                b: &self.b,
+            })
+            .map_err(|e| SamplerError::Qp(e.to_string()));
+        self.last_iterations = self.projection.stats().iterations;
+        solution
     }
 
     /// Projects `target` onto the dynamically feasible set at its t_f, raising t_f when needed.
@@ -612,6 +608,7 @@ impl MinimumDeviationQp {
     ) -> Result<QpOutcome, SamplerError> {
         let mut current = *target;
         let mut solves = 0;
+        let mut iterations = 0;
         let mut last_status = String::from("not solved");
         for &(raise, scale) in attempts {
             current.t_final_s = target.t_final_s * scale;
@@ -633,11 +630,13 @@ impl MinimumDeviationQp {
                     feasible: true,
                     solver_status: "target already feasible".into(),
                     solves,
+                    iterations,
                     certificate: None,
                 });
             }
             let solution = self.solve_once()?;
             solves += 1;
+            iterations += self.last_iterations;
             last_status = format!("{:?}", solution.status());
             match solution {
                 Solution::Solved { x, .. } => {
@@ -649,6 +648,7 @@ impl MinimumDeviationQp {
                         feasible: true,
                         solver_status: last_status,
                         solves,
+                        iterations,
                         certificate: None,
                     });
                 }
@@ -664,6 +664,7 @@ impl MinimumDeviationQp {
                         feasible: false,
                         solver_status: last_status,
                         solves,
+                        iterations,
                         certificate: None,
                     })
                 }
@@ -675,6 +676,7 @@ impl MinimumDeviationQp {
             feasible: false,
             solver_status: last_status,
             solves,
+            iterations,
             certificate: None,
         })
     }
@@ -888,9 +890,9 @@ mod tests {
         assert!(out.feasible);
         assert_eq!((out.t_final_raises, out.solves), (0, 0));
         assert_eq!(out.action, target);
-        // the solver, asked anyway, lands on the same point
+        // clarabel, asked anyway on every row, lands on the same point
         assert!(qp.assemble(&s.start, &target));
-        let Solution::Solved { x, status } = qp.solve_once().unwrap() else {
+        let Solution::Solved { x, status } = whole_problem_solution(&qp) else {
             panic!("solved");
         };
         assert_eq!(status, SolverStatus::Solved);
@@ -899,8 +901,85 @@ mod tests {
         }
     }
 
+    /// The assembled QP solved by clarabel on every row at once (no screening).
+    fn whole_problem_solution(qp: &MinimumDeviationQp) -> Solution {
+        let p_entries: Vec<(usize, usize)> = (0..N_VARIABLES).map(|i| (i, i)).collect();
+        let a_entries: Vec<(usize, usize)> = (0..N_VARIABLES)
+            .flat_map(|c| (qp.colptr[c]..qp.colptr[c + 1]).map(move |k| (k, c)))
+            .map(|(k, c)| (qp.rowval[k], c))
+            .collect();
+        let mut whole = cgd_qp::FixedPatternQp::new(
+            N_VARIABLES,
+            qp.n_rows(),
+            &p_entries,
+            &a_entries,
+            settings(),
+            false,
+        );
+        let q: Vec<f64> = (0..N_VARIABLES)
+            .map(|i| -qp.weights[i] * qp.x_target[i])
+            .collect();
+        whole
+            .solve(Some(&qp.weights), &q, &qp.nzval, &qp.b)
+            .unwrap()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// On the sampler's own problems (dynamic rows and every obstacle's plane rows), the
+        /// screened solve finds the minimiser of the whole problem, or agrees it has none.
+        #[test]
+        fn screened_solve_equals_the_whole_problem(
+            seed in 0u64..400,
+            noise in proptest::collection::vec(-1.0..1.0f64, 21),
+            t_final in 0.8..4.0f64,
+            multi in 0usize..3,
+        ) {
+            let dist = [Distribution::Id, Distribution::IdMulti3, Distribution::OodTight][multi];
+            let s = DistributionConfig::default().sample(dist, seed).unwrap();
+            let target = perturbed(line_target(&s, t_final), &noise, 0.6);
+            let finder = PlaneFinder::new(&s.obstacles, 4, 0.005);
+            let mut qp = MinimumDeviationQp::with_planes(
+                QpConfig::default(), &s.limits, s.obstacles.len(),
+            );
+            let q = Trajectory::from_action(&s.start, &target).unwrap();
+            let points = cgd_safety::certificate::position_points(&q.position).unwrap();
+            qp.planes = finder.planes(&points, target.t_final_s);
+            qp.plane_margin_m = finder.margin_m();
+            prop_assume!(qp.assemble(&s.start, &target));
+            let screened = qp.solve_once().unwrap();
+            let whole = whole_problem_solution(&qp);
+            let cost = |x: &[f64]| -> f64 {
+                (0..N_VARIABLES).map(|i| qp.weights[i] * (x[i] - qp.x_target[i]).powi(2)).sum()
+            };
+            match (&screened, &whole) {
+                (Solution::Solved { x, .. }, Solution::Solved { x: y, .. }) => {
+                    // clarabel stops at a relative gap of 1e-8 on ½xᵀQx − x_targetᵀQx, whose
+                    // scale is ‖x_target‖²_Q (about 1e4 here), not the cost's
+                    let scale: f64 = (0..N_VARIABLES)
+                        .map(|i| qp.weights[i] * qp.x_target[i].powi(2))
+                        .sum();
+                    prop_assert!(
+                        (cost(x) - cost(y)).abs() <= 1e-7 * (1.0 + scale) + 1e-6 * cost(y),
+                        "screened {} whole {} (scale {scale}) {:?} {:?} {:?}", cost(x), cost(y), screened.status(), whole.status(), qp.projection.stats()
+                    );
+                    // every row holds at the screened answer (the whole solve's tolerance)
+                    let mut slack = qp.b.clone();
+                    for c in 0..N_VARIABLES {
+                        for k in qp.colptr[c]..qp.colptr[c + 1] {
+                            slack[qp.rowval[k]] -= qp.nzval[k] * x[c];
+                        }
+                    }
+                    prop_assert!(slack.iter().all(|s| *s >= -1e-7), "{slack:?}");
+                }
+                (Solution::Infeasible { .. }, Solution::Infeasible { .. }) => {}
+                (s, w) => prop_assert!(false, "screened {s:?} whole {w:?}"),
+            }
+        }
+    }
+
     #[test]
-    fn solver_is_set_up_once_and_reused() {
+    fn far_too_fast_targets_are_projected_at_every_t_final() {
         let s = DistributionConfig::default()
             .sample(Distribution::OodTight, 5)
             .unwrap();
@@ -913,8 +992,14 @@ mod tests {
             };
             let out = qp.project(&s.start, &target).unwrap();
             assert!(out.feasible, "{}", out.solver_status);
-            assert!(out.solves >= 1, "call {i}");
-            assert_eq!(qp.setups(), 1, "call {i}");
+            assert!(out.solves >= 1 && out.iterations >= 1, "call {i}");
+            let q = Trajectory::from_action(&s.start, &out.action).unwrap();
+            let e = evaluate(&q, &s, &CostConfig::default());
+            assert!(
+                !e.dynamic_violation,
+                "call {i}: {:?}",
+                e.control_point_usage
+            );
         }
     }
 }
