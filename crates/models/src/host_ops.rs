@@ -10,7 +10,8 @@ use burn::nn::{GroupNorm, Linear};
 use crate::burn_ops::BurnLayers;
 use crate::error::ModelError;
 use crate::native::{
-    mish_in_place, NativeConv1d, NativeConvTranspose1d, NativeGroupNorm, NativeLinear,
+    add_in_place, mish_in_place, scale_and_shift_rows, NativeConv1d, NativeConvTranspose1d,
+    NativeGroupNorm, NativeLinear,
 };
 use crate::topology::{LayerMapper, LayerTypes, UnetOps, VectorOps};
 
@@ -242,8 +243,7 @@ impl UnetOps for HostOps<'_> {
 
     fn group_norm_mish(&mut self, layer: &NativeGroupNorm, x: HostAct) -> HostAct {
         let buffer = &mut self.workspace.buffers[x.slot];
-        layer.forward_in_place(buffer, self.batch, x.positions);
-        mish_in_place(buffer);
+        layer.forward_mish_in_place(buffer, self.batch, x.positions);
         x
     }
 
@@ -252,20 +252,14 @@ impl UnetOps for HostOps<'_> {
         let channels = projection.len() / 2;
         let n = self.batch * x.positions;
         let buffer = &mut self.workspace.buffers[x.slot];
-        for ch in 0..channels {
-            let (scale, bias) = (projection[ch], projection[channels + ch]);
-            for v in &mut buffer[ch * n..(ch + 1) * n] {
-                *v = *v * scale + bias;
-            }
-        }
+        let (scale, bias) = projection.split_at(channels);
+        scale_and_shift_rows(&mut buffer[..channels * n], scale, bias, n);
         x
     }
 
     fn add(&mut self, a: HostAct, b: HostAct) -> HostAct {
         let other = std::mem::take(&mut self.workspace.buffers[b.slot]);
-        for (o, r) in self.workspace.buffers[a.slot].iter_mut().zip(&other) {
-            *o += r;
-        }
+        add_in_place(&mut self.workspace.buffers[a.slot], &other);
         self.workspace.buffers[b.slot] = other;
         self.free(b);
         a

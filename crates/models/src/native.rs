@@ -29,97 +29,178 @@ pub(crate) fn param_values<const D: usize>(
         })
 }
 
-/// Mish activation, `x · tanh(softplus(x))`, with one exponential.
-#[inline]
-pub(crate) fn mish(x: f32) -> f32 {
-    if x > 20.0 {
-        return x;
-    }
-    let e = x.exp();
-    let n = e * (e + 2.0);
-    x * n / (n + 2.0)
+/// Defines `$name` twice over: as written, and compiled for AVX2 + FMA, and calls the second
+/// where the CPU has those features. Only the vector width changes: Rust never fuses a
+/// multiply and an add on its own, so both round every value the same way.
+macro_rules! simd_kernel {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn plain($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            fn wide($($arg: $ty),*) {
+                plain($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has the features `wide` was compiled for (checked here).
+                    unsafe { wide($($arg),*) };
+                    return;
+                }
+            }
+            plain($($arg),*)
+        }
+    };
 }
 
-/// Applies mish to every value.
-pub(crate) fn mish_in_place(values: &mut [f32]) {
-    for v in values {
-        *v = mish(*v);
-    }
-}
-
-/// `out[o][..n] = bias[o] + Σ_r w[o][r] · col[r][..n]` for `rows_out` output rows.
+/// `e^x` for `x` in [−87, 88] (clamped there), to about 2 ulp: Cephes' `expf` (a degree-6
+/// polynomial on `x − k ln 2`, then `2^k` built from its exponent bits), written without
+/// branches or calls so that a loop over it vectorises.
 #[inline(always)]
-fn matmul_rows_body(w: &[f32], r_dim: usize, col: &[f32], n: usize, bias: &[f32], out: &mut [f32]) {
-    let rows_out = bias.len();
-    let mut o = 0;
-    while o + 4 <= rows_out {
-        let block = &mut out[o * n..(o + 4) * n];
-        let (r0, rest) = block.split_at_mut(n);
-        let (r1, rest) = rest.split_at_mut(n);
-        let (r2, r3) = rest.split_at_mut(n);
-        r0.fill(bias[o]);
-        r1.fill(bias[o + 1]);
-        r2.fill(bias[o + 2]);
-        r3.fill(bias[o + 3]);
-        let w0 = &w[o * r_dim..(o + 1) * r_dim];
-        let w1 = &w[(o + 1) * r_dim..(o + 2) * r_dim];
-        let w2 = &w[(o + 2) * r_dim..(o + 3) * r_dim];
-        let w3 = &w[(o + 3) * r_dim..(o + 4) * r_dim];
-        for r in 0..r_dim {
-            let c = &col[r * n..(r + 1) * n];
-            let (a0, a1, a2, a3) = (w0[r], w1[r], w2[r], w3[r]);
-            for j in 0..n {
-                let cj = c[j];
-                r0[j] += a0 * cj;
-                r1[j] += a1 * cj;
-                r2[j] += a2 * cj;
-                r3[j] += a3 * cj;
-            }
-        }
-        o += 4;
-    }
-    while o < rows_out {
-        let row = &mut out[o * n..(o + 1) * n];
-        row.fill(bias[o]);
-        let wr = &w[o * r_dim..(o + 1) * r_dim];
-        for r in 0..r_dim {
-            let c = &col[r * n..(r + 1) * n];
-            let a = wr[r];
-            for j in 0..n {
-                row[j] += a * c[j];
-            }
-        }
-        o += 1;
+fn exp_f32(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // adding and subtracting 1.5·2^23 rounds to the nearest integer
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let shifted = x * LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    // `shifted`'s low mantissa bits hold k: its bits minus ROUND's are k as an integer (a
+    // cast with `as` would saturate, and that does not vectorise)
+    let k_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5.000_000_1e-1;
+    let y = (p * (r * r) + r) + 1.0;
+    y * f32::from_bits(k_bits.wrapping_add(127) << 23)
+}
+
+/// Mish activation, `x · tanh(softplus(x))`, with one exponential: with `e = eˣ`,
+/// `tanh(ln(1 + e)) = n / (n + 2)` for `n = e(e + 2)`; `x` itself above 20 (where the ratio
+/// is 1 in f32).
+#[inline(always)]
+pub(crate) fn mish(x: f32) -> f32 {
+    let e = exp_f32(x.min(20.0));
+    let n = e * (e + 2.0);
+    let y = x * n / (n + 2.0);
+    if x > 20.0 {
+        x
+    } else {
+        y
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn matmul_rows_avx2(w: &[f32], r_dim: usize, col: &[f32], n: usize, bias: &[f32], out: &mut [f32]) {
-    matmul_rows_body(w, r_dim, col, n, bias, out)
+simd_kernel! {
+    /// Applies mish to every value.
+    pub(crate) fn mish_in_place(values: &mut [f32]) {
+        for v in values {
+            *v = mish(*v);
+        }
+    }
 }
 
-/// Dense product `out = W · col + bias` (W is `bias.len() × r_dim`, col is `r_dim × n`).
-pub(crate) fn matmul_rows(
+simd_kernel! {
+    /// `x[ch][..] = x[ch][..] · scale[ch] + bias[ch]` over `channels` rows of `n` values.
+    pub(crate) fn scale_and_shift_rows(x: &mut [f32], scale: &[f32], bias: &[f32], n: usize) {
+        for ((row, s), b) in x.chunks_exact_mut(n).zip(scale).zip(bias) {
+            for v in row {
+                *v = *v * s + b;
+            }
+        }
+    }
+}
+
+simd_kernel! {
+    /// `a[i] += b[i]`.
+    pub(crate) fn add_in_place(a: &mut [f32], b: &[f32]) {
+        for (o, r) in a.iter_mut().zip(b) {
+            *o += r;
+        }
+    }
+}
+
+/// `ROWS` output rows × `COLS` columns from column `j` on, accumulated in registers: each
+/// value is `bias` plus the products in the order of `r`, exactly as a plain loop adds them.
+#[inline(always)]
+fn matmul_block<const ROWS: usize, const COLS: usize>(
     w: &[f32],
     r_dim: usize,
     col: &[f32],
     n: usize,
+    j: usize,
     bias: &[f32],
     out: &mut [f32],
 ) {
-    debug_assert_eq!(w.len(), bias.len() * r_dim);
-    debug_assert!(col.len() >= r_dim * n);
-    debug_assert!(out.len() >= bias.len() * n);
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the features the function was compiled for (checked above).
-            unsafe { matmul_rows_avx2(w, r_dim, col, n, bias, out) };
-            return;
+    let mut acc = [[0.0f32; COLS]; ROWS];
+    for (k, row) in acc.iter_mut().enumerate() {
+        *row = [bias[k]; COLS];
+    }
+    for r in 0..r_dim {
+        let c = &col[r * n + j..r * n + j + COLS];
+        for (k, row) in acc.iter_mut().enumerate() {
+            let a = w[k * r_dim + r];
+            for l in 0..COLS {
+                row[l] += a * c[l];
+            }
         }
     }
-    matmul_rows_body(w, r_dim, col, n, bias, out)
+    for (k, row) in acc.iter().enumerate() {
+        out[k * n + j..k * n + j + COLS].copy_from_slice(row);
+    }
+}
+
+simd_kernel! {
+    /// Dense product `out = W · col + bias` (W is `bias.len() × r_dim`, col is `r_dim × n`):
+    /// `out[o][..n] = bias[o] + Σ_r w[o][r] · col[r][..n]`, in blocks of 4 rows × 16 (then 8,
+    /// then 1) columns that live in registers.
+    pub(crate) fn matmul_rows(
+        w: &[f32],
+        r_dim: usize,
+        col: &[f32],
+        n: usize,
+        bias: &[f32],
+        out: &mut [f32],
+    ) {
+        let rows_out = bias.len();
+        let mut o = 0;
+        while o < rows_out {
+            let rows = if o + 4 <= rows_out { 4 } else { 1 };
+            let w_rows = &w[o * r_dim..(o + rows) * r_dim];
+            let b_rows = &bias[o..o + rows];
+            let out_rows = &mut out[o * n..(o + rows) * n];
+            let mut j = 0;
+            if rows == 4 {
+                while j + 16 <= n {
+                    matmul_block::<4, 16>(w_rows, r_dim, col, n, j, b_rows, out_rows);
+                    j += 16;
+                }
+                while j + 8 <= n {
+                    matmul_block::<4, 8>(w_rows, r_dim, col, n, j, b_rows, out_rows);
+                    j += 8;
+                }
+                while j < n {
+                    matmul_block::<4, 1>(w_rows, r_dim, col, n, j, b_rows, out_rows);
+                    j += 1;
+                }
+            } else {
+                while j + 16 <= n {
+                    matmul_block::<1, 16>(w_rows, r_dim, col, n, j, b_rows, out_rows);
+                    j += 16;
+                }
+                while j < n {
+                    matmul_block::<1, 1>(w_rows, r_dim, col, n, j, b_rows, out_rows);
+                    j += 1;
+                }
+            }
+            o += rows;
+        }
+    }
 }
 
 /// A dense layer; weight stored `[d_in][d_out]` as Burn's row layout.
@@ -255,15 +336,26 @@ impl NativeConv1d {
         for ci in 0..self.c_in {
             for kk in 0..self.kernel {
                 let row = &mut col[(ci * self.kernel + kk) * n..(ci * self.kernel + kk + 1) * n];
+                // output positions t read input t·stride + kk − pad_left: inside the input
+                // for t in [t_lo, t_hi), padding (zero) outside
+                let stride = self.stride;
+                let t_lo = self.pad_left.saturating_sub(kk).div_ceil(stride).min(h_out);
+                let t_hi = (h_in + self.pad_left)
+                    .saturating_sub(kk)
+                    .div_ceil(stride)
+                    .clamp(t_lo, h_out);
                 for b in 0..batch {
                     let src = &input[(ci * batch + b) * h_in..(ci * batch + b + 1) * h_in];
-                    for t in 0..h_out {
-                        let pos = (t * self.stride + kk) as isize - self.pad_left as isize;
-                        row[b * h_out + t] = if pos >= 0 && (pos as usize) < h_in {
-                            src[pos as usize]
-                        } else {
-                            0.0
-                        };
+                    let dst = &mut row[b * h_out..(b + 1) * h_out];
+                    dst[..t_lo].fill(0.0);
+                    dst[t_hi..].fill(0.0);
+                    let first = t_lo * stride + kk - self.pad_left;
+                    if stride == 1 {
+                        dst[t_lo..t_hi].copy_from_slice(&src[first..first + (t_hi - t_lo)]);
+                    } else {
+                        for (d, t) in dst[t_lo..t_hi].iter_mut().zip(0..) {
+                            *d = src[first + t * stride];
+                        }
                     }
                 }
             }
@@ -392,11 +484,18 @@ impl NativeGroupNorm {
         })
     }
 
-    pub fn forward_in_place(&self, x: &mut [f32], batch: usize, h: usize) {
-        let per_group = self.channels / self.groups;
+    /// Group norm, then mish, over `x` (`[channel][batch][position]`) in place.
+    pub fn forward_mish_in_place(&self, x: &mut [f32], batch: usize, h: usize) {
+        group_norm_mish(self, x, batch, h)
+    }
+}
+
+simd_kernel! {
+    fn group_norm_mish(norm: &NativeGroupNorm, x: &mut [f32], batch: usize, h: usize) {
+        let per_group = norm.channels / norm.groups;
         let count = (per_group * h) as f32;
         for b in 0..batch {
-            for g in 0..self.groups {
+            for g in 0..norm.groups {
                 let mut sum = 0.0f32;
                 for c in g * per_group..(g + 1) * per_group {
                     sum += x[(c * batch + b) * h..(c * batch + b + 1) * h]
@@ -411,12 +510,81 @@ impl NativeGroupNorm {
                         sq += d * d;
                     }
                 }
-                let inv = 1.0 / (sq / count + self.epsilon).sqrt();
+                let inv = 1.0 / (sq / count + norm.epsilon).sqrt();
                 for c in g * per_group..(g + 1) * per_group {
-                    let (ga, be) = (self.gamma[c], self.beta[c]);
+                    let (ga, be) = (norm.gamma[c], norm.beta[c]);
                     for v in &mut x[(c * batch + b) * h..(c * batch + b + 1) * h] {
                         *v = (*v - mean) * inv * ga + be;
                     }
+                }
+            }
+        }
+        // one long pass (vectorised) rather than a short one per channel
+        for v in x.iter_mut() {
+            *v = mish(*v);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Mish in f64, the reference.
+    fn mish_f64(x: f64) -> f64 {
+        x * (x.exp().ln_1p()).tanh()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+        #[test]
+        fn exp_is_within_a_few_ulp(x in -87.0f32..88.0) {
+            let want = (x as f64).exp();
+            let got = exp_f32(x) as f64;
+            prop_assert!(((got - want) / want).abs() < 4.0 * f32::EPSILON as f64, "{x}: {got} vs {want}");
+        }
+
+        #[test]
+        fn mish_matches_the_f64_reference(x in -90.0f32..90.0) {
+            let want = mish_f64(x as f64);
+            let got = mish(x) as f64;
+            prop_assert!(
+                // below x = −87 (e^x clamped there) both are under 1e-35 in size
+                (got - want).abs() <= 4.0 * f32::EPSILON as f64 * want.abs() + 1e-35,
+                "{x}: {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn kernels_agree_with_plain_loops_on_every_length() {
+        for n in [1usize, 3, 8, 15, 16, 17, 40] {
+            let values: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin() * 30.0).collect();
+            let mut got = values.clone();
+            mish_in_place(&mut got);
+            for (g, v) in got.iter().zip(&values) {
+                assert_eq!(*g, mish(*v));
+            }
+            let mut sum = values.clone();
+            add_in_place(&mut sum, &values);
+            assert!(sum.iter().zip(&values).all(|(s, v)| *s == v + v));
+        }
+        // a product with every block shape: 4-row and 1-row blocks, 16/8/1 columns
+        for (rows, r_dim, n) in [(9usize, 7usize, 27usize), (4, 3, 16), (1, 5, 9), (6, 2, 8)] {
+            let w: Vec<f32> = (0..rows * r_dim).map(|i| (i as f32 * 0.11).cos()).collect();
+            let col: Vec<f32> = (0..r_dim * n).map(|i| (i as f32 * 0.23).sin()).collect();
+            let bias: Vec<f32> = (0..rows).map(|i| i as f32 * 0.5).collect();
+            let mut out = vec![0.0; rows * n];
+            matmul_rows(&w, r_dim, &col, n, &bias, &mut out);
+            for o in 0..rows {
+                for j in 0..n {
+                    let mut want = bias[o];
+                    for r in 0..r_dim {
+                        want += w[o * r_dim + r] * col[r * n + j];
+                    }
+                    // the same sums in the same order: equal to the last bit
+                    assert_eq!(out[o * n + j], want, "{rows}×{r_dim}×{n} at {o},{j}");
                 }
             }
         }

@@ -134,8 +134,17 @@ fn most_violated_relative<const D: usize>(
     let mut best = (f64::INFINITY, 0.0);
     for r in 0..constraints.rows().len() {
         let limit = constraints.row_limit(r);
-        let value = apply_row(constraints.operator_row(r), points);
-        let d_value = apply_row(constraints.d_operator_row_d_tf(r), points);
+        // only the row's band: the other coefficients are exactly zero, so the sums are the
+        // dense ones to the last bit
+        let band = constraints.row_band(r);
+        let value = apply_row(
+            &constraints.operator_row(r)[band.clone()],
+            &points[band.clone()],
+        );
+        let d_value = apply_row(
+            &constraints.d_operator_row_d_tf(r)[band.clone()],
+            &points[band],
+        );
         for axis in 0..D {
             let upper = (limit - value[axis]) / limit;
             if upper < best.0 {

@@ -51,6 +51,11 @@ pub struct ConstraintShape {
     bounds: Vec<DerivativeBound>,
 }
 
+/// See [`DynamicConstraints::row_band`].
+fn row_band(row: RowKind, n_control: usize) -> std::ops::Range<usize> {
+    row.index..(row.index + row.order + 1).min(n_control)
+}
+
 impl ConstraintShape {
     /// Precomputes the unit operators for a clamped uniform spline of `degree` with `n_control`
     /// control points and the given bounds (orders must be ≤ degree).
@@ -140,12 +145,16 @@ impl ConstraintShape {
             let k = row.order as i32;
             let scale = t_final_s.powi(-k);
             let d_scale = -(k as f64) * t_final_s.powi(-k - 1);
-            let unit = &self.unit_operator[r * n..(r + 1) * n];
-            let op = &mut constraints.operator[r * n..(r + 1) * n];
+            // outside the row's band the unit operator is exactly zero, and so stays its
+            // scaled copy (set by `at`)
+            let band = row_band(*row, n);
+            let (lo, hi) = (r * n + band.start, r * n + band.end);
+            let unit = &self.unit_operator[lo..hi];
+            let op = &mut constraints.operator[lo..hi];
             for (o, u) in op.iter_mut().zip(unit) {
                 *o = u * scale;
             }
-            let dop = &mut constraints.d_operator_d_tf[r * n..(r + 1) * n];
+            let dop = &mut constraints.d_operator_d_tf[lo..hi];
             for (o, u) in dop.iter_mut().zip(unit) {
                 *o = u * d_scale;
             }
@@ -178,6 +187,11 @@ impl<const D: usize> DynamicConstraints<D> {
     /// Row `r` of `d(operator)/dt_f`.
     pub fn d_operator_row_d_tf(&self, r: usize) -> &[f64] {
         &self.d_operator_d_tf[r * self.n_control..(r + 1) * self.n_control]
+    }
+    /// The control points operator row `r` reads: a derivative of order k at index i is a
+    /// combination of points i..=i+k, and every other coefficient is exactly zero.
+    pub fn row_band(&self, r: usize) -> std::ops::Range<usize> {
+        row_band(self.rows[r], self.n_control)
     }
     pub fn row_limit(&self, r: usize) -> f64 {
         self.limits[r]
@@ -378,6 +392,25 @@ mod tests {
         let fresh = s.at::<3>(2.7);
         assert_eq!(c.dense_a(), fresh.dense_a());
         assert_eq!(c.dense_da_dtf(), fresh.dense_da_dtf());
+    }
+
+    #[test]
+    fn coefficients_outside_a_rows_band_are_exactly_zero() {
+        let c = shape().at::<3>(1.7);
+        for r in 0..c.rows().len() {
+            let band = c.row_band(r);
+            assert!(!band.is_empty());
+            for (j, (a, d)) in c
+                .operator_row(r)
+                .iter()
+                .zip(c.d_operator_row_d_tf(r))
+                .enumerate()
+            {
+                if !band.contains(&j) {
+                    assert_eq!((*a, *d), (0.0, 0.0), "row {r} column {j}");
+                }
+            }
+        }
     }
 
     #[test]
