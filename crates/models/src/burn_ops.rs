@@ -5,7 +5,7 @@ use std::marker::PhantomData;
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::{GroupNorm, Linear};
-use burn::tensor::activation::{mish, relu};
+use burn::tensor::activation::relu;
 use burn::tensor::Tensor;
 
 use crate::topology::{
@@ -44,7 +44,7 @@ impl<'a> VectorOps for BurnOps<'a> {
     }
 
     fn mish(&mut self, x: Tensor<2>) -> Tensor<2> {
-        mish(x)
+        mish_one_exp(x)
     }
 
     fn relu(&mut self, x: Tensor<2>) -> Tensor<2> {
@@ -78,7 +78,7 @@ impl UnetOps for BurnOps<'_> {
     }
 
     fn group_norm_mish(&mut self, layer: &GroupNormOf<Self>, x: Tensor<3>) -> Tensor<3> {
-        mish(layer.forward(x))
+        mish_one_exp(layer.forward(x))
     }
 
     fn film(&mut self, layer: &FilmOf<Self>, context: &Tensor<2>, x: Tensor<3>) -> Tensor<3> {
@@ -104,4 +104,15 @@ impl UnetOps for BurnOps<'_> {
     fn release(&mut self, x: Tensor<3>) {
         drop(x);
     }
+}
+
+/// Mish as `x · n / (n + 2)` with `n = e(e + 2)`, `e = exp(min(x, 20))`: the same function as
+/// Burn's `activation::mish` (`x · tanh(softplus(x))`), with one exponential where that one
+/// takes an exp, a log1p and a tanh (and their derivatives in training: scalar library calls
+/// that were a third of a DDPM training step on the CPU). Above 20 the ratio is 1 in f32; the
+/// host kernel computes the same formula.
+fn mish_one_exp<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let e = x.clone().clamp_max(20.0).exp();
+    let n = e.clone() * e.add_scalar(2.0);
+    x * n.clone() / n.add_scalar(2.0)
 }

@@ -6,9 +6,12 @@
 //! module on the policy's device, the path to a GPU backend). Both give the same numbers to
 //! about 1e-5.
 
+use std::sync::Arc;
+
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 
 use crate::error::ModelError;
 use crate::host_ops::{FilmTable, HostWorkspace};
@@ -44,6 +47,19 @@ pub struct DenoiseState {
     eps: Vec<f32>,
     noise: Vec<f32>,
     invalid: Option<String>,
+    /// Where the native network of each step runs when there are several threads: the
+    /// rollouts split into one contiguous chunk per thread, each with its own workspace.
+    workers: Option<Arc<rayon::ThreadPool>>,
+    chunk_workspaces: Vec<HostWorkspace>,
+}
+
+impl DenoiseState {
+    /// Runs the native network of every later step on `pool`'s threads. The numbers are the
+    /// same as on one thread, to the last bit: each rollout's values are computed on their
+    /// own (no sum runs across rollouts), and the noise is still drawn in one sequence.
+    pub fn run_on(&mut self, pool: Arc<rayon::ThreadPool>) {
+        self.workers = Some(pool);
+    }
 }
 
 /// The inference-time DDPM student.
@@ -164,6 +180,8 @@ impl DdpmPolicy {
             eps: vec![0.0; rollouts * ACTION_DIM],
             noise: vec![0.0; rollouts * ACTION_DIM],
             invalid: None,
+            workers: None,
+            chunk_workspaces: Vec::new(),
         };
         if observation_normalized.len() != OBSERVATION_DIM {
             state.invalid = Some(format!(
@@ -269,9 +287,29 @@ impl DdpmPolicy {
                     film,
                     workspace,
                     eps,
+                    workers,
+                    chunk_workspaces,
                     ..
                 } = state;
-                self.native.forward(x, *rollouts, &film[k], workspace, eps);
+                let parts = workers
+                    .as_ref()
+                    .map_or(1, |pool| pool.current_num_threads().min(*rollouts));
+                match workers {
+                    Some(pool) if parts > 1 => {
+                        let per = rollouts.div_ceil(parts) * ACTION_DIM;
+                        chunk_workspaces.resize_with(parts, HostWorkspace::default);
+                        let (native, film) = (&self.native, &film[k]);
+                        pool.install(|| {
+                            x.par_chunks(per)
+                                .zip(eps.par_chunks_mut(per))
+                                .zip(chunk_workspaces.par_iter_mut())
+                                .for_each(|((x, eps), ws)| {
+                                    native.forward(x, x.len() / ACTION_DIM, film, ws, eps)
+                                });
+                        });
+                    }
+                    _ => self.native.forward(x, *rollouts, &film[k], workspace, eps),
+                }
             }
             Engine::Burn => self.predict_noise_burn(state, t)?,
         }
@@ -351,6 +389,30 @@ mod tests {
         let want = p.scheduler().step(&s_native.eps, 60, &x_before, &noise);
         for (a, b) in s_native.x.iter().zip(&want) {
             assert!((a - b).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn steps_on_several_threads_give_the_same_numbers() {
+        let p = policy();
+        let obs: Vec<f32> = (0..43).map(|i| (i as f32 * 0.3).sin() * 0.5).collect();
+        // 7 rollouts: uneven chunks on 2 and 3 threads
+        for threads in [2, 3] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+            let mut one = p.begin(&obs, 7, &mut rng);
+            let mut many = one.clone();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            many.run_on(Arc::new(pool));
+            let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+            let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+            for k in 0..p.inference_steps() {
+                p.step(&mut one, k, &mut r1).unwrap();
+                p.step(&mut many, k, &mut r2).unwrap();
+                assert_eq!(one.x, many.x, "{threads} threads, step {k}");
+            }
         }
     }
 

@@ -1,5 +1,5 @@
-//! Whole planning queries with the shipped checkpoints (8 rollouts, every module, one thread)
-//! and the minimum-deviation QP alone, per trajectory. Before the criterion runs it prints
+//! Whole planning queries with the shipped checkpoints (8 rollouts, every module, one thread;
+//! the DDPM's also on two worker threads) and the minimum-deviation QP alone, per trajectory. Before the criterion runs it prints
 //! the per-module split (median over 200 queries) that BENCHMARKS.md reports.
 //!
 //! `RAYON_NUM_THREADS=1 cargo bench -p cgd-sampler --bench pipeline`
@@ -19,7 +19,15 @@ fn checkpoint(name: &str) -> PathBuf {
 }
 
 fn planner(name: &str, modules: ModuleSet) -> Planner {
-    let config = SamplerConfig::default().with_modules(modules, None);
+    planner_on(name, modules, 1)
+}
+
+/// The planner with `threads` workers for one query's rollouts.
+fn planner_on(name: &str, modules: ModuleSet, threads: usize) -> Planner {
+    let config = SamplerConfig {
+        threads,
+        ..SamplerConfig::default().with_modules(modules, None)
+    };
     Planner::from_checkpoint(&checkpoint(name), config, &cgd_models::default_device())
         .unwrap_or_else(|e| panic!("checkpoint {name}: {e}"))
 }
@@ -60,8 +68,13 @@ fn split(planner: &mut Planner, scenarios: &[Scenario], label: &str) {
 
 fn bench(c: &mut Criterion) {
     let scenarios = scenarios(200);
-    for (name, label) in [("ddpm", "DDPM"), ("mlp", "MLP")] {
-        let mut p = planner(name, ModuleSet::ALL);
+    for (name, label, threads) in [("ddpm", "DDPM", 1), ("mlp", "MLP", 1), ("ddpm", "DDPM", 2)] {
+        let mut p = planner_on(name, ModuleSet::ALL, threads);
+        let label = if threads == 1 {
+            label.to_string()
+        } else {
+            format!("{label} on {threads} threads")
+        };
         split(&mut p, &scenarios, &format!("{label}, every module, N = 8"));
         let mut i = 0usize;
         c.bench_function(&format!("{label} query, every module, N = 8"), |b| {

@@ -28,7 +28,7 @@ pub struct Planner {
     /// One set of QP solvers per worker thread (`threads`; the first also shortens t_f).
     solvers: Vec<RolloutSolvers>,
     /// The workers when `threads` > 1.
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     tf_guide: Option<(Limits, TfGuide)>,
     physical: Vec<f32>,
     actions: Vec<Action>,
@@ -246,6 +246,10 @@ impl Planner {
                 let t0 = Instant::now();
                 let mut state =
                     policy.begin(&observation_normalized, config.rollouts, &mut self.rng);
+                if let Some(pool) = &self.pool {
+                    // the network's rollouts on the workers too (the same numbers)
+                    state.run_on(pool.clone());
+                }
                 timing.network_ms += ms(t0);
                 for k in 0..n_steps {
                     let t_paper = n_steps - k;
@@ -446,7 +450,7 @@ impl Planner {
                     field: "threads".into(),
                     reason: format!("cannot start {threads} worker threads: {e}"),
                 })?;
-            self.pool = Some(pool);
+            self.pool = Some(std::sync::Arc::new(pool));
         }
         if self.tf_guide.as_ref().map(|(l, _)| l) != Some(limits) {
             self.tf_guide = Some((*limits, TfGuide::new(self.config.tf.clone(), limits)));
