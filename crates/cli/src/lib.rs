@@ -200,7 +200,8 @@ pub enum Command {
         /// DDPM only: sample with this scheduler instead of the checkpoint's.
         #[arg(long, value_enum)]
         scheduler: Option<InferenceScheduler>,
-        /// Worker threads for one query's rollouts (their QP and metrics run in parallel),
+        /// Worker threads for one query's rollouts (the DDPM's denoising, their QP and metrics
+        /// run in parallel; the plans are the same),
         /// 1 to 64; the config's `threads` (default 1, what the tables time) when absent.
         #[arg(long)]
         threads: Option<usize>,

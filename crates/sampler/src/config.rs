@@ -154,8 +154,9 @@ pub struct SamplerConfig {
     pub rollouts: usize,
     /// Seed of the DDPM's noise (`cgd eval` offsets each query's scenario seed by it).
     pub seed: u64,
-    /// Worker threads for the QP and metrics of one query's rollouts (1: all on the calling
-    /// thread, as the tables are timed; at most 64).
+    /// Worker threads for one query's rollouts: the DDPM's denoising network, the QP and the
+    /// metrics (1: all on the calling thread, as the tables are timed; at most 64). The plans
+    /// are the same for any number.
     pub threads: usize,
     pub goal_conditioning: ModuleSwitch,
     pub tf_guide: ModuleSwitch,
