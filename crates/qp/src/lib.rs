@@ -257,7 +257,8 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn quiet() -> DefaultSettings<f64> {
+    /// Default settings without the solver's printout (the crate's tests share it).
+    pub(crate) fn quiet() -> DefaultSettings<f64> {
         DefaultSettings {
             verbose: false,
             ..DefaultSettings::default()

@@ -312,15 +312,9 @@ impl ScreenedProjection {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tests::quiet;
     use crate::FixedPatternQp;
     use proptest::prelude::*;
-
-    fn quiet() -> DefaultSettings<f64> {
-        DefaultSettings {
-            verbose: false,
-            ..DefaultSettings::default()
-        }
-    }
 
     /// A dense `rows × n` matrix in compressed columns, zeros left out.
     fn csc(a: &[Vec<f64>], n: usize) -> (Vec<usize>, Vec<usize>, Vec<f64>) {
