@@ -301,10 +301,9 @@ mod tests {
         let config = CostConfig::default();
         let mut s = scenario(Vector3::new(1.5, 0.0, 0.0), Limits::TRAINING);
         // obstacle sweeps across the path long after the UAV has passed
-        s.obstacles[0].path = cgd_scenario::distribution::fit_path(|t| {
-            Vector3::new(1.5, 5.0 - t * 0.5 + if t > 9.0 { 0.0 } else { 0.0 }, 0.0)
-        })
-        .unwrap();
+        s.obstacles[0].path =
+            cgd_scenario::distribution::fit_path(|t| Vector3::new(1.5, 5.0 - t * 0.5, 0.0))
+                .unwrap();
         assert!(!evaluate(&traj, &s, &config).collision);
         // the same obstacle, now sitting on the path at planning time
         s.obstacles[0].path =

@@ -279,7 +279,7 @@ impl Normalizer {
         goal_m: [f32; 3],
         f: impl Fn(f32, f32, f32) -> f32,
     ) -> Result<(), ModelError> {
-        if actions.len() % ACTION_DIM != 0 {
+        if !actions.len().is_multiple_of(ACTION_DIM) {
             return Err(ModelError::input(
                 "action",
                 format!("length {} is not a multiple of {ACTION_DIM}", actions.len()),

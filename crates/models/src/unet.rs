@@ -115,10 +115,10 @@ impl UnetConfig {
         if self.down_dims.is_empty() {
             return Err(ModelError::config("unet.down_dims", "must not be empty"));
         }
-        if self.kernel_size % 2 == 0 || self.kernel_size == 0 {
+        if self.kernel_size.is_multiple_of(2) || self.kernel_size == 0 {
             return Err(ModelError::config("unet.kernel_size", "must be odd"));
         }
-        if self.step_embedding_dim < 4 || self.step_embedding_dim % 2 != 0 {
+        if self.step_embedding_dim < 4 || !self.step_embedding_dim.is_multiple_of(2) {
             return Err(ModelError::config(
                 "unet.step_embedding_dim",
                 "must be even and >= 4",

@@ -242,8 +242,13 @@ impl ScreenedProjection {
             }
         }
         problem.slack_into(&x, &mut self.slack);
-        for r in 0..n_rows {
-            self.in_working_set[r] = multiplier[r] > 0.0 || self.slack[r] < 0.0;
+        for ((working, m), s) in self
+            .in_working_set
+            .iter_mut()
+            .zip(&multiplier)
+            .zip(&self.slack)
+        {
+            *working = *m > 0.0 || *s < 0.0;
         }
     }
 

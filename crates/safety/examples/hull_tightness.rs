@@ -7,6 +7,9 @@
 //!
 //! `cargo run --release -p cgd-safety --example hull_tightness -- 300`
 
+// The published matrix, digit for digit.
+#![allow(clippy::excessive_precision)]
+
 use cgd_safety::{directions, segment_hulls, SEGMENTS};
 use cgd_scenario::{Distribution, DistributionConfig};
 use cgd_trajectory::{Action, Trajectory};

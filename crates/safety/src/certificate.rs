@@ -10,6 +10,9 @@
 //! end points and the roots of its derivative), the trajectory side the Bézier points
 //! recomputed from the position spline. No tolerance is granted on either side.
 
+// `!(x >= y)` on floats is how these checks refuse NaN as well as the wrong side.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use cgd_scenario::Obstacle;
 use cgd_trajectory::{BSpline, POSITION_CONTROL_POINTS, POSITION_DEGREE};
 use nalgebra::Vector3;
@@ -290,17 +293,20 @@ mod tests {
         let obstacle = Obstacle::fixed(Vector3::new(1.5, 0.0, 0.0), Vector3::repeat(1.0));
         let path = line(3.0, 0.6);
         let good = planes_below(0.55);
-        assert_eq!(verify(&good, &path, &[obstacle.clone()]), Ok(()));
+        assert_eq!(
+            verify(&good, &path, std::slice::from_ref(&obstacle)),
+            Ok(())
+        );
         // the plane cuts the box
         let cut = planes_below(0.45);
         assert!(matches!(
-            verify(&cut, &path, &[obstacle.clone()]),
+            verify(&cut, &path, std::slice::from_ref(&obstacle)),
             Err(CertificateError::ObstacleCrosses { segment: 0, .. })
         ));
         // the trajectory crosses the plane on segment 3 only
         let mut bent = path.clone();
         bent.control_points_mut()[5].y = 0.4;
-        match verify(&good, &bent, &[obstacle.clone()]) {
+        match verify(&good, &bent, std::slice::from_ref(&obstacle)) {
             Err(CertificateError::TrajectoryCrosses { segment, .. }) => {
                 assert!((2..=5).contains(&segment))
             }
@@ -309,25 +315,25 @@ mod tests {
         let mut short = good.clone();
         short.planes.pop();
         assert!(matches!(
-            verify(&short, &path, &[obstacle.clone()]),
+            verify(&short, &path, std::slice::from_ref(&obstacle)),
             Err(CertificateError::WrongCount { found: 6, .. })
         ));
         let mut twice = good.clone();
         twice.planes[6].segment = 5;
         assert!(matches!(
-            verify(&twice, &path, &[obstacle.clone()]),
+            verify(&twice, &path, std::slice::from_ref(&obstacle)),
             Err(CertificateError::Duplicate { segment: 5, .. })
         ));
         let mut nan = good.clone();
         nan.planes[2].normal = [f64::NAN, 1.0, 0.0];
         assert!(matches!(
-            verify(&nan, &path, &[obstacle.clone()]),
+            verify(&nan, &path, std::slice::from_ref(&obstacle)),
             Err(CertificateError::Degenerate { segment: 2, .. })
         ));
         let mut zero = good.clone();
         zero.planes[2].normal = [0.0; 3];
         zero.planes[2].offset = 0.0;
-        assert!(verify(&zero, &path, &[obstacle.clone()]).is_err());
+        assert!(verify(&zero, &path, std::slice::from_ref(&obstacle)).is_err());
         // two obstacles need 14 planes
         assert!(matches!(
             verify(&good, &path, &[obstacle.clone(), obstacle]),

@@ -286,8 +286,8 @@ mod tests {
         push_from_obstacle(&mut a, &s, &CollisionGuideConfig::default());
         let times = free_point_times(2.0);
         assert_eq!(a.free_position[4], before.free_position[4]);
-        for k in 0..4 {
-            let c = s.obstacles[0].center_at(times[k]);
+        for (k, &t) in times.iter().enumerate().take(4) {
+            let c = s.obstacles[0].center_at(t);
             let d0 = (before.free_position[k] - c).norm();
             let d1 = (a.free_position[k] - c).norm();
             let expected = (1.0 / d0).min(1.0);

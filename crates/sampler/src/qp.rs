@@ -961,13 +961,14 @@ mod tests {
                         .sum();
                     prop_assert!(
                         (cost(x) - cost(y)).abs() <= 1e-7 * (1.0 + scale) + 1e-6 * cost(y),
-                        "screened {} whole {} (scale {scale}) {:?} {:?} {:?}", cost(x), cost(y), screened.status(), whole.status(), qp.projection.stats()
+                        "screened {} whole {} (scale {scale}), {:?} / {:?}, {:?}",
+                        cost(x), cost(y), screened.status(), whole.status(), qp.projection.stats()
                     );
                     // every row holds at the screened answer (the whole solve's tolerance)
                     let mut slack = qp.b.clone();
-                    for c in 0..N_VARIABLES {
+                    for (c, value) in x.iter().enumerate() {
                         for k in qp.colptr[c]..qp.colptr[c + 1] {
-                            slack[qp.rowval[k]] -= qp.nzval[k] * x[c];
+                            slack[qp.rowval[k]] -= qp.nzval[k] * value;
                         }
                     }
                     prop_assert!(slack.iter().all(|s| *s >= -1e-7), "{slack:?}");

@@ -130,8 +130,10 @@ fn start_step_controls_when_modules_act() {
     assert_eq!("goal,qp".parse::<ModuleSet>().unwrap().label(), "goal,qp");
     assert_eq!("all".parse::<ModuleSet>().unwrap(), ModuleSet::ALL);
     assert!("goal,warp".parse::<ModuleSet>().is_err());
-    let mut bad = SamplerConfig::default();
-    bad.rollouts = 0;
+    let bad = SamplerConfig {
+        rollouts: 0,
+        ..SamplerConfig::default()
+    };
     assert!(bad.validate().is_err());
     let bad = SamplerConfig::default().with_modules(ModuleSet::ALL, Some(0));
     assert!(bad.validate().is_err());
@@ -263,9 +265,11 @@ fn inference_schedule_can_be_overridden_and_restored() {
         Student::Ddpm(policy) => (policy.inference_steps(), policy.scheduler().config().kind),
         Student::Mlp(_) => panic!("a DDPM"),
     };
-    let mut config = SamplerConfig::default();
-    config.inference_steps = Some(3);
-    config.inference_scheduler = Some(cgd_models::SchedulerKind::Ddim);
+    let mut config = SamplerConfig {
+        inference_steps: Some(3),
+        inference_scheduler: Some(cgd_models::SchedulerKind::Ddim),
+        ..SamplerConfig::default()
+    };
     let mut planner = Planner::new(ddpm(), config.clone()).unwrap();
     assert_eq!(steps(&planner), (3, cgd_models::SchedulerKind::Ddim));
     let plan = planner.plan_seeded(&scenario(1), 1).unwrap();

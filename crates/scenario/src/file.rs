@@ -2,6 +2,9 @@
 //! fields, wrong path shapes and invalid values are refused with the file and the field) and
 //! written atomically.
 
+// `!(x >= y)` on floats is how these checks refuse NaN as well as the wrong side.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::Path;
 
 use cgd_trajectory::{clamped_uniform_knots, BSpline, InitialState, Limits};

@@ -1,6 +1,9 @@
 //! The training configuration: everything `cgd train` reads from a run config's `[train]`
 //! table, with every default in one place, and its checks.
 
+// `!(x >= y)` on floats is how these checks refuse NaN as well as the wrong side.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use cgd_models::{DdpmSchedulerConfig, MlpConfig, Normalizer, UnetConfig};
 use serde::{Deserialize, Serialize};
 
