@@ -155,6 +155,31 @@ fn matmul_block<const ROWS: usize, const COLS: usize>(
     }
 }
 
+/// `ROWS` output rows over every column: blocks of 16 columns, then 8, then 1.
+#[inline(always)]
+fn matmul_row_block<const ROWS: usize>(
+    w: &[f32],
+    r_dim: usize,
+    col: &[f32],
+    n: usize,
+    bias: &[f32],
+    out: &mut [f32],
+) {
+    let mut j = 0;
+    while j + 16 <= n {
+        matmul_block::<ROWS, 16>(w, r_dim, col, n, j, bias, out);
+        j += 16;
+    }
+    while j + 8 <= n {
+        matmul_block::<ROWS, 8>(w, r_dim, col, n, j, bias, out);
+        j += 8;
+    }
+    while j < n {
+        matmul_block::<ROWS, 1>(w, r_dim, col, n, j, bias, out);
+        j += 1;
+    }
+}
+
 simd_kernel! {
     /// Dense product `out = W · col + bias` (W is `bias.len() × r_dim`, col is `r_dim × n`):
     /// `out[o][..n] = bias[o] + Σ_r w[o][r] · col[r][..n]`, in blocks of 4 rows × 16 (then 8,
@@ -174,29 +199,10 @@ simd_kernel! {
             let w_rows = &w[o * r_dim..(o + rows) * r_dim];
             let b_rows = &bias[o..o + rows];
             let out_rows = &mut out[o * n..(o + rows) * n];
-            let mut j = 0;
             if rows == 4 {
-                while j + 16 <= n {
-                    matmul_block::<4, 16>(w_rows, r_dim, col, n, j, b_rows, out_rows);
-                    j += 16;
-                }
-                while j + 8 <= n {
-                    matmul_block::<4, 8>(w_rows, r_dim, col, n, j, b_rows, out_rows);
-                    j += 8;
-                }
-                while j < n {
-                    matmul_block::<4, 1>(w_rows, r_dim, col, n, j, b_rows, out_rows);
-                    j += 1;
-                }
+                matmul_row_block::<4>(w_rows, r_dim, col, n, b_rows, out_rows);
             } else {
-                while j + 16 <= n {
-                    matmul_block::<1, 16>(w_rows, r_dim, col, n, j, b_rows, out_rows);
-                    j += 16;
-                }
-                while j < n {
-                    matmul_block::<1, 1>(w_rows, r_dim, col, n, j, b_rows, out_rows);
-                    j += 1;
-                }
+                matmul_row_block::<1>(w_rows, r_dim, col, n, b_rows, out_rows);
             }
             o += rows;
         }

@@ -28,6 +28,19 @@ pub enum QpError {
     Setup(String),
 }
 
+/// `Ok` when `what` has the `expected` number of values, else the error naming it.
+fn check_size(what: &'static str, got: usize, expected: usize) -> Result<(), QpError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(QpError::Size {
+            what,
+            got,
+            expected,
+        })
+    }
+}
+
 /// The outcome of one solve.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Solution {
@@ -185,19 +198,8 @@ impl FixedPatternQp {
         a_values: &[f64],
         b: &[f64],
     ) -> Result<Solution, QpError> {
-        let size = |what, got: usize, expected: usize| {
-            if got == expected {
-                Ok(())
-            } else {
-                Err(QpError::Size {
-                    what,
-                    got,
-                    expected,
-                })
-            }
-        };
-        size("q", q.len(), self.n_variables)?;
-        size("b", b.len(), self.n_rows)?;
+        check_size("q", q.len(), self.n_variables)?;
+        check_size("b", b.len(), self.n_rows)?;
         if let Some(p) = p_values {
             self.p_pattern.permute_into(p, &mut self.p_csc)?;
         }

@@ -6,7 +6,7 @@
 //! (fewer rows, so a larger feasible set) that satisfies every row is optimal for the full one,
 //! and a relaxed problem with no solution means the full one has none. A variable that no
 //! working row touches keeps its target value (its own optimum: Q is diagonal). After
-//! `max_rounds` solves without every row holding, or when a relaxed solve ends short of
+//! `MAX_ROUNDS` solves without every row holding, or when a relaxed solve ends short of
 //! `Solved` (reduced accuracy, a stop), the whole problem is solved at once.
 //!
 //! Why: an interior-point iteration costs about the same per row whether or not the row can
@@ -15,7 +15,7 @@
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
 
-use crate::{solution_of, QpError, Solution};
+use crate::{check_size, solution_of, QpError, Solution};
 
 /// The projection's data, `A` column-wise (compressed sparse columns).
 #[derive(Clone, Copy, Debug)]
@@ -41,22 +41,11 @@ impl Projection<'_> {
 
     fn check(&self) -> Result<(), QpError> {
         let n = self.n_variables();
-        let size = |what, got: usize, expected: usize| {
-            if got == expected {
-                Ok(())
-            } else {
-                Err(QpError::Size {
-                    what,
-                    got,
-                    expected,
-                })
-            }
-        };
-        size("target", self.target.len(), n)?;
-        size("colptr", self.colptr.len(), n + 1)?;
+        check_size("target", self.target.len(), n)?;
+        check_size("colptr", self.colptr.len(), n + 1)?;
         let nnz = self.colptr.last().copied().unwrap_or(0);
-        size("rowval", self.rowval.len(), nnz)?;
-        size("nzval", self.nzval.len(), nnz)?;
+        check_size("rowval", self.rowval.len(), nnz)?;
+        check_size("nzval", self.nzval.len(), nnz)?;
         if self.rowval.iter().any(|&r| r >= self.n_rows()) {
             return Err(QpError::Setup("a row index beyond b".into()));
         }
@@ -91,12 +80,15 @@ pub struct ScreeningStats {
     pub whole_problem: bool,
 }
 
+/// Sweeps of Hildreth's method that guess the first working set, at most.
+const PREDICTION_SWEEPS: usize = 30;
+
+/// Relaxed solves before the whole problem is solved at once.
+const MAX_ROUNDS: usize = 8;
+
 /// The screened projection's settings and scratch space.
 pub struct ScreenedProjection {
     settings: DefaultSettings<f64>,
-    /// Sweeps of Hildreth's method that guess the first working set.
-    prediction_sweeps: usize,
-    max_rounds: usize,
     stats: ScreeningStats,
     slack: Vec<f64>,
     in_working_set: Vec<bool>,
@@ -106,8 +98,6 @@ impl ScreenedProjection {
     pub fn new(settings: DefaultSettings<f64>) -> Self {
         Self {
             settings,
-            prediction_sweeps: 30,
-            max_rounds: 8,
             stats: ScreeningStats::default(),
             slack: Vec::new(),
             in_working_set: Vec::new(),
@@ -124,14 +114,6 @@ impl ScreenedProjection {
         problem.check()?;
         self.stats = ScreeningStats::default();
         let n_rows = problem.n_rows();
-        // Each row's weighted distance scale: the Q-norm distance from x to the row's
-        // hyperplane is slack / √(Σ_j a_j² / w_j).
-        let mut row_scale = vec![0.0f64; n_rows];
-        for col in 0..problem.n_variables() {
-            for k in problem.colptr[col]..problem.colptr[col + 1] {
-                row_scale[problem.rowval[k]] += problem.nzval[k].powi(2) / problem.weights[col];
-            }
-        }
         problem.slack_into(problem.target, &mut self.slack);
         self.in_working_set.clear();
         self.in_working_set.resize(n_rows, false);
@@ -142,8 +124,15 @@ impl ScreenedProjection {
                 status: SolverStatus::Solved,
             });
         }
+        // Each row's `a Q⁻¹ aᵀ = Σ_j a_j² / w_j`: how far one unit of its multiplier moves it.
+        let mut row_scale = vec![0.0f64; n_rows];
+        for col in 0..problem.n_variables() {
+            for k in problem.colptr[col]..problem.colptr[col + 1] {
+                row_scale[problem.rowval[k]] += problem.nzval[k].powi(2) / problem.weights[col];
+            }
+        }
         self.predict_active_rows(problem, &row_scale);
-        for _ in 0..self.max_rounds {
+        for _ in 0..MAX_ROUNDS {
             let solution = self.solve_working_set(problem)?;
             let (x, status) = match solution {
                 Solution::Solved {
@@ -204,7 +193,7 @@ impl ScreenedProjection {
         const FULL_SWEEP_EVERY: usize = 4;
         let mut moving: Vec<usize> = Vec::new();
         let all_rows: Vec<usize> = (0..n_rows).collect();
-        for sweep in 0..self.prediction_sweeps {
+        for sweep in 0..PREDICTION_SWEEPS {
             let full = sweep % FULL_SWEEP_EVERY == 0;
             let visit = if full {
                 moving.clear();
