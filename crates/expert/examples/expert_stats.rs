@@ -65,6 +65,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut times = Vec::new();
         let mut costs = Vec::new();
         let mut qp_solves = 0usize;
+        let mut qp_iterations = 0usize;
+        let mut infeasible_qps = 0usize;
+        let mut qp_time_ms = 0.0;
         let mut solver_failures = 0usize;
         let mut rejected = 0usize;
         let mut failures = Vec::new();
@@ -77,6 +80,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     solved += 1;
                     times.push(outcome.stats.wall_time_ms);
                     qp_solves += outcome.stats.qp_solves;
+                    qp_iterations += outcome.stats.qp_iterations;
+                    infeasible_qps += outcome.stats.infeasible_qps;
+                    qp_time_ms += outcome.stats.qp_time_ms;
                     solver_failures += outcome.stats.solver_failures;
                     rejected += outcome.stats.rejected_candidates;
                     let m = outcome.demonstrations.len();
@@ -106,6 +112,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 Err(ExpertError::Infeasible { reason, stats }) => {
                     times.push(stats.wall_time_ms);
                     qp_solves += stats.qp_solves;
+                    qp_iterations += stats.qp_iterations;
+                    infeasible_qps += stats.infeasible_qps;
+                    qp_time_ms += stats.qp_time_ms;
                     failures.push(format!("seed {seed}: {reason}"));
                 }
                 Err(e) => return Err(e.into()),
@@ -136,7 +145,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             cpu_ms_per_scenario,
         );
         println!(
-            "    {qp_solves} QP solves, {solver_failures} solver failures, {rejected} candidates rejected by verification"
+            "    {qp_solves} QP solves ({:.1} iterations, {:.0} µs in the QP each; {infeasible_qps} infeasible), {solver_failures} solver failures, {rejected} candidates rejected by verification",
+            qp_iterations as f64 / qp_solves.max(1) as f64,
+            1e3 * qp_time_ms / qp_solves.max(1) as f64,
         );
         for f in failures {
             println!("    {f}");

@@ -10,6 +10,7 @@ pub mod planes;
 pub mod position;
 mod qp;
 mod search;
+mod whitened;
 pub mod yaw;
 
 use cgd_metrics::{CostConfig, Evaluation};
@@ -93,8 +94,12 @@ pub struct ExpertConfig {
     pub t_final_max_s: f64,
     /// Each step of the downward `t_f` scan multiplies `t_f` by this factor (in (0, 1)).
     pub t_final_scan_factor: f64,
-    /// Golden-section iterations of the `t_f` search after the scan.
-    pub t_final_golden_iterations: usize,
+    /// Most `t_f` evaluated by the bisection of the bracket the scan leaves (0: the scan's
+    /// best is kept).
+    pub t_final_bracket_evaluations: usize,
+    /// The bisection stops when the bracket's part below the best (and above, where a cheaper
+    /// `t_f` could be) is narrower than this, relative (0.01 = 1 %).
+    pub t_final_tolerance: f64,
     /// Two modes closer than this everywhere (same normalised time) are one (m).
     pub dedupe_distance_m: f64,
     /// Bearing samples of the yaw fit.
@@ -120,7 +125,8 @@ impl Default for ExpertConfig {
             homotopy_along_tolerance: 0.5,
             t_final_max_s: 10.0,
             t_final_scan_factor: 0.88,
-            t_final_golden_iterations: 6,
+            t_final_bracket_evaluations: 3,
+            t_final_tolerance: 0.01,
             dedupe_distance_m: 0.15,
             yaw_samples: 30,
             regularization: 1e-9,
@@ -150,6 +156,7 @@ impl ExpertConfig {
             ("guess_clearance_m", self.guess_clearance_m),
             ("dedupe_distance_m", self.dedupe_distance_m),
             ("scp_relative_tolerance", self.scp_relative_tolerance),
+            ("t_final_tolerance", self.t_final_tolerance),
             ("homotopy_half_angle_deg", self.homotopy_half_angle_deg),
             ("homotopy_along_tolerance", self.homotopy_along_tolerance),
         ] {
@@ -200,8 +207,8 @@ impl ExpertConfig {
                 10_000,
             ),
             (
-                "t_final_golden_iterations",
-                self.t_final_golden_iterations,
+                "t_final_bracket_evaluations",
+                self.t_final_bracket_evaluations,
                 100,
             ),
             ("yaw_samples", self.yaw_samples, 10_000),

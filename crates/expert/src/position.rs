@@ -15,8 +15,10 @@ use cgd_scenario::Scenario;
 use cgd_trajectory::{ConstraintShape, DynamicConstraints, InitialState, FREE_POSITION_POINTS};
 use nalgebra::Vector3;
 
-use crate::qp::{QpOutcome, SparseQp};
+use crate::qp::{DenseRowsQp, QpOutcome, SparseQp};
+use crate::whitened::{compressed_columns, Whitening};
 use crate::{ExpertConfig, SolveStats};
+use cgd_qp::Projection;
 use cgd_safety::hull::{
     bezier_matrix, free_coefficients, full_control_points, pinned_part, segment_hull_pinned,
     segment_hulls,
@@ -113,6 +115,11 @@ pub struct PositionProblem {
     /// One sweep per obstacle; the first is the observed one (the homotopy classes' reference).
     sweeps: Vec<ObstacleSweep>,
     qp: SparseQp,
+    a_entries: Vec<(usize, usize)>,
+    p_entries: Vec<(usize, usize)>,
+    /// Solve on the rows that can bind (screening, see `whitened`); `false` hands clarabel
+    /// every row (the tests' reference).
+    pub(crate) screen_rows: bool,
     n_rows: usize,
     jerk_weight: f64,
     goal_weight: f64,
@@ -184,6 +191,9 @@ impl PositionProblem {
             hull_pinned: segment_hull_pinned(),
             sweeps,
             qp: SparseQp::new(n, n_rows, &p_entries, &[], config.reuse_solver),
+            a_entries: Vec::new(),
+            p_entries: p_entries.clone(),
+            screen_rows: true,
             n_rows,
             jerk_weight: config.cost.jerk_weight,
             goal_weight: config.cost.goal_weight,
@@ -195,6 +205,7 @@ impl PositionProblem {
         };
         let a_entries = problem.a_entries();
         problem.qp = SparseQp::new(n, n_rows, &p_entries, &a_entries, config.reuse_solver);
+        problem.a_entries = a_entries;
         problem
     }
 
@@ -264,7 +275,9 @@ impl PositionProblem {
                 }
             }
         }
-        let mut a_values = Vec::with_capacity(8 * self.n_rows);
+        // The rows of `A x ≤ b`, dense (15 numbers each, q3..q7 point-major).
+        let n = POSITION_VARIABLES;
+        let mut a = Vec::with_capacity(n * self.n_rows);
         let mut b = Vec::with_capacity(self.n_rows);
         for op in &self.rows {
             let row = constraints.operator_row(op.shape_row);
@@ -281,9 +294,11 @@ impl PositionProblem {
             let f = free_coefficients(row);
             for axis in 0..3 {
                 for sign in [1.0, -1.0] {
+                    let start = a.len();
+                    a.resize(start + n, 0.0);
                     for k in 0..FREE_POSITION_POINTS {
                         if op.mask[k] {
-                            a_values.push(sign * f[k]);
+                            a[start + 3 * k + axis] = sign * f[k];
                         }
                     }
                     b.push(limit - sign * constant[axis]);
@@ -292,16 +307,20 @@ impl PositionProblem {
         }
         for (pattern, boxes) in pattern.iter().zip(boxes) {
             for (s, i, mask) in &self.plane_rows {
-                let n = normals[pattern[*s]];
+                let normal = normals[pattern[*s]];
                 let weights = &bezier[*s][*i];
                 let f = free_coefficients(weights);
+                let start = a.len();
+                a.resize(start + n, 0.0);
                 for k in 0..FREE_POSITION_POINTS {
                     if mask[k] {
-                        a_values.extend_from_slice(&[-n.x * f[k], -n.y * f[k], -n.z * f[k]]);
+                        for axis in 0..3 {
+                            a[start + 3 * k + axis] = -normal[axis] * f[k];
+                        }
                     }
                 }
                 let constant = pinned_part(weights, &pinned);
-                b.push(-(boxes[*s].support(&n) + self.plane_margin_m) + n.dot(&constant));
+                b.push(-(boxes[*s].support(&normal) + self.plane_margin_m) + normal.dot(&constant));
             }
         }
         // Objective.
@@ -329,16 +348,59 @@ impl PositionProblem {
         for axis in 0..3 {
             q[3 * last + axis] -= 2.0 * self.goal_weight * self.goal[axis];
         }
+        let mut block = hessian;
+        for (k, row) in block.iter_mut().enumerate() {
+            row[k] += self.regularization;
+        }
+        // P's upper triangle, in the order of `p_entries` (per axis, column by column)
         let mut p_values = Vec::with_capacity(45);
         for _axis in 0..3 {
             for l in 0..FREE_POSITION_POINTS {
                 for k in 0..=l {
-                    let reg = if k == l { self.regularization } else { 0.0 };
-                    p_values.push(hessian[k][l] + reg);
+                    p_values.push(block[k][l]);
                 }
             }
         }
-        match self.qp.solve(&p_values, &q, &a_values, &b, stats) {
+        let outcome = match Whitening::new(&block).filter(|_| self.screen_rows) {
+            Some(whitening) => {
+                // Screening on the whitened projection; clarabel solves the QP as written,
+                // on the working rows.
+                let target = whitening.target(&q);
+                let mut whitened = a.clone();
+                whitening.rows(&mut whitened);
+                let (colptr, rowval, nzval) = compressed_columns(&whitened);
+                let projection = Projection {
+                    weights: &[1.0; POSITION_VARIABLES],
+                    target: &target,
+                    colptr: &colptr,
+                    rowval: &rowval,
+                    nzval: &nzval,
+                    b: &b,
+                };
+                let qp = DenseRowsQp {
+                    p_entries: &self.p_entries,
+                    p_values: &p_values,
+                    q: &q,
+                    a: &a,
+                    b: &b,
+                };
+                match self
+                    .qp
+                    .solve_screened(&projection, &qp, |x| whitening.whiten(x), stats)
+                {
+                    QpOutcome::Solved(y) => QpOutcome::Solved(whitening.unwhiten(&y).to_vec()),
+                    other => other,
+                }
+            }
+            None => {
+                // P only positive semi-definite (or no screening asked for): clarabel on
+                // every row
+                let a_values: Vec<f64> =
+                    self.a_entries.iter().map(|&(r, c)| a[r * n + c]).collect();
+                self.qp.solve(&p_values, &q, &a_values, &b, stats)
+            }
+        };
+        match outcome {
             QpOutcome::Solved(x) => {
                 let free: [Vector3<f64>; FREE_POSITION_POINTS] =
                     std::array::from_fn(|k| Vector3::new(x[3 * k], x[3 * k + 1], x[3 * k + 2]));

@@ -2,7 +2,7 @@
 //! solver settings, and the solve statistics it keeps (solves, failures, infeasible answers,
 //! iterations, time inside clarabel).
 
-use cgd_qp::{FixedPatternQp, Settings, Solution};
+use cgd_qp::{FixedPatternQp, Projection, ScreenedProjection, Settings, Solution};
 
 use crate::SolveStats;
 
@@ -15,9 +15,20 @@ pub(crate) enum QpOutcome {
     Failed,
 }
 
+/// A QP with dense rows: `min ½ xᵀPx + qᵀx  s.t.  A x ≤ b`, P's upper-triangular entries
+/// and values, A row-major.
+pub(crate) struct DenseRowsQp<'a> {
+    pub p_entries: &'a [(usize, usize)],
+    pub p_values: &'a [f64],
+    pub q: &'a [f64],
+    pub a: &'a [f64],
+    pub b: &'a [f64],
+}
+
 /// One QP shape (dimensions and sparsity) with its reusable solver.
 pub(crate) struct SparseQp {
     qp: FixedPatternQp,
+    screened: ScreenedProjection,
 }
 
 impl SparseQp {
@@ -38,6 +49,7 @@ impl SparseQp {
                 Self::settings(),
                 reuse_solver,
             ),
+            screened: ScreenedProjection::new(Self::settings()),
         }
     }
 
@@ -49,9 +61,10 @@ impl SparseQp {
             input_sparse_dropzeros: false,
             max_iter: 100,
             // The margins on the limits and planes absorb far more than these tolerances.
+            tol_feas: 1e-7,
+
             tol_gap_abs: 1e-7,
             tol_gap_rel: 1e-7,
-            tol_feas: 1e-7,
             ..Settings::default()
         }
     }
@@ -72,6 +85,61 @@ impl SparseQp {
         if solution.is_ok() {
             stats.qp_iterations += self.qp.last_iterations();
         }
+        Self::outcome(solution, stats)
+    }
+
+    /// Solves `qp` with the screening of `projection` (the same QP after a change of
+    /// variables, `to_projection` mapping `qp`'s variables into it): clarabel solves `qp` on
+    /// the working rows only. The answer is in the projection's variables.
+    pub(crate) fn solve_screened(
+        &mut self,
+        projection: &Projection,
+        qp: &DenseRowsQp,
+        to_projection: impl Fn(&[f64]) -> Vec<f64>,
+        stats: &mut SolveStats,
+    ) -> QpOutcome {
+        stats.qp_solves += 1;
+        let clock = std::time::Instant::now();
+        let settings = Self::settings();
+        let n = qp.q.len();
+        let solution = self.screened.solve_with(projection, |working| {
+            let mut a_entries = Vec::new();
+            let mut a_values = Vec::new();
+            let mut b = Vec::new();
+            for (r, _) in working.iter().enumerate().filter(|(_, w)| **w) {
+                for (c, &value) in qp.a[r * n..(r + 1) * n].iter().enumerate() {
+                    if value != 0.0 {
+                        a_entries.push((b.len(), c));
+                        a_values.push(value);
+                    }
+                }
+                b.push(qp.b[r]);
+            }
+            let mut cut = FixedPatternQp::new(
+                n,
+                b.len(),
+                qp.p_entries,
+                &a_entries,
+                settings.clone(),
+                false,
+            );
+            let solution = match cut.solve(Some(qp.p_values), qp.q, &a_values, &b)? {
+                Solution::Solved { x, status } => Solution::Solved {
+                    x: to_projection(&x),
+                    status,
+                },
+                other => other,
+            };
+            Ok((solution, cut.last_iterations()))
+        });
+        stats.qp_time_ms += clock.elapsed().as_secs_f64() * 1e3;
+        if solution.is_ok() {
+            stats.qp_iterations += self.screened.stats().iterations;
+        }
+        Self::outcome(solution, stats)
+    }
+
+    fn outcome(solution: Result<Solution, cgd_qp::QpError>, stats: &mut SolveStats) -> QpOutcome {
         match solution {
             Ok(Solution::Solved { x, .. }) => QpOutcome::Solved(x),
             Ok(Solution::Infeasible { .. }) => {

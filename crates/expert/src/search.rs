@@ -168,8 +168,14 @@ fn first_solution(
     best
 }
 
-/// Refines one guess's first solution over `t_f`: up while the goal is missed, down while the
-/// cost falls, then golden section around the best.
+/// Where a bracket's new point goes in its larger part (1 − 1/φ: golden-section search).
+const GOLDEN_FRACTION: f64 = 0.381_966_011_250_105_1;
+
+/// Refines one guess's first solution over `t_f`: up while the goal is missed, down by
+/// `t_final_scan_factor` while the cost falls, then a golden-section search (on `ln t_f`)
+/// inside the bracket the scans leave. The scans' own points are the bracket's ends and its
+/// middle, so every new evaluation narrows it (the old search evaluated two fresh points and
+/// then one per step, all inside the same interval).
 fn refine_t_final(
     problem: &mut PositionProblem,
     first: PositionSolution,
@@ -183,70 +189,103 @@ fn refine_t_final(
     let t_lower = (goal_offset.amax() / limits.velocity).max(0.1);
     let t_max = config.t_final_max_s.max(t_lower * 1.01);
     let factor = config.t_final_scan_factor;
-    let mut best = first;
-    // Scan up while the goal is missed and the cost falls.
+    let mut search = Bracket {
+        best: first,
+        below: None,
+        above: None,
+    };
+    let mut step = |search: &mut Bracket, t: f64, stats: &mut SolveStats| {
+        search.try_t_final(problem, t, allowed, stats)
+    };
+    // Up while the goal is missed and the cost falls.
     for _ in 0..6 {
-        if best.goal_cost < GOAL_REACHED_COST {
+        if search.best.goal_cost < GOAL_REACHED_COST || search.best.t_final_s / factor > t_max {
             break;
         }
-        let t_next = best.t_final_s / factor;
-        if t_next > t_max {
+        let t_next = search.best.t_final_s / factor;
+        if !step(&mut search, t_next, stats) {
             break;
-        }
-        match problem.scp(t_next, &best.free.clone(), allowed, stats) {
-            PositionOutcome::Solved(s) if s.cost < best.cost => best = s,
-            _ => break,
         }
     }
-    // Scan down while the cost falls.
-    loop {
-        let t_next = best.t_final_s * factor;
+    // Down while the cost falls.
+    while search.below.is_none() {
+        let t_next = search.best.t_final_s * factor;
         if t_next < t_lower {
+            search.below = Some((t_lower, f64::INFINITY));
             break;
         }
-        match problem.scp(t_next, &best.free.clone(), allowed, stats) {
-            PositionOutcome::Solved(s) if s.cost < best.cost => best = s,
-            _ => break,
+        step(&mut search, t_next, stats);
+    }
+    // The bracket's upper end, where no scan went above the best.
+    if search.above.is_none() && config.t_final_bracket_evaluations > 0 {
+        let t_next = (search.best.t_final_s / factor).min(t_max);
+        if t_next > search.best.t_final_s {
+            step(&mut search, t_next, stats);
         }
     }
-    // Golden section on [t·factor, t/factor].
-    let mut lo = (best.t_final_s * factor).max(t_lower);
-    let mut hi = (best.t_final_s / factor).min(t_max);
-    let ratio = 0.5 * (5f64.sqrt() - 1.0);
-    let mut evaluate_at = |t: f64, best: &mut PositionSolution, stats: &mut SolveStats| -> f64 {
-        match problem.scp(t, &best.free.clone(), allowed, stats) {
-            PositionOutcome::Solved(s) => {
-                let cost = s.cost;
-                if cost < best.cost {
-                    *best = s;
+    // Golden-section search of the bracket, on ln t_f: each new point in the bracket's larger
+    // part (the part below on a tie), until both parts are narrower than the tolerance.
+    let tolerance = config.t_final_tolerance.max(1e-6);
+    for _ in 0..config.t_final_bracket_evaluations {
+        let b = search.best.t_final_s;
+        let below_width = search.below.map_or(0.0, |(a, _)| (b / a).ln());
+        let above_width = search.above.map_or(0.0, |(c, _)| (c / b).ln());
+        if below_width.max(above_width) <= tolerance {
+            break;
+        }
+        let t = if below_width >= above_width {
+            b * (-GOLDEN_FRACTION * below_width).exp()
+        } else {
+            b * (GOLDEN_FRACTION * above_width).exp()
+        };
+        step(&mut search, t, stats);
+    }
+    search.best
+}
+
+/// The `t_f` search's state: the best solution so far, and the evaluated `t_f` nearest its
+/// own from below and from above, with their costs (∞ for a failed evaluation).
+struct Bracket {
+    best: PositionSolution,
+    below: Option<(f64, f64)>,
+    above: Option<(f64, f64)>,
+}
+
+impl Bracket {
+    /// Runs the SCP at `t` from the best solution's control points: a cheaper solution
+    /// becomes the best (the old best the bracket's end on the far side), else `t` becomes
+    /// the end on its side. Whether it improved.
+    fn try_t_final(
+        &mut self,
+        problem: &mut PositionProblem,
+        t: f64,
+        allowed: Option<&[bool]>,
+        stats: &mut SolveStats,
+    ) -> bool {
+        let (t_before, cost_before) = (self.best.t_final_s, self.best.cost);
+        let cost = match problem.scp(t, &self.best.free, allowed, stats) {
+            PositionOutcome::Solved(solution) => {
+                let cost = solution.cost;
+                if cost < cost_before {
+                    self.best = solution;
                 }
                 cost
             }
             _ => f64::INFINITY,
+        };
+        let improved = cost < cost_before;
+        let (near_side, far_side) = if t < t_before {
+            (&mut self.below, &mut self.above)
+        } else {
+            (&mut self.above, &mut self.below)
+        };
+        if improved {
+            *far_side = Some((t_before, cost_before));
+        } else {
+            *near_side = Some((t, cost));
         }
-    };
-    if config.t_final_golden_iterations > 0 && hi > lo {
-        let mut x1 = hi - ratio * (hi - lo);
-        let mut x2 = lo + ratio * (hi - lo);
-        let mut f1 = evaluate_at(x1, &mut best, stats);
-        let mut f2 = evaluate_at(x2, &mut best, stats);
-        for _ in 1..config.t_final_golden_iterations {
-            if f1 <= f2 {
-                hi = x2;
-                x2 = x1;
-                f2 = f1;
-                x1 = hi - ratio * (hi - lo);
-                f1 = evaluate_at(x1, &mut best, stats);
-            } else {
-                lo = x1;
-                x1 = x2;
-                f1 = f2;
-                x2 = lo + ratio * (hi - lo);
-                f2 = evaluate_at(x2, &mut best, stats);
-            }
-        }
+        improved
     }
-    best
 }
 
 fn position_spline(scenario: &Scenario, solution: &PositionSolution) -> Option<BSpline<3>> {

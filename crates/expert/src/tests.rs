@@ -94,6 +94,79 @@ fn blocked_scenario() -> Scenario {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    /// The screened position QP (screening on the whitened projection, clarabel on the
+    /// working rows) gives the minimiser that clarabel finds on every row: the same outcome,
+    /// the same cost, along whole SCP runs of sampled scenarios (every distribution, several
+    /// obstacles included) at several `t_f`.
+    #[test]
+    fn screened_position_qp_matches_clarabel_on_every_row(
+        seed in 0u64..10_000,
+        distribution in 0usize..3,
+        t_scale in 0.5f64..1.6,
+    ) {
+        let dist = Distribution::ALL[distribution % Distribution::ALL.len()];
+        let scenario = DistributionConfig::default().sample(dist, seed).unwrap();
+        let config = ExpertConfig::default();
+        let mut screened = PositionProblem::new(&scenario, &config);
+        let mut whole = PositionProblem::new(&scenario, &config);
+        whole.screen_rows = false;
+        let distance = (scenario.goal - scenario.start.position).norm();
+        let t_final = t_scale * (distance + 1.0) / (0.55 * scenario.limits.velocity);
+        let guess: [Vector3<f64>; 5] = std::array::from_fn(|k| {
+            let u = (k + 2) as f64 / 7.0;
+            scenario.start.position + (scenario.goal - scenario.start.position) * u.min(1.0)
+        });
+        let boxes: Vec<_> = screened.sweeps().iter().map(|s| s.segment_boxes(t_final)).collect();
+        let pinned = scenario.start.pinned_position(t_final);
+        let patterns: Vec<_> = boxes
+            .iter()
+            .map(|b| {
+                best_pattern(
+                    &segment_hulls(&full_control_points(&pinned, &guess)),
+                    &segment_hull_pinned(),
+                    b,
+                    config.plane_margin_m,
+                    None,
+                )
+            })
+            .collect();
+        let mut stats = SolveStats::default();
+        let a = screened.solve(t_final, &patterns, &boxes, &mut stats);
+        let b = whole.solve(t_final, &patterns, &boxes, &mut stats);
+        match (&a, &b) {
+            (PositionOutcome::Solved(x), PositionOutcome::Solved(y)) => {
+                // clarabel's gap tolerance is relative to the QP's objective, whose size is
+                // set by the goal term's dropped constant α_gp ‖g‖² (≈ 10⁴ here)
+                let objective_size = 1.0 + config.cost.goal_weight * scenario.goal.norm_squared();
+                prop_assert!(
+                    (x.cost - y.cost).abs() <= 1e-6 * objective_size,
+                    "screened {} every row {}", x.cost, y.cost
+                );
+                // (the minimiser itself need not be unique to the tolerance: the jerk weight
+                // is tiny) and it holds every row: the limits, and every plane
+                let q = full_control_points(&pinned, &x.free);
+                let constraints = scenario.limits.position_shape().at::<3>(t_final);
+                let worst = constraints.slack(&q).into_iter().fold(f64::INFINITY, f64::min);
+                prop_assert!(worst >= -1e-9, "a limit is broken by {worst}");
+                let hulls = segment_hulls(&q);
+                for (pattern, boxes) in patterns.iter().zip(&boxes) {
+                    for (s, b) in boxes.iter().enumerate() {
+                        let n = directions()[pattern[s]];
+                        for p in &hulls[s] {
+                            let clearance = n.dot(p) - b.support(&n);
+                            prop_assert!(clearance >= config.plane_margin_m - 1e-6, "segment {s}: {clearance}");
+                        }
+                    }
+                }
+            }
+            (PositionOutcome::Infeasible, PositionOutcome::Infeasible) => {}
+            (x, y) => prop_assert!(false, "screened {x:?}, every row {y:?}"),
+        }
+    }
+}
+
 #[test]
 fn qp_solution_satisfies_every_dynamic_constraint_and_plane() {
     let scenario = blocked_scenario();

@@ -9,8 +9,12 @@
 //! `MAX_ROUNDS` solves without every row holding, or when a relaxed solve ends short of
 //! `Solved` (reduced accuracy, a stop), the whole problem is solved at once.
 //!
+//! `solve_with` runs the same screening with the working-set solves done by the caller (the
+//! expert's position QP is such a projection after a change of variables, and clarabel solves
+//! it as the expert wrote it).
+//!
 //! Why: an interior-point iteration costs about the same per row whether or not the row can
-//! ever be active, and of the sampler's ~170 rows a handful are.
+//! ever be active, and of the sampler's ~170 rows (the expert's ~150) a handful are.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
@@ -111,6 +115,22 @@ impl ScreenedProjection {
 
     /// The minimiser of `problem` (see the module documentation).
     pub fn solve(&mut self, problem: &Projection) -> Result<Solution, QpError> {
+        let settings = self.settings.clone();
+        self.solve_with(problem, |working| {
+            project_on_working_set(problem, working, &settings)
+        })
+    }
+
+    /// The same screening, with each working-set solve done by `solve_rows`: given which rows
+    /// are in the working set, the minimiser (in `problem`'s variables) of the problem cut
+    /// down to them, and the solver's iterations. For a caller whose QP is `problem` after a
+    /// change of variables (the expert's whitened position QP), so that clarabel can see the
+    /// QP as the caller wrote it.
+    pub fn solve_with(
+        &mut self,
+        problem: &Projection,
+        mut solve_rows: impl FnMut(&[bool]) -> Result<(Solution, usize), QpError>,
+    ) -> Result<Solution, QpError> {
         problem.check()?;
         self.stats = ScreeningStats::default();
         let n_rows = problem.n_rows();
@@ -132,8 +152,15 @@ impl ScreenedProjection {
             }
         }
         self.predict_active_rows(problem, &row_scale);
+        let mut solve = |working: &[bool], stats: &mut ScreeningStats| {
+            let (solution, iterations) = solve_rows(working)?;
+            stats.solves += 1;
+            stats.iterations += iterations;
+            stats.working_rows = working.iter().filter(|w| **w).count();
+            Ok::<Solution, QpError>(solution)
+        };
         for _ in 0..MAX_ROUNDS {
-            let solution = self.solve_working_set(problem)?;
+            let solution = solve(&self.in_working_set, &mut self.stats)?;
             let (x, status) = match solution {
                 Solution::Solved {
                     x,
@@ -158,7 +185,7 @@ impl ScreenedProjection {
         }
         self.in_working_set.iter_mut().for_each(|w| *w = true);
         self.stats.whole_problem = true;
-        self.solve_working_set(problem)
+        solve(&self.in_working_set, &mut self.stats)
     }
 
     /// Guesses the active rows with a few sweeps of Hildreth's method (coordinate ascent on
@@ -240,67 +267,70 @@ impl ScreenedProjection {
             *working = *m > 0.0 || *s < 0.0;
         }
     }
+}
 
-    /// One clarabel solve over the working rows and the variables they touch.
-    fn solve_working_set(&mut self, problem: &Projection) -> Result<Solution, QpError> {
-        let n_rows = problem.n_rows();
-        let mut row_index = vec![usize::MAX; n_rows];
-        let mut working_rows = 0;
-        for (i, &w) in self.in_working_set.iter().enumerate() {
-            if w {
-                row_index[i] = working_rows;
-                working_rows += 1;
-            }
+/// One clarabel solve over the working rows and the variables they touch, and its iterations.
+fn project_on_working_set(
+    problem: &Projection,
+    in_working_set: &[bool],
+    settings: &DefaultSettings<f64>,
+) -> Result<(Solution, usize), QpError> {
+    let n_rows = problem.n_rows();
+    let mut row_index = vec![usize::MAX; n_rows];
+    let mut working_rows = 0;
+    for (i, &w) in in_working_set.iter().enumerate() {
+        if w {
+            row_index[i] = working_rows;
+            working_rows += 1;
         }
-        let mut variables = Vec::new();
-        let mut colptr = vec![0usize];
-        let mut rowval = Vec::new();
-        let mut nzval = Vec::new();
-        for col in 0..problem.n_variables() {
-            let start = rowval.len();
-            for k in problem.colptr[col]..problem.colptr[col + 1] {
-                let r = row_index[problem.rowval[k]];
-                if r != usize::MAX {
-                    rowval.push(r);
-                    nzval.push(problem.nzval[k]);
-                }
-            }
-            if rowval.len() > start {
-                variables.push(col);
-                colptr.push(rowval.len());
-            }
-        }
-        // clarabel wants each column's rows in increasing order: the map keeps the order
-        let n = variables.len();
-        let b: Vec<f64> = (0..n_rows)
-            .filter(|&i| self.in_working_set[i])
-            .map(|i| problem.b[i])
-            .collect();
-        let weights: Vec<f64> = variables.iter().map(|&j| problem.weights[j]).collect();
-        let q: Vec<f64> = variables
-            .iter()
-            .map(|&j| -problem.weights[j] * problem.target[j])
-            .collect();
-        let p = CscMatrix::new(n, n, (0..=n).collect(), (0..n).collect(), weights);
-        let a = CscMatrix::new(working_rows, n, colptr, rowval, nzval);
-        let cones = [NonnegativeConeT(working_rows)];
-        let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, self.settings.clone())
-            .map_err(|e| QpError::Setup(format!("{e:?}")))?;
-        solver.solve();
-        self.stats.solves += 1;
-        self.stats.iterations += solver.solution.iterations as usize;
-        self.stats.working_rows = working_rows;
-        Ok(match solution_of(&solver) {
-            Solution::Solved { x: reduced, status } => {
-                let mut x = problem.target.to_vec();
-                for (value, &j) in reduced.iter().zip(&variables) {
-                    x[j] = *value;
-                }
-                Solution::Solved { x, status }
-            }
-            other => other,
-        })
     }
+    let mut variables = Vec::new();
+    let mut colptr = vec![0usize];
+    let mut rowval = Vec::new();
+    let mut nzval = Vec::new();
+    for col in 0..problem.n_variables() {
+        let start = rowval.len();
+        for k in problem.colptr[col]..problem.colptr[col + 1] {
+            let r = row_index[problem.rowval[k]];
+            if r != usize::MAX {
+                rowval.push(r);
+                nzval.push(problem.nzval[k]);
+            }
+        }
+        if rowval.len() > start {
+            variables.push(col);
+            colptr.push(rowval.len());
+        }
+    }
+    // clarabel wants each column's rows in increasing order: the map keeps the order
+    let n = variables.len();
+    let b: Vec<f64> = (0..n_rows)
+        .filter(|&i| in_working_set[i])
+        .map(|i| problem.b[i])
+        .collect();
+    let weights: Vec<f64> = variables.iter().map(|&j| problem.weights[j]).collect();
+    let q: Vec<f64> = variables
+        .iter()
+        .map(|&j| -problem.weights[j] * problem.target[j])
+        .collect();
+    let p = CscMatrix::new(n, n, (0..=n).collect(), (0..n).collect(), weights);
+    let a = CscMatrix::new(working_rows, n, colptr, rowval, nzval);
+    let cones = [NonnegativeConeT(working_rows)];
+    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings.clone())
+        .map_err(|e| QpError::Setup(format!("{e:?}")))?;
+    solver.solve();
+    let iterations = solver.solution.iterations as usize;
+    let solution = match solution_of(&solver) {
+        Solution::Solved { x: reduced, status } => {
+            let mut x = problem.target.to_vec();
+            for (value, &j) in reduced.iter().zip(&variables) {
+                x[j] = *value;
+            }
+            Solution::Solved { x, status }
+        }
+        other => other,
+    };
+    Ok((solution, iterations))
 }
 
 #[cfg(test)]
