@@ -100,7 +100,13 @@ impl SparseQp {
     ) -> QpOutcome {
         stats.qp_solves += 1;
         let clock = std::time::Instant::now();
-        let settings = Self::settings();
+        // Without Ruiz equilibration: on these small, well-scaled working sets it costs
+        // iterations (200 scenarios of each distribution: 11.6 instead of 13.9 iterations per
+        // QP in `id`, 12.3 instead of 19.1 in `ood-tight`; BENCHMARKS.md).
+        let settings = Settings {
+            equilibrate_enable: false,
+            ..Self::settings()
+        };
         let n = qp.q.len();
         let solution = self.screened.solve_with(projection, |working| {
             let mut a_entries = Vec::new();
