@@ -1,5 +1,6 @@
 //! Criterion benchmarks of the students at their default (shipped) sizes: one DDPM denoising
-//! step for 8 rollouts (host engine and Burn), and the MLP forward for 8 heads. Run with
+//! step for 8 rollouts (host engine on one thread and split over two, and Burn), and the MLP
+//! forward for 8 heads. Run with
 //! `RAYON_NUM_THREADS=1 cargo bench -p cgd-models`; the training step is benchmarked in
 //! cgd-train (`cargo bench -p cgd-train`).
 
@@ -39,6 +40,19 @@ fn bench_inference(c: &mut Criterion) {
         b.iter(|| {
             policy.step(&mut state, 2, &mut rng).unwrap();
             black_box(&state.x);
+        })
+    });
+    // the same step with the rollouts split over a 2-worker pool (the planner's `threads = 2`)
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let mut state_2 = policy.begin(&obs, 8, &mut rng);
+    state_2.run_on(std::sync::Arc::new(pool));
+    c.bench_function("ddpm_step_8_rollouts_native_2_threads", |b| {
+        b.iter(|| {
+            policy.step(&mut state_2, 2, &mut rng).unwrap();
+            black_box(&state_2.x);
         })
     });
     c.bench_function("ddpm_begin_8_rollouts_native", |b| {

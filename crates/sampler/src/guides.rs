@@ -4,8 +4,8 @@
 
 use cgd_scenario::Scenario;
 use cgd_trajectory::{
-    clamped_uniform_knots, Action, ConstraintShape, DynamicConstraints, InitialState,
-    FIRST_FREE_POSITION, POSITION_CONTROL_POINTS, POSITION_DEGREE,
+    clamped_uniform_knots, Action, ConstraintShape, InitialState, FIRST_FREE_POSITION,
+    POSITION_CONTROL_POINTS, POSITION_DEGREE,
 };
 use nalgebra::{Vector1, Vector3};
 use serde::{Deserialize, Serialize};
@@ -44,24 +44,16 @@ pub struct TfGuide {
     config: TfGuideConfig,
     position_shape: ConstraintShape,
     yaw_shape: ConstraintShape,
-    position: DynamicConstraints<3>,
-    yaw: DynamicConstraints<1>,
     position_points: Vec<Vector3<f64>>,
     yaw_points: Vec<Vector1<f64>>,
 }
 
 impl TfGuide {
     pub fn new(config: TfGuideConfig, limits: &cgd_trajectory::Limits) -> Self {
-        let position_shape = limits.position_shape();
-        let yaw_shape = limits.yaw_shape();
-        let position = position_shape.at::<3>(1.0);
-        let yaw = yaw_shape.at::<1>(1.0);
         Self {
             config,
-            position_shape,
-            yaw_shape,
-            position,
-            yaw,
+            position_shape: limits.position_shape(),
+            yaw_shape: limits.yaw_shape(),
             position_points: Vec::with_capacity(POSITION_CONTROL_POINTS),
             yaw_points: Vec::with_capacity(cgd_trajectory::YAW_CONTROL_POINTS),
         }
@@ -71,8 +63,6 @@ impl TfGuide {
     pub fn set_limits(&mut self, limits: &cgd_trajectory::Limits) {
         self.position_shape = limits.position_shape();
         self.yaw_shape = limits.yaw_shape();
-        self.position = self.position_shape.at::<3>(1.0);
-        self.yaw = self.yaw_shape.at::<1>(1.0);
     }
 
     /// `t_f ← t_f + α_tf (df/dt_f)_j` at the most violated row `j` of `f = b − A(t_f) q`
@@ -83,10 +73,9 @@ impl TfGuide {
         for _ in 0..self.config.iterations {
             let t = action.t_final_s;
             self.fill_points(start, action);
-            self.position_shape.assemble_into(t, &mut self.position);
-            self.yaw_shape.assemble_into(t, &mut self.yaw);
-            let (f_pos, df_pos) = most_violated_relative(&self.position, &self.position_points);
-            let (f_yaw, df_yaw) = most_violated_relative(&self.yaw, &self.yaw_points);
+            let (f_pos, df_pos) =
+                most_violated_relative(&self.position_shape, t, &self.position_points);
+            let (f_yaw, df_yaw) = most_violated_relative(&self.yaw_shape, t, &self.yaw_points);
             let (f, df) = if f_pos <= f_yaw {
                 (f_pos, df_pos)
             } else {
@@ -126,25 +115,36 @@ impl TfGuide {
     }
 }
 
-/// The smallest relative slack `f_j / limit_j` and `(df/dt_f)_j / limit_j` at that row.
+/// The smallest relative slack `f_j / limit_j` and `(df/dt_f)_j / limit_j` at that row, of
+/// `shape` at `t_final_s`. Each row is read straight from the unit operator, its coefficients
+/// scaled on the way (`u·t_f^-k`, and `u·(−k t_f^(−k−1))` for the derivative): the same
+/// products and sums, in the same order, as applying [`ConstraintShape::at`]'s rows, so the
+/// same numbers to the last bit, without writing the operator out.
 fn most_violated_relative<const D: usize>(
-    constraints: &DynamicConstraints<D>,
+    shape: &ConstraintShape,
+    t_final_s: f64,
     points: &[nalgebra::SVector<f64, D>],
 ) -> (f64, f64) {
+    // t_f^-k and −k t_f^(−k−1) per order (k ≤ 3), computed once
+    let mut scales = [(0.0, 0.0); 4];
+    for (k, scale) in scales.iter_mut().enumerate() {
+        let k = k as i32;
+        *scale = (t_final_s.powi(-k), -(k as f64) * t_final_s.powi(-k - 1));
+    }
     let mut best = (f64::INFINITY, 0.0);
-    for r in 0..constraints.rows().len() {
-        let limit = constraints.row_limit(r);
-        // only the row's band: the other coefficients are exactly zero, so the sums are the
-        // dense ones to the last bit
-        let band = constraints.row_band(r);
-        let value = apply_row(
-            &constraints.operator_row(r)[band.clone()],
-            &points[band.clone()],
-        );
-        let d_value = apply_row(
-            &constraints.d_operator_row_d_tf(r)[band.clone()],
-            &points[band],
-        );
+    for (r, row) in shape.rows().iter().enumerate() {
+        let limit = shape.row_limit(r);
+        let (unit, band) = shape.unit_row_band(r);
+        let (scale, d_scale) = scales.get(row.order).copied().unwrap_or_else(|| {
+            let k = row.order as i32;
+            (t_final_s.powi(-k), -(k as f64) * t_final_s.powi(-k - 1))
+        });
+        let mut value = nalgebra::SVector::<f64, D>::zeros();
+        let mut d_value = nalgebra::SVector::<f64, D>::zeros();
+        for (u, p) in unit.iter().zip(&points[band]) {
+            value += p * (u * scale);
+            d_value += p * (u * d_scale);
+        }
         for axis in 0..D {
             let upper = (limit - value[axis]) / limit;
             if upper < best.0 {
@@ -157,15 +157,6 @@ fn most_violated_relative<const D: usize>(
         }
     }
     best
-}
-
-fn apply_row<const D: usize>(
-    row: &[f64],
-    points: &[nalgebra::SVector<f64, D>],
-) -> nalgebra::SVector<f64, D> {
-    row.iter()
-        .zip(points)
-        .fold(nalgebra::SVector::zeros(), |acc, (c, p)| acc + p * *c)
 }
 
 /// Settings of the collision-avoidance guide.

@@ -106,6 +106,27 @@ impl ConstraintShape {
         &self.bounds
     }
 
+    /// Operator rows (each bounds one derivative control point on every axis).
+    pub fn rows(&self) -> &[RowKind] {
+        &self.rows
+    }
+
+    /// Row `r`'s unit-duration coefficients on its band ([`DynamicConstraints::row_band`]),
+    /// and that band: at `t_f` the row is these times `t_f^-k`.
+    pub fn unit_row_band(&self, r: usize) -> (&[f64], std::ops::Range<usize>) {
+        let band = row_band(self.rows[r], self.n_control);
+        let start = r * self.n_control;
+        (
+            &self.unit_operator[start + band.start..start + band.end],
+            band,
+        )
+    }
+
+    /// The limit of row `r` (its order's bound; infinite when none).
+    pub fn row_limit(&self, r: usize) -> f64 {
+        self.limit_of(self.rows[r].order)
+    }
+
     /// The same shape with other limits (same orders, same order of bounds).
     pub fn with_limits(&self, limits: &[f64]) -> Self {
         let mut shape = self.clone();
