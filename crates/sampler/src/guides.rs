@@ -229,6 +229,51 @@ mod tests {
     use cgd_scenario::{Distribution, DistributionConfig};
     use cgd_trajectory::{Limits, Trajectory};
 
+    proptest::proptest! {
+        /// The fused row scan gives, to the last bit, what the assembled operator
+        /// ([`ConstraintShape::at`]) gives row by row.
+        #[test]
+        fn fused_scan_is_the_assembled_operator_to_the_bit(
+            t_final in 0.3f64..12.0,
+            values in proptest::collection::vec(-4.0f64..4.0, 30),
+        ) {
+            let limits = Limits { velocity: 3.0, acceleration: 6.0, jerk: 40.0, yaw_rate: 1.5 };
+            let shape = limits.position_shape();
+            let points: Vec<Vector3<f64>> = values
+                .chunks_exact(3)
+                .map(|c| Vector3::new(c[0], c[1], c[2]))
+                .collect();
+            let points = &points[..shape.n_control()];
+            let constraints = shape.at::<3>(t_final);
+            let mut reference: (f64, f64) = (f64::INFINITY, 0.0);
+            for r in 0..constraints.rows().len() {
+                let limit = constraints.row_limit(r);
+                let band = constraints.row_band(r);
+                let fold = |row: &[f64]| {
+                    row[band.clone()]
+                        .iter()
+                        .zip(&points[band.clone()])
+                        .fold(Vector3::zeros(), |acc, (c, p)| acc + p * *c)
+                };
+                let value = fold(constraints.operator_row(r));
+                let d_value = fold(constraints.d_operator_row_d_tf(r));
+                for axis in 0..3 {
+                    let upper = (limit - value[axis]) / limit;
+                    if upper < reference.0 {
+                        reference = (upper, -d_value[axis] / limit);
+                    }
+                    let lower = (limit + value[axis]) / limit;
+                    if lower < reference.0 {
+                        reference = (lower, d_value[axis] / limit);
+                    }
+                }
+            }
+            let fused = most_violated_relative(&shape, t_final, points);
+            proptest::prop_assert_eq!(fused.0.to_bits(), reference.0.to_bits());
+            proptest::prop_assert_eq!(fused.1.to_bits(), reference.1.to_bits());
+        }
+    }
+
     fn action(t_final: f64, goal: Vector3<f64>) -> Action {
         Action {
             free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| goal * f),
