@@ -29,7 +29,8 @@ pub struct Planner {
     solvers: Vec<RolloutSolvers>,
     /// The workers when `threads` > 1.
     pool: Option<std::sync::Arc<rayon::ThreadPool>>,
-    tf_guide: Option<(Limits, TfGuide)>,
+    /// One t_f guide per worker thread (its buffers are its own), for one limit set.
+    tf_guides: Option<(Limits, Vec<TfGuide>)>,
     physical: Vec<f32>,
     actions: Vec<Action>,
     /// The DDPM checkpoint's own scheduler, which `inference_*` overrides start from.
@@ -52,7 +53,7 @@ impl Planner {
             envelope: None,
             solvers: Vec::new(),
             pool: None,
-            tf_guide: None,
+            tf_guides: None,
             physical: Vec::new(),
             actions: Vec::new(),
             trained_scheduler,
@@ -209,7 +210,7 @@ impl Planner {
             self.pool = None;
         }
         if config.tf != self.config.tf {
-            self.tf_guide = None;
+            self.tf_guides = None;
         }
         self.config = config;
         self.apply_inference_schedule()?;
@@ -277,7 +278,8 @@ impl Planner {
                         let last = k + 1 == n_steps;
                         apply_guides(
                             &mut self.actions,
-                            self.tf_guide.as_mut().map(|(_, g)| g),
+                            self.tf_guides.as_mut().map(|(_, g)| g.as_mut_slice()),
+                            self.pool.as_deref(),
                             &config,
                             scenario,
                             goal_on,
@@ -312,7 +314,8 @@ impl Planner {
                 let modules = config.modules();
                 apply_guides(
                     &mut self.actions,
-                    self.tf_guide.as_mut().map(|(_, g)| g),
+                    self.tf_guides.as_mut().map(|(_, g)| g.as_mut_slice()),
+                    self.pool.as_deref(),
                     &config,
                     scenario,
                     modules.goal,
@@ -452,8 +455,11 @@ impl Planner {
                 })?;
             self.pool = Some(std::sync::Arc::new(pool));
         }
-        if self.tf_guide.as_ref().map(|(l, _)| l) != Some(limits) {
-            self.tf_guide = Some((*limits, TfGuide::new(self.config.tf.clone(), limits)));
+        if self.tf_guides.as_ref().map(|(l, g)| (l, g.len())) != Some((limits, threads)) {
+            let guides = (0..threads)
+                .map(|_| TfGuide::new(self.config.tf.clone(), limits))
+                .collect();
+            self.tf_guides = Some((*limits, guides));
         }
         Ok(())
     }
@@ -629,7 +635,8 @@ fn shorten_t_final(
 #[allow(clippy::too_many_arguments)]
 fn apply_guides(
     actions: &mut [Action],
-    tf_guide: Option<&mut TfGuide>,
+    tf_guides: Option<&mut [TfGuide]>,
+    pool: Option<&rayon::ThreadPool>,
     config: &SamplerConfig,
     scenario: &Scenario,
     goal_on: bool,
@@ -647,13 +654,31 @@ fn apply_guides(
     }
     if tf_on {
         let t0 = Instant::now();
-        if let Some(guide) = tf_guide {
+        // each rollout's t_f on its own: on the workers in contiguous chunks, the same numbers
+        let guide_each = |guide: &mut TfGuide, actions: &mut [Action]| {
             for a in actions.iter_mut().filter(|a| action_is_finite(a)) {
                 a.t_final_s = a
                     .t_final_s
                     .clamp(config.tf.min_t_final_s, config.tf.max_t_final_s);
                 guide.apply(&scenario.start, a);
             }
+        };
+        match (tf_guides, pool) {
+            (Some(guides), Some(pool)) if guides.len() > 1 && actions.len() > 1 => {
+                let chunk = actions.len().div_ceil(guides.len());
+                pool.install(|| {
+                    actions
+                        .par_chunks_mut(chunk)
+                        .zip(guides.par_iter_mut())
+                        .for_each(|(actions, guide)| guide_each(guide, actions))
+                });
+            }
+            (Some(guides), _) => {
+                if let Some(guide) = guides.first_mut() {
+                    guide_each(guide, actions);
+                }
+            }
+            (None, _) => {}
         }
         timing.tf_guide_ms += ms(t0);
     }
