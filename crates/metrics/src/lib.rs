@@ -155,9 +155,10 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
         .map(|a| a[0] * a[0] * yaw.segment_duration_s())
         .sum();
 
-    // Dense pass.
-    let position_poly = PiecewisePolynomial::from_spline(position);
-    let yaw_poly = PiecewisePolynomial::from_spline(yaw);
+    // Dense pass (the polynomials from the derivative curves above).
+    let position_poly =
+        PiecewisePolynomial::with_derivatives(position, &[velocity_cp, acceleration_cp, jerk_cp]);
+    let yaw_poly = PiecewisePolynomial::with_derivatives(yaw, &[yaw_rate_cp, yaw_acceleration_cp]);
     // The FOV term watches the obstacle the students observe.
     let watched = scenario.observed_obstacle();
     let obstacle_poly = PiecewisePolynomial::from_spline(&watched.path);

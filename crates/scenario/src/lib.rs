@@ -125,6 +125,9 @@ impl Scenario {
     /// closest to the straight start–goal segment over [`Scenario::observed_window_s`]
     /// (sampled every [`OBSERVED_RULE_PERIOD_S`]); the lowest index wins a tie.
     pub fn observed_obstacle_index(&self) -> usize {
+        if self.obstacles.len() < 2 {
+            return 0;
+        }
         let window = self.observed_window_s();
         let steps = (window / OBSERVED_RULE_PERIOD_S).ceil().max(1.0) as usize;
         let closest = |o: &Obstacle| {

@@ -338,16 +338,33 @@ pub struct PiecewisePolynomial<const D: usize> {
 
 impl<const D: usize> PiecewisePolynomial<D> {
     pub fn from_spline(spline: &BSpline<D>) -> Self {
+        let mut derivatives: Vec<BSpline<D>> = Vec::with_capacity(spline.degree());
+        for _ in 0..spline.degree() {
+            let next = derivatives.last().unwrap_or(spline).derivative();
+            derivatives.push(next);
+        }
+        Self::with_derivatives(spline, &derivatives)
+    }
+
+    /// The same polynomial from a spline and its derivative curves (`derivatives[k − 1]` the
+    /// k-th, as [`BSpline::derivative`] makes them), for a caller that has them already; too
+    /// few are made here.
+    pub fn with_derivatives(spline: &BSpline<D>, derivatives: &[BSpline<D>]) -> Self {
         let p = spline.degree();
+        if derivatives.len() < p {
+            return Self::from_spline(spline);
+        }
         let h = spline.segment_duration_s();
         let segments = spline.segments();
         // Taylor coefficients c_k = f^(k)(t0) / k! of each segment, from the derivative splines.
         let mut taylor = vec![SVector::<f64, D>::zeros(); segments * (p + 1)];
-        let mut derivative = spline.clone();
         let mut factorial = 1.0;
-        for k in 0..=p {
+        for (k, derivative) in std::iter::once(spline)
+            .chain(derivatives)
+            .enumerate()
+            .take(p + 1)
+        {
             if k > 0 {
-                derivative = derivative.derivative();
                 factorial *= k as f64;
             }
             for s in 0..segments {
