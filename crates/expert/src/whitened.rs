@@ -29,17 +29,24 @@ impl Whitening {
         h.cholesky().map(|cholesky| Self { cholesky })
     }
 
-    /// `v` with `L⁻¹` applied to each axis's 5 numbers (variables point-major: `3k + axis`).
-    fn forward(&self, v: &mut [f64]) {
+    /// `v` (variables point-major: `3k + axis`) with `map` applied in place to each axis's 5
+    /// numbers.
+    fn per_axis(v: &mut [f64], map: impl Fn(&mut PointVector)) {
         for axis in 0..3 {
             let mut part = PointVector::from_fn(|k, _| v[3 * k + axis]);
-            self.cholesky
-                .l_dirty()
-                .solve_lower_triangular_mut(&mut part);
+            map(&mut part);
             for k in 0..POINTS {
                 v[3 * k + axis] = part[k];
             }
         }
+    }
+
+    /// `v ← L⁻¹ v` per axis.
+    fn forward(&self, v: &mut [f64]) {
+        let l = self.cholesky.l_dirty();
+        Self::per_axis(v, |part| {
+            l.solve_lower_triangular_mut(part);
+        });
     }
 
     /// The projection's target `y₀ = −L⁻¹ q`.
@@ -58,29 +65,20 @@ impl Whitening {
 
     /// The projection's variables from the QP's: `y = Lᵀ x` per axis.
     pub(crate) fn whiten(&self, x: &[f64]) -> Vec<f64> {
-        let mut y = vec![0.0; POSITION_VARIABLES];
+        let mut y = x.to_vec();
         let l = self.cholesky.l();
-        for axis in 0..3 {
-            let part = l.tr_mul(&PointVector::from_fn(|k, _| x[3 * k + axis]));
-            for k in 0..POINTS {
-                y[3 * k + axis] = part[k];
-            }
-        }
+        Self::per_axis(&mut y, |part| *part = l.tr_mul(part));
         y
     }
 
     /// The QP's variables from the projection's: `x = L⁻ᵀ y` per axis.
     pub(crate) fn unwhiten(&self, y: &[f64]) -> [f64; POSITION_VARIABLES] {
         let mut x = [0.0; POSITION_VARIABLES];
-        for axis in 0..3 {
-            let mut part = PointVector::from_fn(|k, _| y[3 * k + axis]);
-            self.cholesky
-                .l_dirty()
-                .tr_solve_lower_triangular_mut(&mut part);
-            for k in 0..POINTS {
-                x[3 * k + axis] = part[k];
-            }
-        }
+        x.copy_from_slice(&y[..POSITION_VARIABLES]);
+        let l = self.cholesky.l_dirty();
+        Self::per_axis(&mut x, |part| {
+            l.tr_solve_lower_triangular_mut(part);
+        });
         x
     }
 }
