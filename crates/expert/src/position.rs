@@ -7,7 +7,10 @@
 //! acceleration and jerk control point within the (slightly tightened) per-axis limits, and
 //! the 4 Bézier control points of every segment (linear in q; their hull encloses the segment
 //! and is tighter than that of the 4 B-spline control points) beyond that segment's separating
-//! plane, one plane per obstacle per segment.
+//! plane, one plane per obstacle per segment. Solved on the rows that can bind (`whitened`:
+//! screening on the QP written as a projection, clarabel on the QP as written over those rows,
+//! every other row checked at the answer); clarabel on every row where the Hessian has no
+//! Cholesky factor.
 
 #![allow(clippy::needless_range_loop)] // index loops mirror the matrix algebra
 
