@@ -420,7 +420,7 @@ pub fn generate_with_planner(
         let shown = output.display().to_string();
         let existing = crate::read::read_dataset(&output)?;
         let same = match &existing.metadata {
-            Some(m) => m.config_toml == identity || m.config()?.identity_toml()? == identity,
+            Some(m) => m.made_with(&identity),
             None => false,
         };
         return match existing.metadata {

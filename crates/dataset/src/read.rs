@@ -113,6 +113,18 @@ impl DatasetMetadata {
     pub fn config(&self) -> Result<DatasetConfig, DatasetError> {
         DatasetConfig::parse(&self.config_toml, &format!("{METADATA_NAME}.config_toml"))
     }
+
+    /// Whether the file was made with the config whose identity TOML is `identity`: the same
+    /// text, or a config that reads back to it. A stored config this version cannot read (a
+    /// field renamed or dropped since it was written) is another config, not an error: the
+    /// expert (or whatever the field set) has changed since.
+    pub fn made_with(&self, identity: &str) -> bool {
+        self.config_toml == identity
+            || self
+                .config()
+                .and_then(|config| config.identity_toml())
+                .is_ok_and(|stored| stored == identity)
+    }
 }
 
 /// A data set read back.

@@ -253,6 +253,30 @@ fn complete_output_is_recognised_and_left_alone() {
     }
 }
 
+#[test]
+fn a_stored_config_this_version_cannot_read_is_another_config() {
+    let config = DatasetConfig::default();
+    let identity = config.identity_toml().unwrap();
+    let metadata = |config_toml: String| DatasetMetadata {
+        name: "x".into(),
+        distribution: config.distribution,
+        config_toml,
+        seed: 0,
+        scenarios: 1,
+        solved: 1,
+        infeasible: 0,
+        demonstrations: 1,
+        crate_version: String::new(),
+        schema_version: 1,
+    };
+    assert!(metadata(identity.clone()).made_with(&identity));
+    // the same config with a field an older expert had: not the same, and no error
+    let renamed = identity.replace("[expert]", "[expert]\nt_final_golden_iterations = 6");
+    assert_ne!(renamed, identity);
+    assert!(!metadata(renamed).made_with(&identity));
+    assert!(!metadata("not toml [".into()).made_with(&identity));
+}
+
 /// Runs `config` with an expert that fails at scenario `fail_at`, on one worker, so that the
 /// partial file left behind holds exactly scenarios `0..fail_at` (with more workers the
 /// failure may come before earlier scenarios are written).

@@ -121,11 +121,12 @@ pub fn run_simulation(
     let config_path = out_dir.join("config.json");
     if options.resume {
         if let Ok(text) = std::fs::read_to_string(&config_path) {
-            let earlier: SimConfig = serde_json::from_str(&text).map_err(|e| SimError::Parse {
-                path: config_path.clone(),
-                message: e.to_string(),
-            })?;
-            if comparable(&earlier)? != comparable(config)? {
+            // a config this version cannot read (a field renamed since) is another config
+            let same = match serde_json::from_str::<SimConfig>(&text) {
+                Ok(earlier) => comparable(&earlier)? == comparable(config)?,
+                Err(_) => false,
+            };
+            if !same {
                 return Err(SimError::Resume(format!(
                     "{} was written by a run with a different config: resume with the same one, or start afresh without --resume",
                     config_path.display()

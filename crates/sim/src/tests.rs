@@ -168,6 +168,7 @@ fn resume_keeps_finished_episodes() {
         assert!(dir.path().join(name).exists(), "{name}");
     }
     // a different config is refused on resume
+    let local_goal_m = config.loop_.local_goal_m;
     config.loop_.local_goal_m = 2.5;
     let e = run_simulation(
         &config,
@@ -180,6 +181,27 @@ fn resume_keeps_finished_episodes() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("--resume"), "{e}");
+    // and so is a stored config this version cannot read (a field an older version had)
+    config.loop_.local_goal_m = local_goal_m;
+    let stored = dir.path().join("config.json");
+    let mut value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stored).unwrap()).unwrap();
+    value["field_of_an_older_version"] = serde_json::json!(6);
+    std::fs::write(&stored, value.to_string()).unwrap();
+    let e = run_simulation(
+        &config,
+        dir.path(),
+        &RunOptions {
+            resume: true,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("different config") && e.contains("--resume"),
+        "{e}"
+    );
 }
 
 /// Plans with the expert, then fails on its fourth call.
