@@ -191,8 +191,8 @@ fn refine_t_final(
     let factor = config.t_final_scan_factor;
     let mut search = Bracket {
         best: first,
-        below: None,
-        above: None,
+        below_s: None,
+        above_s: None,
     };
     let mut step = |search: &mut Bracket, t: f64, stats: &mut SolveStats| {
         search.try_t_final(problem, t, allowed, stats)
@@ -208,16 +208,16 @@ fn refine_t_final(
         }
     }
     // Down while the cost falls.
-    while search.below.is_none() {
+    while search.below_s.is_none() {
         let t_next = search.best.t_final_s * factor;
         if t_next < t_lower {
-            search.below = Some((t_lower, f64::INFINITY));
+            search.below_s = Some(t_lower);
             break;
         }
         step(&mut search, t_next, stats);
     }
     // The bracket's upper end, where no scan went above the best.
-    if search.above.is_none() && config.t_final_bracket_evaluations > 0 {
+    if search.above_s.is_none() && config.t_final_bracket_evaluations > 0 {
         let t_next = (search.best.t_final_s / factor).min(t_max);
         if t_next > search.best.t_final_s {
             step(&mut search, t_next, stats);
@@ -228,8 +228,8 @@ fn refine_t_final(
     let tolerance = config.t_final_tolerance.max(1e-6);
     for _ in 0..config.t_final_bracket_evaluations {
         let b = search.best.t_final_s;
-        let below_width = search.below.map_or(0.0, |(a, _)| (b / a).ln());
-        let above_width = search.above.map_or(0.0, |(c, _)| (c / b).ln());
+        let below_width = search.below_s.map_or(0.0, |a| (b / a).ln());
+        let above_width = search.above_s.map_or(0.0, |c| (c / b).ln());
         if below_width.max(above_width) <= tolerance {
             break;
         }
@@ -244,11 +244,11 @@ fn refine_t_final(
 }
 
 /// The `t_f` search's state: the best solution so far, and the evaluated `t_f` nearest its
-/// own from below and from above, with their costs (∞ for a failed evaluation).
+/// own from below and from above (each costlier than the best, or failed).
 struct Bracket {
     best: PositionSolution,
-    below: Option<(f64, f64)>,
-    above: Option<(f64, f64)>,
+    below_s: Option<f64>,
+    above_s: Option<f64>,
 }
 
 impl Bracket {
@@ -262,27 +262,23 @@ impl Bracket {
         allowed: Option<&[bool]>,
         stats: &mut SolveStats,
     ) -> bool {
-        let (t_before, cost_before) = (self.best.t_final_s, self.best.cost);
-        let cost = match problem.scp(t, &self.best.free, allowed, stats) {
-            PositionOutcome::Solved(solution) => {
-                let cost = solution.cost;
-                if cost < cost_before {
-                    self.best = solution;
-                }
-                cost
+        let t_before = self.best.t_final_s;
+        let improved = match problem.scp(t, &self.best.free, allowed, stats) {
+            PositionOutcome::Solved(solution) if solution.cost < self.best.cost => {
+                self.best = solution;
+                true
             }
-            _ => f64::INFINITY,
+            _ => false,
         };
-        let improved = cost < cost_before;
         let (near_side, far_side) = if t < t_before {
-            (&mut self.below, &mut self.above)
+            (&mut self.below_s, &mut self.above_s)
         } else {
-            (&mut self.above, &mut self.below)
+            (&mut self.above_s, &mut self.below_s)
         };
         if improved {
-            *far_side = Some((t_before, cost_before));
+            *far_side = Some(t_before);
         } else {
-            *near_side = Some((t, cost));
+            *near_side = Some(t);
         }
         improved
     }
