@@ -94,11 +94,11 @@ pub struct ExpertConfig {
     pub t_final_max_s: f64,
     /// Each step of the downward `t_f` scan multiplies `t_f` by this factor (in (0, 1)).
     pub t_final_scan_factor: f64,
-    /// Most `t_f` evaluated by the bisection of the bracket the scan leaves (0: the scan's
-    /// best is kept).
+    /// Most new `t_f` evaluated by the golden-section search inside the bracket the scan
+    /// leaves (0: the scan's best is kept).
     pub t_final_bracket_evaluations: usize,
-    /// The bisection stops when the bracket's part below the best (and above, where a cheaper
-    /// `t_f` could be) is narrower than this, relative (0.01 = 1 %).
+    /// The golden-section search stops when both parts of the bracket (below and above the
+    /// best) are narrower than this, relative (0.01 = 1 %).
     pub t_final_tolerance: f64,
     /// Two modes closer than this everywhere (same normalised time) are one (m).
     pub dedupe_distance_m: f64,

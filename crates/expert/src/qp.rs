@@ -61,10 +61,9 @@ impl SparseQp {
             input_sparse_dropzeros: false,
             max_iter: 100,
             // The margins on the limits and planes absorb far more than these tolerances.
-            tol_feas: 1e-7,
-
             tol_gap_abs: 1e-7,
             tol_gap_rel: 1e-7,
+            tol_feas: 1e-7,
             ..Settings::default()
         }
     }

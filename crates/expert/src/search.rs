@@ -174,8 +174,7 @@ const GOLDEN_FRACTION: f64 = 0.381_966_011_250_105_1;
 /// Refines one guess's first solution over `t_f`: up while the goal is missed, down by
 /// `t_final_scan_factor` while the cost falls, then a golden-section search (on `ln t_f`)
 /// inside the bracket the scans leave. The scans' own points are the bracket's ends and its
-/// middle, so every new evaluation narrows it (the old search evaluated two fresh points and
-/// then one per step, all inside the same interval).
+/// middle, so every new evaluation narrows it.
 fn refine_t_final(
     problem: &mut PositionProblem,
     first: PositionSolution,

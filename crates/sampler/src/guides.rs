@@ -125,20 +125,24 @@ fn most_violated_relative<const D: usize>(
     t_final_s: f64,
     points: &[nalgebra::SVector<f64, D>],
 ) -> (f64, f64) {
-    // t_f^-k and −k t_f^(−k−1) per order (k ≤ 3), computed once
-    let mut scales = [(0.0, 0.0); 4];
-    for (k, scale) in scales.iter_mut().enumerate() {
-        let k = k as i32;
-        *scale = (t_final_s.powi(-k), -(k as f64) * t_final_s.powi(-k - 1));
-    }
+    // t_f^-k, −k t_f^(−k−1) and the limit of each order, computed once per call (k ≤ 3 in a
+    // table; a higher order, which no shape here has, as it comes)
+    let per_order = |order: usize| {
+        let k = order as i32;
+        (
+            t_final_s.powi(-k),
+            -(k as f64) * t_final_s.powi(-k - 1),
+            shape.limit_of(order),
+        )
+    };
+    let table: [(f64, f64, f64); 4] = std::array::from_fn(per_order);
     let mut best = (f64::INFINITY, 0.0);
     for (r, row) in shape.rows().iter().enumerate() {
-        let limit = shape.row_limit(r);
         let (unit, band) = shape.unit_row_band(r);
-        let (scale, d_scale) = scales.get(row.order).copied().unwrap_or_else(|| {
-            let k = row.order as i32;
-            (t_final_s.powi(-k), -(k as f64) * t_final_s.powi(-k - 1))
-        });
+        let (scale, d_scale, limit) = table
+            .get(row.order)
+            .copied()
+            .unwrap_or_else(|| per_order(row.order));
         let mut value = nalgebra::SVector::<f64, D>::zeros();
         let mut d_value = nalgebra::SVector::<f64, D>::zeros();
         for (u, p) in unit.iter().zip(&points[band]) {

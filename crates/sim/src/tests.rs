@@ -137,6 +137,14 @@ fn bad_periods_and_unknown_keys_are_refused_by_field() {
     );
 }
 
+/// Rewrites the JSON file at `path` through `edit`.
+fn edit_json(path: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let mut value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    edit(&mut value);
+    std::fs::write(path, value.to_string()).unwrap();
+}
+
 #[test]
 fn resume_keeps_finished_episodes() {
     let dir = tempfile::tempdir().unwrap();
@@ -146,21 +154,21 @@ fn resume_keeps_finished_episodes() {
     assert_eq!(first.rows[0].episodes, 1);
     assert_eq!(first.rows[0].success_pct, 100.0);
     // mark episode 0's record: a resumed run must keep it as it is
-    let record = dir.path().join("episodes/expert/records/000.json");
-    let mut value: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
-    value["queries"] = serde_json::json!(123_456);
-    std::fs::write(&record, value.to_string()).unwrap();
+    edit_json(&dir.path().join("episodes/expert/records/000.json"), |v| {
+        v["queries"] = serde_json::json!(123_456)
+    });
     config.episodes = 2;
-    let resumed = run_simulation(
-        &config,
-        dir.path(),
-        &RunOptions {
-            resume: true,
-            ..RunOptions::default()
-        },
-    )
-    .unwrap();
+    let resume = |config: &SimConfig| {
+        run_simulation(
+            config,
+            dir.path(),
+            &RunOptions {
+                resume: true,
+                ..RunOptions::default()
+            },
+        )
+    };
+    let resumed = resume(&config).unwrap();
     assert_eq!(resumed.rows[0].episodes, 2);
     assert!(resumed.rows[0].queries > 123_456, "{:?}", resumed.rows[0]);
     assert!(dir.path().join("episodes/expert/001.json").exists());
@@ -170,34 +178,14 @@ fn resume_keeps_finished_episodes() {
     // a different config is refused on resume
     let local_goal_m = config.loop_.local_goal_m;
     config.loop_.local_goal_m = 2.5;
-    let e = run_simulation(
-        &config,
-        dir.path(),
-        &RunOptions {
-            resume: true,
-            ..RunOptions::default()
-        },
-    )
-    .unwrap_err()
-    .to_string();
+    let e = resume(&config).unwrap_err().to_string();
     assert!(e.contains("--resume"), "{e}");
     // and so is a stored config this version cannot read (a field an older version had)
     config.loop_.local_goal_m = local_goal_m;
-    let stored = dir.path().join("config.json");
-    let mut value: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&stored).unwrap()).unwrap();
-    value["field_of_an_older_version"] = serde_json::json!(6);
-    std::fs::write(&stored, value.to_string()).unwrap();
-    let e = run_simulation(
-        &config,
-        dir.path(),
-        &RunOptions {
-            resume: true,
-            ..RunOptions::default()
-        },
-    )
-    .unwrap_err()
-    .to_string();
+    edit_json(&dir.path().join("config.json"), |v| {
+        v["field_of_an_older_version"] = serde_json::json!(6)
+    });
+    let e = resume(&config).unwrap_err().to_string();
     assert!(
         e.contains("different config") && e.contains("--resume"),
         "{e}"

@@ -122,11 +122,6 @@ impl ConstraintShape {
         )
     }
 
-    /// The limit of row `r` (its order's bound; infinite when none).
-    pub fn row_limit(&self, r: usize) -> f64 {
-        self.limit_of(self.rows[r].order)
-    }
-
     /// The same shape with other limits (same orders, same order of bounds).
     pub fn with_limits(&self, limits: &[f64]) -> Self {
         let mut shape = self.clone();
@@ -182,7 +177,8 @@ impl ConstraintShape {
         }
     }
 
-    fn limit_of(&self, order: usize) -> f64 {
+    /// The bound on derivatives of `order` (infinite when none).
+    pub fn limit_of(&self, order: usize) -> f64 {
         self.bounds
             .iter()
             .find(|b| b.order == order)
