@@ -164,14 +164,20 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
     let obstacle_poly = PiecewisePolynomial::from_spline(&watched.path);
     let obstacle_horizon = watched.path.t_final_s();
     let cos_half_angle = config.fov_half_angle_deg.to_radians().cos();
+    let amax = |x: Vector3<f64>| x.iter().map(|c| c.abs()).fold(0.0f64, f64::max);
     let mut dense_usage = LimitUsage::default();
     let mut outside_fov = 0usize;
     let mut samples = 0usize;
+    // a cubic's jerk is constant on a segment: read once on each segment a sample falls in
+    let jerk_is_piecewise_constant = position.degree() <= 3;
+    let mut jerk_segment = None;
     for t in sample_times(t_final, config.sample_period_s) {
         samples += 1;
-        let p = position_poly.value(t);
+        let (segment, tau_s) = position_poly.locate(t);
+        let p = position_poly.derivative_on(segment, tau_s, 0);
         let center = obstacle_poly.value(t.min(obstacle_horizon));
-        let psi = yaw_poly.value(t)[0];
+        let (yaw_segment, yaw_tau_s) = yaw_poly.locate(t);
+        let psi = yaw_poly.derivative_on(yaw_segment, yaw_tau_s, 0)[0];
         let to_obstacle = center - p;
         let distance = to_obstacle.norm();
         let cos_angle = if distance > 1e-9 {
@@ -183,16 +189,17 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
         if cos_angle < cos_half_angle {
             outside_fov += 1;
         }
-        let v = position_poly.derivative(t, 1);
-        let a = position_poly.derivative(t, 2);
-        let j = position_poly.derivative(t, 3);
-        let amax = |x: Vector3<f64>| x.iter().map(|c| c.abs()).fold(0.0f64, f64::max);
+        let v = position_poly.derivative_on(segment, tau_s, 1);
+        let a = position_poly.derivative_on(segment, tau_s, 2);
         dense_usage.velocity = dense_usage.velocity.max(amax(v) / limits.velocity);
         dense_usage.acceleration = dense_usage.acceleration.max(amax(a) / limits.acceleration);
-        dense_usage.jerk = dense_usage.jerk.max(amax(j) / limits.jerk);
-        dense_usage.yaw_rate = dense_usage
-            .yaw_rate
-            .max(yaw_poly.derivative(t, 1)[0].abs() / limits.yaw_rate);
+        if !jerk_is_piecewise_constant || jerk_segment != Some(segment) {
+            jerk_segment = Some(segment);
+            let j = position_poly.derivative_on(segment, tau_s, 3);
+            dense_usage.jerk = dense_usage.jerk.max(amax(j) / limits.jerk);
+        }
+        let yaw_rate = yaw_poly.derivative_on(yaw_segment, yaw_tau_s, 1)[0];
+        dense_usage.yaw_rate = dense_usage.yaw_rate.max(yaw_rate.abs() / limits.yaw_rate);
     }
     let fov_fraction = outside_fov as f64 / samples.max(1) as f64;
     let goal_error = position.value(t_final) - scenario.goal;

@@ -394,22 +394,29 @@ impl<const D: usize> PiecewisePolynomial<D> {
         }
     }
 
-    fn locate(&self, t_s: f64) -> (usize, f64) {
+    /// The segment holding `t_s` (clamped to the span's segments) and the time into it (s).
+    pub fn locate(&self, t_s: f64) -> (usize, f64) {
         let s = ((t_s.max(0.0) / self.segment_duration_s) as usize).min(self.segments - 1);
         (s, t_s - s as f64 * self.segment_duration_s)
     }
 
     /// The `order`-th derivative at `t_s` (clamped to the span's segments).
     pub fn derivative(&self, t_s: f64, order: usize) -> SVector<f64, D> {
+        let (segment, tau_s) = self.locate(t_s);
+        self.derivative_on(segment, tau_s, order)
+    }
+
+    /// The `order`-th derivative `tau_s` into `segment` (as [`Self::locate`] gives them), for
+    /// a caller that wants several orders at one time without locating it again.
+    pub fn derivative_on(&self, segment: usize, tau_s: f64, order: usize) -> SVector<f64, D> {
         if order > self.degree {
             return SVector::zeros();
         }
-        let (s, tau) = self.locate(t_s);
-        let start = s * (self.degree + 1);
+        let start = segment * (self.degree + 1);
         let c = &self.coefficients[order][start..start + self.degree + 1 - order];
         c.iter()
             .rev()
-            .fold(SVector::zeros(), |acc, ck| acc * tau + ck)
+            .fold(SVector::zeros(), |acc, ck| acc * tau_s + ck)
     }
 
     pub fn value(&self, t_s: f64) -> SVector<f64, D> {
