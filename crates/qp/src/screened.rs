@@ -84,7 +84,8 @@ pub struct ScreeningStats {
     pub whole_problem: bool,
 }
 
-/// Sweeps of Hildreth's method that guess the first working set, at most.
+/// Sweeps of Hildreth's method that guess the first working set, at most (by default; see
+/// [`ScreenedProjection::with_prediction_sweeps`]).
 const PREDICTION_SWEEPS: usize = 30;
 
 /// Relaxed solves before the whole problem is solved at once.
@@ -96,6 +97,61 @@ pub struct ScreenedProjection {
     stats: ScreeningStats,
     slack: Vec<f64>,
     in_working_set: Vec<bool>,
+    prediction_sweeps: usize,
+    hildreth: HildrethScratch,
+}
+
+/// The buffers of [`ScreenedProjection::predict_active_rows`], kept between calls.
+#[derive(Default)]
+struct HildrethScratch {
+    /// Each row's `a Q⁻¹ aᵀ`.
+    row_scale: Vec<f64>,
+    /// A's rows (compressed sparse rows): row `r` is `row_start[r]..row_start[r + 1]`.
+    row_start: Vec<usize>,
+    fill: Vec<usize>,
+    row_col: Vec<usize>,
+    row_val: Vec<f64>,
+    x: Vec<f64>,
+    multiplier: Vec<f64>,
+    moving: Vec<usize>,
+    moved: Vec<usize>,
+}
+
+/// What one Hildreth step reads: the rows (CSR), their bounds and scales, Q's diagonal.
+struct HildrethRows<'a> {
+    b: &'a [f64],
+    weights: &'a [f64],
+    row_scale: &'a [f64],
+    row_start: &'a [usize],
+    row_col: &'a [usize],
+    row_val: &'a [f64],
+}
+
+impl HildrethRows<'_> {
+    /// Row `r`'s own projection: its multiplier's step (kept ≥ 0 in total), applied to `x`;
+    /// `largest_step` keeps the largest move in Q's norm.
+    #[inline(always)]
+    fn step(&self, r: usize, x: &mut [f64], multiplier: &mut [f64], largest_step: &mut f64) -> f64 {
+        let scale = self.row_scale[r];
+        if scale <= 0.0 {
+            return 0.0;
+        }
+        let entries = self.row_start[r]..self.row_start[r + 1];
+        let ax: f64 = entries
+            .clone()
+            .map(|k| self.row_val[k] * x[self.row_col[k]])
+            .sum();
+        let step = ((ax - self.b[r]) / scale).max(-multiplier[r]);
+        if step != 0.0 {
+            *largest_step = largest_step.max(step.abs() * scale.sqrt());
+            multiplier[r] += step;
+            for k in entries {
+                let j = self.row_col[k];
+                x[j] -= step * self.row_val[k] / self.weights[j];
+            }
+        }
+        step
+    }
 }
 
 impl ScreenedProjection {
@@ -105,7 +161,17 @@ impl ScreenedProjection {
             stats: ScreeningStats::default(),
             slack: Vec::new(),
             in_working_set: Vec::new(),
+            prediction_sweeps: PREDICTION_SWEEPS,
+            hildreth: HildrethScratch::default(),
         }
+    }
+
+    /// At most `sweeps` Hildreth sweeps guess the first working set (30 by default). The
+    /// answer does not depend on it (every row is checked at the end); fewer sweeps cost less
+    /// but may guess fewer of the binding rows, and each row missed costs another solve.
+    pub fn with_prediction_sweeps(mut self, sweeps: usize) -> Self {
+        self.prediction_sweeps = sweeps;
+        self
     }
 
     /// The last solve's counts.
@@ -144,14 +210,7 @@ impl ScreenedProjection {
                 status: SolverStatus::Solved,
             });
         }
-        // Each row's `a Q⁻¹ aᵀ = Σ_j a_j² / w_j`: how far one unit of its multiplier moves it.
-        let mut row_scale = vec![0.0f64; n_rows];
-        for col in 0..problem.n_variables() {
-            for k in problem.colptr[col]..problem.colptr[col + 1] {
-                row_scale[problem.rowval[k]] += problem.nzval[k].powi(2) / problem.weights[col];
-            }
-        }
-        self.predict_active_rows(problem, &row_scale);
+        self.predict_active_rows(problem);
         let mut solve = |working: &[bool], stats: &mut ScreeningStats| {
             let (solution, iterations) = solve_rows(working)?;
             stats.solves += 1;
@@ -191,20 +250,43 @@ impl ScreenedProjection {
     /// Guesses the active rows with a few sweeps of Hildreth's method (coordinate ascent on
     /// the dual of the projection, each step a row's own closed-form projection): the rows
     /// with a positive multiplier, and those still violated, form the first working set.
-    fn predict_active_rows(&mut self, problem: &Projection, row_scale: &[f64]) {
+    fn predict_active_rows(&mut self, problem: &Projection) {
         let n_rows = problem.n_rows();
+        let HildrethScratch {
+            row_scale,
+            row_start,
+            fill,
+            row_col,
+            row_val,
+            x,
+            multiplier,
+            moving,
+            moved,
+        } = &mut self.hildreth;
+        // Each row's `a Q⁻¹ aᵀ = Σ_j a_j² / w_j`: how far one unit of its multiplier moves it.
+        row_scale.clear();
+        row_scale.resize(n_rows, 0.0);
+        for col in 0..problem.n_variables() {
+            for k in problem.colptr[col]..problem.colptr[col + 1] {
+                row_scale[problem.rowval[k]] += problem.nzval[k].powi(2) / problem.weights[col];
+            }
+        }
         // rows of A (CSR) from its columns
-        let mut row_start = vec![0usize; n_rows + 1];
+        row_start.clear();
+        row_start.resize(n_rows + 1, 0);
         for &r in problem.rowval {
             row_start[r + 1] += 1;
         }
         for r in 0..n_rows {
             row_start[r + 1] += row_start[r];
         }
-        let mut fill = row_start.clone();
+        fill.clear();
+        fill.extend_from_slice(row_start);
         let nnz = problem.rowval.len();
-        let mut row_col = vec![0usize; nnz];
-        let mut row_val = vec![0.0f64; nnz];
+        row_col.clear();
+        row_col.resize(nnz, 0);
+        row_val.clear();
+        row_val.resize(nnz, 0.0);
         for col in 0..problem.n_variables() {
             for k in problem.colptr[col]..problem.colptr[col + 1] {
                 let r = problem.rowval[k];
@@ -213,55 +295,48 @@ impl ScreenedProjection {
                 fill[r] += 1;
             }
         }
-        let mut x = problem.target.to_vec();
-        let mut multiplier = vec![0.0f64; n_rows];
+        x.clear();
+        x.extend_from_slice(problem.target);
+        multiplier.clear();
+        multiplier.resize(n_rows, 0.0);
+        moving.clear();
         // Every `FULL_SWEEP_EVERY`-th sweep visits every row; the sweeps between visit only the
         // rows that moved in the last full one (the others were inactive and satisfied).
         const FULL_SWEEP_EVERY: usize = 4;
-        let mut moving: Vec<usize> = Vec::new();
-        let all_rows: Vec<usize> = (0..n_rows).collect();
-        for sweep in 0..PREDICTION_SWEEPS {
-            let full = sweep % FULL_SWEEP_EVERY == 0;
-            let visit = if full {
-                moving.clear();
-                all_rows.as_slice()
-            } else {
-                moving.as_slice()
-            };
+        let rows = HildrethRows {
+            b: problem.b,
+            weights: problem.weights,
+            row_scale,
+            row_start,
+            row_col,
+            row_val,
+        };
+        for sweep in 0..self.prediction_sweeps {
             let mut largest_step = 0.0f64;
-            let mut moved = Vec::new();
-            for &r in visit {
-                if row_scale[r] <= 0.0 {
-                    continue;
-                }
-                let entries = row_start[r]..row_start[r + 1];
-                let ax: f64 = entries.clone().map(|k| row_val[k] * x[row_col[k]]).sum();
-                let step = ((ax - problem.b[r]) / row_scale[r]).max(-multiplier[r]);
-                if step != 0.0 {
-                    largest_step = largest_step.max(step.abs() * row_scale[r].sqrt());
-                    multiplier[r] += step;
-                    for k in entries {
-                        let j = row_col[k];
-                        x[j] -= step * row_val[k] / problem.weights[j];
+            if sweep % FULL_SWEEP_EVERY == 0 {
+                moved.clear();
+                for r in 0..n_rows {
+                    let step = rows.step(r, x, multiplier, &mut largest_step);
+                    if step != 0.0 || multiplier[r] > 0.0 {
+                        moved.push(r);
                     }
                 }
-                if full && (step != 0.0 || multiplier[r] > 0.0) {
-                    moved.push(r);
-                }
-            }
-            if full {
                 // converged: a whole sweep moved x by under a nanometre in Q's norm
                 if largest_step < 1e-9 {
                     break;
                 }
-                moving = moved;
+                std::mem::swap(moving, moved);
+            } else {
+                for &r in moving.iter() {
+                    rows.step(r, x, multiplier, &mut largest_step);
+                }
             }
         }
-        problem.slack_into(&x, &mut self.slack);
+        problem.slack_into(x, &mut self.slack);
         for ((working, m), s) in self
             .in_working_set
             .iter_mut()
-            .zip(&multiplier)
+            .zip(multiplier.iter())
             .zip(&self.slack)
         {
             *working = *m > 0.0 || *s < 0.0;

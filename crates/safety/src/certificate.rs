@@ -88,13 +88,14 @@ pub enum CertificateError {
     },
 }
 
-/// An obstacle's path with its derivative splines, for exact extrema along a direction.
+/// An obstacle's path and its derivatives at each piece's start, for exact extrema along a
+/// direction.
 #[derive(Clone, Debug)]
 pub struct ObstacleTrack {
     path: BSpline<3>,
-    velocity: BSpline<3>,
-    acceleration: BSpline<3>,
-    jerk: BSpline<3>,
+    /// Velocity, acceleration and jerk at each path piece's start (what `support` expands
+    /// about), evaluated once.
+    piece_start_derivatives: Vec<[Vector3<f64>; 3]>,
     half_size: Vector3<f64>,
 }
 
@@ -103,11 +104,20 @@ impl ObstacleTrack {
         let velocity = obstacle.path.derivative();
         let acceleration = velocity.derivative();
         let jerk = acceleration.derivative();
+        let h = obstacle.path.segment_duration_s();
+        let piece_start_derivatives = (0..obstacle.path.segments())
+            .map(|j| {
+                let t0 = j as f64 * h;
+                [
+                    velocity.value_on_segment(j, t0),
+                    acceleration.value_on_segment(j, t0),
+                    jerk.value_on_segment(j, t0),
+                ]
+            })
+            .collect();
         Self {
             path: obstacle.path.clone(),
-            velocity,
-            acceleration,
-            jerk,
+            piece_start_derivatives,
             half_size: obstacle.inflated_size * 0.5,
         }
     }
@@ -141,9 +151,12 @@ impl ObstacleTrack {
             best = best.max(along(a)).max(along(b));
             // f'(t0 + τ) = d1 + d2 τ + d3 τ² / 2 about the piece's start t0
             let t0 = j as f64 * h;
-            let d1 = normal.dot(&self.velocity.value_on_segment(j, t0));
-            let d2 = normal.dot(&self.acceleration.value_on_segment(j, t0));
-            let d3 = normal.dot(&self.jerk.value_on_segment(j, t0));
+            let [velocity, acceleration, jerk] = &self.piece_start_derivatives[j];
+            let (d1, d2, d3) = (
+                normal.dot(velocity),
+                normal.dot(acceleration),
+                normal.dot(jerk),
+            );
             for tau in quadratic_roots(0.5 * d3, d2, d1) {
                 let t = t0 + tau;
                 if t > a && t < b {
@@ -156,27 +169,24 @@ impl ObstacleTrack {
 }
 
 /// Real roots of `a x² + b x + c` (any of a, b may be zero), computed stably.
-fn quadratic_roots(a: f64, b: f64, c: f64) -> Vec<f64> {
+fn quadratic_roots(a: f64, b: f64, c: f64) -> impl Iterator<Item = f64> {
+    let roots = |first: Option<f64>, second: Option<f64>| [first, second].into_iter().flatten();
     let scale = a.abs().max(b.abs()).max(c.abs());
     if scale == 0.0 || !scale.is_finite() {
-        return Vec::new();
+        return roots(None, None);
     }
     if a.abs() <= 1e-14 * scale {
-        return if b.abs() > 0.0 {
-            vec![-c / b]
-        } else {
-            Vec::new()
-        };
+        return roots((b.abs() > 0.0).then(|| -c / b), None);
     }
     let discriminant = b * b - 4.0 * a * c;
     if discriminant < 0.0 {
-        return Vec::new();
+        return roots(None, None);
     }
     let q = -0.5 * (b + b.signum() * discriminant.sqrt());
     if q == 0.0 {
-        return vec![0.0];
+        return roots(Some(0.0), None);
     }
-    vec![q / a, c / q]
+    roots(Some(q / a), Some(c / q))
 }
 
 /// The 10 position control points of a trajectory's spline, if it has the plan's shape.
@@ -385,7 +395,7 @@ mod tests {
                 assert!((a * r * r + b * r + c).abs() < 1e-9, "{a} {b} {c}: {r}");
             }
         }
-        assert_eq!(quadratic_roots(2.0, 0.0, 1.0).len(), 0);
-        assert_eq!(quadratic_roots(1.0, -3.0, 2.0).len(), 2);
+        assert_eq!(quadratic_roots(2.0, 0.0, 1.0).count(), 0);
+        assert_eq!(quadratic_roots(1.0, -3.0, 2.0).count(), 2);
     }
 }

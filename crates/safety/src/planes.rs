@@ -182,42 +182,68 @@ fn best_direction_body(
     allowed: Option<&[bool]>,
 ) -> usize {
     let pinned = pinned.min(points.len());
+    let mut score = [0.0f64; DIRECTIONS];
+    // a segment's hull has 4 points: that count known, the pass over the normals vectorises
+    match <&[Vector3<f64>; 4]>::try_from(points) {
+        Ok(four) => scores(four, pinned, obstacle, margin_m, &mut score),
+        Err(_) => scores(points, pinned, obstacle, margin_m, &mut score),
+    }
+    match allowed {
+        // the first normal of the highest score (as a running "greater than" picks it)
+        None => {
+            let highest = score.iter().fold(f64::NEG_INFINITY, |m, &s| m.max(s));
+            score
+                .iter()
+                .position(|&s| highest > f64::NEG_INFINITY && s == highest)
+                .unwrap_or(0)
+        }
+        Some(allowed) => {
+            let mut best = (0usize, f64::NEG_INFINITY);
+            for (k, &score) in score.iter().enumerate() {
+                if allowed.get(k).copied().unwrap_or(true) && score > best.1 {
+                    best = (k, score);
+                }
+            }
+            best.0
+        }
+    }
+}
+
+/// Each normal's score: the points' least separation from `obstacle` when the first
+/// `pinned` clear it by `margin_m`, else `−1e6 +` theirs. One pass over the normals (stored
+/// one array per coordinate); each value is computed in the order `Vector3::dot` uses and
+/// the minima taken in the points' order, so the choice is the same as a plain loop's to the
+/// last bit.
+#[inline(always)]
+fn scores<P: AsRef<[Vector3<f64>]> + ?Sized>(
+    points: &P,
+    pinned: usize,
+    obstacle: &AxisBox,
+    margin_m: f64,
+    score: &mut [f64; DIRECTIONS],
+) {
+    let points = points.as_ref();
     let table = direction_table();
-    // Per normal, structure of arrays so that each pass below runs over all the normals at
-    // once (vectorised); each value is computed in the order `Vector3::dot` uses, so the
-    // choice is the same as a plain loop's to the last bit.
-    let mut support = [0.0f64; DIRECTIONS];
     let (c, h) = (&obstacle.center, &obstacle.half_size);
     for k in 0..DIRECTIONS {
-        support[k] = (table.x[k] * c.x + table.y[k] * c.y + table.z[k] * c.z)
-            + (table.x[k].abs() * h.x + table.y[k].abs() * h.y + table.z[k].abs() * h.z);
-    }
-    let mut pinned_separation = [f64::INFINITY; DIRECTIONS];
-    let mut all_separation = [f64::INFINITY; DIRECTIONS];
-    for (i, p) in points.iter().enumerate() {
-        for k in 0..DIRECTIONS {
-            let s = (table.x[k] * p.x + table.y[k] * p.y + table.z[k] * p.z) - support[k];
-            all_separation[k] = all_separation[k].min(s);
+        let (x, y, z) = (table.x[k], table.y[k], table.z[k]);
+        let support =
+            (x * c.x + y * c.y + z * c.z) + (x.abs() * h.x + y.abs() * h.y + z.abs() * h.z);
+        let mut pinned_separation = f64::INFINITY;
+        let mut all_separation = f64::INFINITY;
+        for (i, p) in points.iter().enumerate() {
+            let s = (x * p.x + y * p.y + z * p.z) - support;
+            all_separation = all_separation.min(s);
             if i < pinned {
-                pinned_separation[k] = pinned_separation[k].min(s);
+                pinned_separation = pinned_separation.min(s);
             }
         }
-    }
-    let mut best = (0usize, f64::NEG_INFINITY);
-    for k in 0..DIRECTIONS {
-        if allowed.is_some_and(|a| !a.get(k).copied().unwrap_or(true)) {
-            continue;
-        }
-        let score = if pinned_separation[k] >= margin_m {
-            all_separation[k]
+        score[k] = if pinned_separation >= margin_m {
+            all_separation
         } else {
-            -1e6 + pinned_separation[k]
+            -1e6 + pinned_separation
         };
-        if score > best.1 {
-            best = (k, score);
-        }
     }
-    best.0
 }
 
 /// The best normal of every segment, given each segment's 4 enclosing points and which of
