@@ -24,11 +24,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect::<Result<Vec<_>, _>>()?;
     let started = std::time::Instant::now();
     let mut successes = 0usize;
+    let mut cost_sum = 0.0;
     for i in 0..queries {
         let plan = planner.plan_seeded(&scenarios[i % scenarios.len()], i as u64)?;
-        successes += usize::from(plan.best.is_some());
+        let best = plan.best.and_then(|b| plan.rollouts[b].evaluation);
+        successes += usize::from(best.is_some());
+        cost_sum += best.map_or(0.0, |e| e.cost.total);
     }
     let per_query_ms = started.elapsed().as_secs_f64() * 1e3 / queries.max(1) as f64;
-    println!("{student}: {queries} queries, {per_query_ms:.3} ms each, {successes} with a plan");
+    println!(
+        "{student}: {queries} queries, {per_query_ms:.3} ms each, {successes} with a plan, \
+         mean chosen cost {:.12}",
+        cost_sum / successes.max(1) as f64
+    );
     Ok(())
 }

@@ -161,11 +161,19 @@ pub struct MinimumDeviationQp {
 
 const N_VARIABLES: usize = 3 * FREE_POSITION_POINTS + FREE_YAW_POINTS;
 
+/// Hildreth sweeps that guess the working set: 16 guess as well as 30 here (the same clarabel
+/// solves per QP, pipeline bench) in half the sweeps; the expert keeps 30.
+const PREDICTION_SWEEPS: usize = 16;
+
 fn settings() -> Settings<f64> {
     Settings {
         verbose: false,
         presolve_enable: false,
         iterative_refinement_enable: false,
+        // Ruiz equilibration was 7 % of an MLP query's instructions; without it (and with
+        // the 16 sweeps below) the raw DDPM rollouts' QP takes 7.8 iterations instead of
+        // 9.2, the safe QP 14.7 instead of 14.0, with the same solves (pipeline bench)
+        equilibrate_enable: false,
         ..Settings::default()
     }
 }
@@ -346,7 +354,8 @@ impl MinimumDeviationQp {
             x_target: vec![0.0; N_VARIABLES],
             ax: Vec::with_capacity(n_rows),
             weights,
-            projection: ScreenedProjection::new(settings()),
+            projection: ScreenedProjection::new(settings())
+                .with_prediction_sweeps(PREDICTION_SWEEPS),
             last_iterations: 0,
         }
     }

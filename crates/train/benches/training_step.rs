@@ -1,6 +1,7 @@
 //! Criterion benchmark of one training step of each student at the default batch size
 //! (forward, loss — with the assignment for the MLP —, backward, AdamW) on the default
-//! (shipped) network sizes. Run with `RAYON_NUM_THREADS=1 cargo bench -p cgd-train`.
+//! (shipped) network sizes. Run with `RAYON_NUM_THREADS=1 cargo bench -p cgd-train`; on
+//! Burn's ndarray backend instead of flex with `CGD_BACKEND=ndarray` and `--features ndarray`.
 
 use burn::optim::{AdamWConfig, GradientsParams};
 use cgd_models::{seeded_init, ACTION_DIM, OBSERVATION_DIM};
@@ -9,8 +10,17 @@ use cgd_train::TrainConfig;
 use criterion::{criterion_group, criterion_main, Criterion};
 use rand::SeedableRng;
 
+/// Flex, or ndarray where `CGD_BACKEND=ndarray` asks for it (and the feature is built).
+fn backend() -> burn::tensor::Device {
+    #[cfg(feature = "ndarray")]
+    if std::env::var("CGD_BACKEND").as_deref() == Ok("ndarray") {
+        return cgd_models::BackendChoice::Ndarray.device();
+    }
+    cgd_models::default_device()
+}
+
 fn bench_training(c: &mut Criterion) {
-    let device = cgd_train::training_device(&cgd_models::default_device());
+    let device = cgd_train::training_device(&backend());
     let config = TrainConfig::default();
     let b = config.batch_size;
     let mut group = c.benchmark_group("training");
