@@ -497,7 +497,80 @@ impl NativeGroupNorm {
 }
 
 simd_kernel! {
+    /// Each `(batch row, group)`'s statistics are the same sequential sums a plain loop takes
+    /// (each channel's row summed from the neutral element of `Iterator::sum`, those added in
+    /// channel order; the squared deviations added one by one), but the batch rows run side
+    /// by side: independent chains, where one row's chain after another's waited on every
+    /// addition. Bit-identical to the plain loop (test).
     fn group_norm_mish(norm: &NativeGroupNorm, x: &mut [f32], batch: usize, h: usize) {
+        let per_group = norm.channels / norm.groups;
+        let count = (per_group * h) as f32;
+        let neutral: f32 = std::iter::empty::<f32>().sum();
+        let at = |c: usize, b: usize, p: usize| (c * batch + b) * h + p;
+        let mut sum = vec![0.0f32; batch];
+        let mut row = vec![0.0f32; batch];
+        let mut mean = vec![0.0f32; batch];
+        let mut sq = vec![0.0f32; batch];
+        let mut inv = vec![0.0f32; batch];
+        for g in 0..norm.groups {
+            let channels = g * per_group..(g + 1) * per_group;
+            sum.fill(0.0);
+            for c in channels.clone() {
+                row.fill(neutral);
+                for p in 0..h {
+                    for b in 0..batch {
+                        row[b] += x[at(c, b, p)];
+                    }
+                }
+                for b in 0..batch {
+                    sum[b] += row[b];
+                }
+            }
+            for b in 0..batch {
+                mean[b] = sum[b] / count;
+            }
+            sq.fill(0.0);
+            for c in channels.clone() {
+                for p in 0..h {
+                    for b in 0..batch {
+                        let d = x[at(c, b, p)] - mean[b];
+                        sq[b] += d * d;
+                    }
+                }
+            }
+            for b in 0..batch {
+                inv[b] = 1.0 / (sq[b] / count + norm.epsilon).sqrt();
+            }
+            for c in channels {
+                let (ga, be) = (norm.gamma[c], norm.beta[c]);
+                for b in 0..batch {
+                    let (mean, inv) = (mean[b], inv[b]);
+                    for v in &mut x[at(c, b, 0)..at(c, b, h)] {
+                        *v = (*v - mean) * inv * ga + be;
+                    }
+                }
+            }
+        }
+        // one long pass (vectorised) rather than a short one per channel
+        for v in x.iter_mut() {
+            *v = mish(*v);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Mish in f64, the reference.
+    fn mish_f64(x: f64) -> f64 {
+        x * (x.exp().ln_1p()).tanh()
+    }
+
+    /// The group norm + mish as one plain loop per batch row and group (what the kernel's
+    /// side-by-side sums must equal to the bit).
+    fn group_norm_mish_reference(norm: &NativeGroupNorm, x: &mut [f32], batch: usize, h: usize) {
         let per_group = norm.channels / norm.groups;
         let count = (per_group * h) as f32;
         for b in 0..batch {
@@ -525,21 +598,38 @@ simd_kernel! {
                 }
             }
         }
-        // one long pass (vectorised) rather than a short one per channel
         for v in x.iter_mut() {
             *v = mish(*v);
         }
     }
-}
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use proptest::prelude::*;
-
-    /// Mish in f64, the reference.
-    fn mish_f64(x: f64) -> f64 {
-        x * (x.exp().ln_1p()).tanh()
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+        #[test]
+        fn group_norm_mish_equals_the_plain_loop_to_the_bit(
+            groups in 1usize..5,
+            per_group in 1usize..5,
+            batch in 1usize..10,
+            h in 1usize..9,
+            seed in 0usize..1000,
+        ) {
+            let channels = groups * per_group;
+            let norm = NativeGroupNorm {
+                channels,
+                groups,
+                epsilon: 1e-5,
+                gamma: (0..channels).map(|c| 0.5 + 0.1 * c as f32).collect(),
+                beta: (0..channels).map(|c| 0.05 * c as f32 - 0.1).collect(),
+            };
+            let x: Vec<f32> = (0..channels * batch * h)
+                .map(|i| (((i * 7919 + seed * 104_729) % 2001) as f32 / 1000.0 - 1.0) * 3.0)
+                .collect();
+            let (mut got, mut want) = (x.clone(), x);
+            norm.forward_mish_in_place(&mut got, batch, h);
+            group_norm_mish_reference(&norm, &mut want, batch, h);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&got), bits(&want));
+        }
     }
 
     proptest! {
