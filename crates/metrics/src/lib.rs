@@ -165,7 +165,9 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
     let obstacle_horizon = watched.path.t_final_s();
     let cos_half_angle = config.fov_half_angle_deg.to_radians().cos();
     let amax = |x: Vector3<f64>| x.iter().map(|c| c.abs()).fold(0.0f64, f64::max);
-    let mut dense_usage = LimitUsage::default();
+    // the peaks themselves, divided by the limits after the loop: for a positive limit the
+    // largest quotient is the largest peak's (division rounds monotonically)
+    let mut dense_peak = LimitUsage::default();
     let mut outside_fov = 0usize;
     let mut samples = 0usize;
     // a cubic's jerk is constant on a segment: read once on each segment a sample falls in
@@ -191,16 +193,22 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
         }
         let v = position_poly.derivative_on(segment, tau_s, 1);
         let a = position_poly.derivative_on(segment, tau_s, 2);
-        dense_usage.velocity = dense_usage.velocity.max(amax(v) / limits.velocity);
-        dense_usage.acceleration = dense_usage.acceleration.max(amax(a) / limits.acceleration);
+        dense_peak.velocity = dense_peak.velocity.max(amax(v));
+        dense_peak.acceleration = dense_peak.acceleration.max(amax(a));
         if !jerk_is_piecewise_constant || jerk_segment != Some(segment) {
             jerk_segment = Some(segment);
             let j = position_poly.derivative_on(segment, tau_s, 3);
-            dense_usage.jerk = dense_usage.jerk.max(amax(j) / limits.jerk);
+            dense_peak.jerk = dense_peak.jerk.max(amax(j));
         }
         let yaw_rate = yaw_poly.derivative_on(yaw_segment, yaw_tau_s, 1)[0];
-        dense_usage.yaw_rate = dense_usage.yaw_rate.max(yaw_rate.abs() / limits.yaw_rate);
+        dense_peak.yaw_rate = dense_peak.yaw_rate.max(yaw_rate.abs());
     }
+    let dense_usage = LimitUsage {
+        velocity: dense_peak.velocity / limits.velocity,
+        acceleration: dense_peak.acceleration / limits.acceleration,
+        jerk: dense_peak.jerk / limits.jerk,
+        yaw_rate: dense_peak.yaw_rate / limits.yaw_rate,
+    };
     let fov_fraction = outside_fov as f64 / samples.max(1) as f64;
     let goal_error = position.value(t_final) - scenario.goal;
     let mut cost = CostTerms {
