@@ -7,6 +7,9 @@
 //!
 //! Activations are channel-major: `[channel][batch][position]`, so that a convolution is one
 //! im2col plus one row-axpy matrix product with long contiguous inner loops.
+//!
+//! One file, though over 600 lines: a quarter of it is the property tests of the private
+//! kernels (against f64 and against plain-loop references, to the bit).
 
 use burn::module::Param;
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
