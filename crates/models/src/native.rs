@@ -1,4 +1,6 @@
-//! Plain-Rust CPU kernels that mirror the Burn layers, for the single-threaded inference hot
+//! Plain-Rust CPU kernels that mirror the Burn layers; one file, though over 600 lines,
+//! because a quarter of it is the property tests of its private kernels (against f64 and
+//! against plain-loop references, to the bit). They serve the single-threaded inference hot
 //! path (a denoising step for 8 rollouts has to fit in about 2 ms, far below Burn's per-op
 //! floor times the U-Net's few hundred ops). Each layer's weights, and its kernel size,
 //! stride and padding, are read out of the Burn module (`from_burn`), so the Burn forward
@@ -7,9 +9,6 @@
 //!
 //! Activations are channel-major: `[channel][batch][position]`, so that a convolution is one
 //! im2col plus one row-axpy matrix product with long contiguous inner loops.
-//!
-//! One file, though over 600 lines: a quarter of it is the property tests of the private
-//! kernels (against f64 and against plain-loop references, to the bit).
 
 use burn::module::Param;
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
