@@ -13,7 +13,8 @@ fn ndarray() -> Device {
     Device::ndarray()
 }
 
-fn values(n: usize, k: usize) -> Vec<f32> {
+/// `n` test inputs in [−1, 1), a different sequence for each `k`.
+pub(crate) fn values(n: usize, k: usize) -> Vec<f32> {
     (0..n)
         .map(|i| (((i * 37 + k) % 101) as f32 / 50.0) - 1.0)
         .collect()

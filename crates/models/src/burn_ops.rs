@@ -167,15 +167,10 @@ fn mish_one_exp<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backend_tests::values;
     use burn::nn::conv::Conv1dConfig;
     use burn::tensor::TensorData;
     use proptest::prelude::*;
-
-    fn values(n: usize, salt: usize) -> Vec<f32> {
-        (0..n)
-            .map(|i| (((i * 37 + salt * 11) % 101) as f32 / 50.0) - 1.0)
-            .collect()
-    }
 
     fn close(a: &[f32], b: &[f32], what: &str) -> Result<(), TestCaseError> {
         prop_assert_eq!(a.len(), b.len());

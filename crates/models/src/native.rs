@@ -509,14 +509,14 @@ simd_kernel! {
         let count = (per_group * h) as f32;
         let neutral: f32 = std::iter::empty::<f32>().sum();
         let at = |c: usize, b: usize, p: usize| (c * batch + b) * h + p;
-        let mut sum = vec![0.0f32; batch];
         let mut row = vec![0.0f32; batch];
+        // each batch row's sum, then (divided in place) its mean
         let mut mean = vec![0.0f32; batch];
-        let mut sq = vec![0.0f32; batch];
+        // each batch row's sum of squared deviations, then (in place) 1 / its deviation
         let mut inv = vec![0.0f32; batch];
         for g in 0..norm.groups {
             let channels = g * per_group..(g + 1) * per_group;
-            sum.fill(0.0);
+            mean.fill(0.0);
             for c in channels.clone() {
                 row.fill(neutral);
                 for p in 0..h {
@@ -525,23 +525,23 @@ simd_kernel! {
                     }
                 }
                 for b in 0..batch {
-                    sum[b] += row[b];
+                    mean[b] += row[b];
                 }
             }
-            for b in 0..batch {
-                mean[b] = sum[b] / count;
+            for m in mean.iter_mut() {
+                *m /= count;
             }
-            sq.fill(0.0);
+            inv.fill(0.0);
             for c in channels.clone() {
                 for p in 0..h {
                     for b in 0..batch {
                         let d = x[at(c, b, p)] - mean[b];
-                        sq[b] += d * d;
+                        inv[b] += d * d;
                     }
                 }
             }
-            for b in 0..batch {
-                inv[b] = 1.0 / (sq[b] / count + norm.epsilon).sqrt();
+            for v in inv.iter_mut() {
+                *v = 1.0 / (*v / count + norm.epsilon).sqrt();
             }
             for c in channels {
                 let (ga, be) = (norm.gamma[c], norm.beta[c]);

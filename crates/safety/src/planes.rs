@@ -192,10 +192,11 @@ fn best_direction_body(
         // the first normal of the highest score (as a running "greater than" picks it)
         None => {
             let highest = score.iter().fold(f64::NEG_INFINITY, |m, &s| m.max(s));
-            score
-                .iter()
-                .position(|&s| highest > f64::NEG_INFINITY && s == highest)
-                .unwrap_or(0)
+            if highest == f64::NEG_INFINITY {
+                // no score above −∞ (the running "greater than" keeps its start, normal 0)
+                return 0;
+            }
+            score.iter().position(|&s| s == highest).unwrap_or(0)
         }
         Some(allowed) => {
             let mut best = (0usize, f64::NEG_INFINITY);

@@ -171,7 +171,7 @@ fn settings() -> Settings<f64> {
         presolve_enable: false,
         iterative_refinement_enable: false,
         // Ruiz equilibration was 7 % of an MLP query's instructions; without it (and with
-        // the 16 sweeps below) the raw DDPM rollouts' QP takes 7.8 iterations instead of
+        // `PREDICTION_SWEEPS`) the raw DDPM rollouts' QP takes 7.8 iterations instead of
         // 9.2, the safe QP 14.7 instead of 14.0, with the same solves (pipeline bench)
         equilibrate_enable: false,
         ..Settings::default()
