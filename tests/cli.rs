@@ -1012,6 +1012,136 @@ fn check_takes_plans_without_metrics_or_as_two_files_and_never_trusts_the_claims
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
 }
 
+/// `check` cannot be fooled (issue #30): a trajectory that does not start at its scenario's
+/// start, a file holding a clean plan and then a colliding one, a plan that stops short of its
+/// goal, and a `[cost]` table that would loosen the violation verdict.
+#[test]
+fn check_refuses_a_moved_start_a_second_value_a_missed_goal_and_verdict_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("s.json");
+    let plan = dir.path().join("p.json");
+    assert!(cgd(&["scenario", "--seed", "6", "--out", path(&scenario)])
+        .status
+        .success());
+    let o = cgd(&[
+        "expert",
+        "--scenario",
+        path(&scenario),
+        "--out",
+        path(&plan),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = cgd(&["check", path(&plan)]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&plan).unwrap();
+    let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let write = |name: &str, body: String| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, body).unwrap();
+        p
+    };
+    // the whole trajectory moved 2 m and 20 m sideways (its certificate dropped: that it no
+    // longer holds is checked elsewhere), or only its velocity at t = 0 off by 4 m/s
+    for (name, shift_m) in [("moved2.json", 2.0), ("moved20.json", 20.0)] {
+        let mut moved = value.clone();
+        moved.as_object_mut().unwrap().remove("certificate");
+        for p in moved["trajectory"]["position"]["control_points"]
+            .as_array_mut()
+            .unwrap()
+        {
+            p[1] = serde_json::json!(p[1].as_f64().unwrap() + shift_m);
+        }
+        let o = cgd(&["check", path(&write(name, moved.to_string()))]);
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("does not start in its scenario's start state: position"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    let mut fast = value.clone();
+    let t_final = fast["trajectory"]["t_final"].as_f64().unwrap();
+    // q1 = q0 + v(0) · (knot spacing at the start) / 3: 4 m/s more along x
+    let h = fast["trajectory"]["position"]["knots"][4].as_f64().unwrap();
+    assert!(h > 0.0 && h < t_final);
+    let q1 = &mut fast["trajectory"]["position"]["control_points"][1];
+    q1[0] = serde_json::json!(q1[0].as_f64().unwrap() + 4.0 * h / 3.0);
+    let o = cgd(&["check", path(&write("fast.json", fast.to_string()))]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("start state: velocity"),
+        "{}",
+        stderr(&o)
+    );
+
+    // a clean plan followed by a colliding one: refused as input, never read as the first
+    let mut colliding = value.clone();
+    let middle = colliding["trajectory"]["position"]["control_points"][5].clone();
+    for p in colliding["scenario"]["obstacle"]["path"]["control_points"]
+        .as_array_mut()
+        .unwrap()
+    {
+        *p = middle.clone();
+    }
+    let two = write("two.json", format!("{text}\n{colliding}\n"));
+    let o = cgd(&["check", path(&two)]);
+    assert_refused(&o, &["two.json", "trailing characters"]);
+    let o = cgd(&[
+        "expert",
+        "--scenario",
+        path(&write("two-s.json", format!("{0}{0}", value["scenario"]))),
+        "--out",
+        path(&dir.path().join("x.json")),
+    ]);
+    assert_refused(&o, &["two-s.json", "trailing characters"]);
+
+    // the goal 2.6 m beyond the plan's end: not feasible
+    let mut short = value.clone();
+    let gx = short["scenario"]["goal"][0].as_f64().unwrap();
+    short["scenario"]["goal"][0] = serde_json::json!(gx + 2.6);
+    let o = cgd(&[
+        "check",
+        path(&write("short.json", short.to_string())),
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("m from its goal"), "{}", stderr(&o));
+    let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        (metrics["goal_miss_m"].as_f64().unwrap() - 2.6).abs() < 0.11,
+        "{metrics}"
+    );
+
+    // a config may change what a planner optimises, never a verdict: the tolerances are not
+    // settings, and a weight must be a sane number
+    let loose = write("loose.toml", "[cost]\ndense_tolerance = 1e9\n".into());
+    let nan = write("nan.toml", "[cost]\ntime_weight = nan\n".into());
+    for (config, field) in [(&loose, "dense_tolerance"), (&nan, "cost.time_weight")] {
+        let out = dir.path().join("never.json");
+        let o = cgd(&[
+            "expert",
+            "--scenario",
+            path(&scenario),
+            "--config",
+            path(config),
+            "--out",
+            path(&out),
+        ]);
+        assert_refused(&o, &[path(config), field]);
+        let o = cgd(&[
+            "sample",
+            "--scenario",
+            path(&scenario),
+            "--config",
+            path(config),
+            "--out",
+            path(&out),
+        ]);
+        assert_refused(&o, &[path(config), field]);
+        assert!(!out.exists());
+    }
+}
+
 /// Outside the repository `cgd sample` plans with the compiled-in checkpoints, and a shipped
 /// eval config, which names `checkpoints/ddpm` and `checkpoints/mlp`, runs too, writing its
 /// output under the working directory.

@@ -1,6 +1,8 @@
 //! The `cgd` command line: one subcommand per job (scenario, check, expert, generate, train,
 //! sample, eval, compare, simulate). Errors are handled once, here: bad input prints one line naming the
-//! file and the field and exits with 2; a plan that collides or violates a limit exits with 1.
+//! file and the field and exits with 2; a plan that fails (`check`: a start other than its
+//! scenario's, a collision, a violation, a missed goal, a certificate that does not hold) exits
+//! with 1.
 
 mod check;
 mod commands;
@@ -68,13 +70,18 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Recompute a plan's metrics from its scenario and trajectory (ignoring the metrics the
-    /// file claims). Exit 0 when clean, 1 when it collides or violates a limit, 2 on bad input.
+    /// Verify a plan from its scenario and trajectory alone (ignoring the metrics the file
+    /// claims). Exit 0 when it passes, 1 when it fails, 2 on bad input.
     ///
-    /// Collision is decided exactly at every instant; a certificate the plan carries is
-    /// verified from its own scenario and trajectory. Exit 1 when the plan collides, violates
-    /// a limit or carries a certificate that does not hold. Also takes a file holding a JSON
-    /// array of plans (a table's `plans/ROW.json` from `cgd eval`) and checks every one.
+    /// A plan passes when its trajectory starts in the scenario's start state (position,
+    /// velocity, acceleration, yaw and yaw rate at t = 0, each axis within 1e-6 × max(1,
+    /// |value|)), never enters a box (decided exactly at every instant), keeps every limit
+    /// (control points within 1 + 1e-6 of it, 10 ms samples within 1 + 1 %), ends within
+    /// 0.1 m of its goal, and a certificate it carries (verified from its own scenario and
+    /// trajectory) holds. These tolerances are fixed (docs/formats.md#plan); no config
+    /// changes them. A file holds exactly one JSON value: a second one after it is refused
+    /// (exit 2). Also takes a file holding a JSON array of plans (a table's
+    /// `plans/ROW.json` from `cgd eval`) and checks every one.
     Check {
         /// The plan file (JSON, see docs/formats.md#plan), or a JSON array of plans. Its `metrics` are
         /// optional: they are recomputed, and compared when present. Leave it out to give the

@@ -145,12 +145,10 @@ impl ExpertConfig {
             })
         };
         let c = &self.cost;
+        if let Err(e) = c.validate() {
+            return bad(&format!("cost.{}", e.field), e.reason);
+        }
         for (field, value) in [
-            ("cost.jerk_weight", c.jerk_weight),
-            ("cost.yaw_acceleration_weight", c.yaw_acceleration_weight),
-            ("cost.time_weight", c.time_weight),
-            ("cost.goal_weight", c.goal_weight),
-            ("cost.fov_weight", c.fov_weight),
             ("regularization", self.regularization),
             ("plane_margin_m", self.plane_margin_m),
             ("guess_clearance_m", self.guess_clearance_m),
@@ -171,18 +169,6 @@ impl ExpertConfig {
             return bad(
                 "cost.goal_weight",
                 "must be positive (the goal is soft)".into(),
-            );
-        }
-        if !(c.sample_period_s.is_finite() && c.sample_period_s > 0.0) {
-            return bad(
-                "cost.sample_period_s",
-                format!("must be positive, got {}", c.sample_period_s),
-            );
-        }
-        if !(c.fov_half_angle_deg > 0.0 && c.fov_half_angle_deg < 180.0) {
-            return bad(
-                "cost.fov_half_angle_deg",
-                format!("must be in (0, 180), got {}", c.fov_half_angle_deg),
             );
         }
         if self.max_modes == 0 || self.max_modes > MAX_MODES {
@@ -233,15 +219,6 @@ impl ExpertConfig {
             return bad(
                 "t_final_scan_factor",
                 format!("must be in [0.01, 0.99], got {}", self.t_final_scan_factor),
-            );
-        }
-        if self.cost.sample_period_s < 1e-4 {
-            return bad(
-                "cost.sample_period_s",
-                format!(
-                    "must be at least 1e-4 s, got {:e}",
-                    self.cost.sample_period_s
-                ),
             );
         }
         if self.yaw_samples < 2 {

@@ -339,11 +339,12 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, source: &str) -> R
     })
 }
 
-/// Parses JSON text strictly into `T`; an error is one line: `SOURCE: field `a.b`: message`,
-/// or `SOURCE: message` for a syntax error.
+/// Parses JSON text strictly into `T`, exactly one value (anything but white space after it is
+/// refused: a second value is never silently ignored); an error is one line: `SOURCE: field
+/// `a.b`: message`, or `SOURCE: message` for a syntax error.
 pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, source: &str) -> Result<T, IoError> {
     let mut deserializer = serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+    let value = serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
         let path = e.path().to_string();
         let message = one_line(&e.inner().to_string());
         IoError::Json(if path.is_empty() || path == "." {
@@ -351,7 +352,20 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, source: &str) -> R
         } else {
             format!("{source}: field `{path}`: {message}")
         })
-    })
+    })?;
+    deserializer
+        .end()
+        .map_err(|e| IoError::Json(format!("{source}: {}", one_value_only(&e))))?;
+    Ok(value)
+}
+
+/// The message for text after a JSON document's one value (serde_json's `trailing characters
+/// at line L column C`, and why it is refused).
+pub fn one_value_only(error: &serde_json::Error) -> String {
+    format!(
+        "{} (a JSON file holds exactly one value; a second one is refused, never ignored)",
+        one_line(&error.to_string())
+    )
 }
 
 /// Reads and parses a TOML file with [`parse_toml`].
@@ -577,6 +591,21 @@ mod tests {
             .to_string();
         assert!(e.starts_with("f.toml: line 1: "), "{e}");
         assert_eq!(e.lines().count(), 1, "{e}");
+    }
+
+    #[test]
+    fn json_holds_exactly_one_value() {
+        let one = parse_json::<Inner>("{\"count\": 1}\n  \n", "f.json").unwrap();
+        assert_eq!(one.count, 1);
+        for text in [
+            "{\"count\": 1}{\"count\": 2}",
+            "{\"count\": 1}\n{\"count\": 2}",
+            "{\"count\": 1} x",
+        ] {
+            let e = parse_json::<Inner>(text, "f.json").unwrap_err().to_string();
+            assert!(e.starts_with("f.json: trailing characters"), "{e}");
+            assert_eq!(e.lines().count(), 1, "{e}");
+        }
     }
 
     #[test]

@@ -1,13 +1,15 @@
-//! Checking a plan from its own scenario and trajectory, whatever made it: the metrics
-//! recomputed (collision decided exactly), the certificate it carries verified, and what its
-//! file claims compared, never trusted. `cgd check` prints this report, and the Python
+//! Checking a plan from its own scenario and trajectory, whatever made it: the trajectory's
+//! start state held against the scenario's, the metrics recomputed (collision decided
+//! exactly, the goal miss measured), the certificate it carries verified, and what its file
+//! claims compared, never trusted. Every tolerance is a fixed constant of [`crate::verdict`]. `cgd check` prints this report, and the Python
 //! package returns it as a dict.
 
 use cgd_scenario::Scenario;
 use cgd_trajectory::Trajectory;
 use serde_json::json;
 
-use crate::{evaluate, CostConfig, Evaluation, MetricsJson, PlanJson};
+use crate::verdict::start_mismatch;
+use crate::{evaluate, CostConfig, Evaluation, MetricsJson, PlanJson, GOAL_TOLERANCE_M};
 
 /// What checking a plan found.
 #[derive(Clone, Debug)]
@@ -16,16 +18,18 @@ pub struct CheckReport {
     pub evaluation: Evaluation,
     /// `None` without a certificate; `Some(Err(reason))` for one that does not hold.
     pub certificate: Option<Result<(), String>>,
-    /// Why the plan fails (a collision, a violation, a certificate that does not hold, a claim
-    /// the recomputation contradicts); empty when it passes.
+    /// Why the plan fails (a start other than its scenario's, a collision, a violation, an end
+    /// too far from the goal, a certificate that does not hold, a claim the recomputation
+    /// contradicts); empty when it passes.
     pub failures: Vec<String>,
     /// What differs without failing it (a claimed cost other than the recomputed one).
     pub warnings: Vec<String>,
 }
 
 impl CheckReport {
-    /// Whether the plan passes: collision-free, within every limit, its certificate (if any)
-    /// valid and its claims (if any) confirmed.
+    /// Whether the plan passes: it starts in its scenario's start state, is collision-free,
+    /// within every limit and ends at its goal, its certificate (if any) is valid and its
+    /// claims (if any) are confirmed.
     pub fn passed(&self) -> bool {
         self.failures.is_empty()
     }
@@ -66,6 +70,9 @@ pub fn check_plan(plan: &PlanJson, scenario: &Scenario, trajectory: &Trajectory)
     });
     let mut failures = Vec::new();
     let mut warnings = Vec::new();
+    if let Some(mismatch) = start_mismatch(trajectory, scenario) {
+        failures.push(mismatch);
+    }
     if !e.is_feasible() {
         failures.push(describe_failure(&e));
     }
@@ -104,7 +111,7 @@ pub fn check_plan(plan: &PlanJson, scenario: &Scenario, trajectory: &Trajectory)
 }
 
 /// What makes an evaluation infeasible, in words: where it collides, which limit it uses past
-/// 100 %.
+/// 100 %, how far from the goal it ends.
 pub fn describe_failure(e: &Evaluation) -> String {
     let mut what = Vec::new();
     if let Some(t) = e.first_collision_s {
@@ -127,6 +134,12 @@ pub fn describe_failure(e: &Evaluation) -> String {
             100.0 * a,
             100.0 * j,
             100.0 * y
+        ));
+    }
+    if !e.reaches_goal() {
+        what.push(format!(
+            "ends {:.3} m from its goal (more than the {GOAL_TOLERANCE_M} m a plan may miss it by)",
+            e.goal_miss_m
         ));
     }
     what.join("; ")
@@ -180,5 +193,103 @@ mod tests {
         );
         assert_eq!(report.warnings.len(), 1);
         assert_eq!(report.json()["collision"], true);
+    }
+
+    /// A straight rest-to-rest line to a goal `length_m` ahead, its box well off the line.
+    fn clean_plan(length_m: f64) -> (Scenario, Trajectory) {
+        let goal = Vector3::new(length_m, 0.0, 0.0);
+        let scenario = Scenario::single(
+            InitialState::at_rest(),
+            goal,
+            Obstacle::fixed(Vector3::new(0.5 * length_m, 3.0, 0.0), Vector3::repeat(1.0)),
+            Limits::TRAINING,
+        );
+        let trajectory = Trajectory::from_action(
+            &scenario.start,
+            &Action {
+                free_position: [0.2, 0.4, 0.6, 0.8, 1.0].map(|f| goal * f),
+                free_yaw: [0.0; 6],
+                t_final_s: 1.5 * length_m,
+            },
+        )
+        .unwrap();
+        (scenario, trajectory)
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(64))]
+        /// A clean plan passes; the same plan file with its trajectory's start moved (every
+        /// control point shifted, or only the first one, or the scenario's start velocity
+        /// or acceleration changed) fails the check, naming the start state, whatever
+        /// the rest of the plan does.
+        #[test]
+        fn a_plan_with_a_moved_start_fails(
+            length_m in 2.0f64..6.0,
+            which in 0usize..4,
+            shift in proptest::array::uniform3(-30.0f64..30.0),
+            scale in proptest::prop_oneof![1e-5f64..1e-3, 1e-3f64..1.0],
+        ) {
+            let (scenario, trajectory) = clean_plan(length_m);
+            let e = evaluate(&trajectory, &scenario, &CostConfig::default());
+            let plan = PlanJson::new(&scenario, &trajectory, &e, None, None, Default::default());
+            let report = check_plan(&plan, &scenario, &trajectory);
+            proptest::prop_assert!(report.passed(), "{:?}", report.failures);
+            let d = Vector3::from(shift);
+            proptest::prop_assume!(d.norm() > 1e-3);
+            let d = d * scale;
+            let mut value = serde_json::to_value(&plan).unwrap();
+            match which {
+                0 | 1 => {
+                    let points = value["trajectory"]["position"]["control_points"].as_array_mut().unwrap();
+                    let count = if which == 0 { points.len() } else { 1 };
+                    for p in points.iter_mut().take(count) {
+                        for (axis, shift) in d.iter().enumerate() {
+                            p[axis] = serde_json::json!(p[axis].as_f64().unwrap() + shift);
+                        }
+                    }
+                }
+                // within the limits, so that the scenario stays valid
+                _ => {
+                    let v = d.normalize() * scale;
+                    let field = if which == 2 { "velocity" } else { "acceleration" };
+                    value["scenario"]["start"][field] = serde_json::json!([v.x, v.y, v.z]);
+                }
+            }
+            let (plan, scenario, trajectory) = crate::parse_plan(&value.to_string(), "m.json").unwrap();
+            let report = check_plan(&plan, &scenario, &trajectory);
+            proptest::prop_assert!(!report.passed());
+            proptest::prop_assert!(
+                report.failures.iter().any(|f| f.contains("does not start in its scenario's start state")),
+                "{:?}", report.failures
+            );
+        }
+
+        /// A plan whose end lies farther than the goal tolerance from its goal is infeasible
+        /// and fails the check, naming the miss; within it, the plan passes.
+        #[test]
+        fn a_plan_that_misses_its_goal_fails(
+            length_m in 2.0f64..6.0,
+            direction in proptest::array::uniform3(-1.0f64..1.0),
+            miss_m in proptest::prop_oneof![0.0f64..0.099, 0.101f64..965.0],
+        ) {
+            let (mut scenario, trajectory) = clean_plan(length_m);
+            let d = Vector3::from(direction);
+            proptest::prop_assume!(d.norm() > 0.1);
+            scenario.goal += d.normalize() * miss_m;
+            let e = evaluate(&trajectory, &scenario, &CostConfig::default());
+            proptest::prop_assert!((e.goal_miss_m - miss_m).abs() < 1e-9);
+            let plan = PlanJson::new(&scenario, &trajectory, &e, None, None, Default::default());
+            let report = check_plan(&plan, &scenario, &trajectory);
+            if miss_m <= GOAL_TOLERANCE_M {
+                proptest::prop_assert!(e.is_feasible() && report.passed(), "{:?}", report.failures);
+            } else {
+                proptest::prop_assert!(!e.is_feasible());
+                proptest::prop_assert!(crate::select_best(&[e]).is_some());
+                proptest::prop_assert!(
+                    report.failures.iter().any(|f| f.contains("from its goal")),
+                    "{:?}", report.failures
+                );
+            }
+        }
     }
 }

@@ -1,11 +1,14 @@
 //! What every table measures: the cost J with its terms, collision against every moving
-//! obstacle's box at any instant (the exact test of [`collision`]), dynamic violation,
-//! best-of-N selection (docs/cost.md), the plan file (docs/formats.md#plan) and checking a
-//! plan from it (`check`).
+//! obstacle's box at any instant (the exact test of [`collision`]), dynamic violation, the
+//! goal miss, best-of-N selection (docs/cost.md), the plan file (docs/formats.md#plan) and
+//! checking a plan from it (`check`). Every verdict uses the fixed definitions of
+//! [`verdict`]; the [`CostConfig`] only weighs the cost.
 
 pub mod check;
 pub mod collision;
+pub mod cost_config;
 pub mod plan;
+pub mod verdict;
 
 use cgd_scenario::Scenario;
 use cgd_trajectory::{sample_times, PiecewisePolynomial, Trajectory};
@@ -14,42 +17,12 @@ use serde::{Deserialize, Serialize};
 
 pub use check::{check_plan, describe_failure, CheckReport};
 pub use collision::{exact_collision, exact_collision_window, CollisionReport, CollisionWindow};
+pub use cost_config::{CostConfig, CostConfigError};
 pub use plan::{load_plan, parse_plan, save_plan, MetricsJson, PlanJson, TrajectoryJson};
-
-/// The paper's cost weights and the camera cone, defaults in one place.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CostConfig {
-    pub jerk_weight: f64,
-    pub yaw_acceleration_weight: f64,
-    pub time_weight: f64,
-    pub goal_weight: f64,
-    pub fov_weight: f64,
-    pub fov_half_angle_deg: f64,
-    /// Dense sampling period for the FOV term and the dense violation check (s). Collision is
-    /// never sampled: it is decided exactly at every instant.
-    pub sample_period_s: f64,
-    /// Relative tolerance on control points (docs/cost.md#dynamic-violation: 1e-6).
-    pub control_point_tolerance: f64,
-    /// Relative tolerance on densely sampled values (docs/cost.md#dynamic-violation: 1 %).
-    pub dense_tolerance: f64,
-}
-
-impl Default for CostConfig {
-    fn default() -> Self {
-        Self {
-            jerk_weight: 1e-6,
-            yaw_acceleration_weight: 1e-6,
-            time_weight: 8.0,
-            goal_weight: 1e3,
-            fov_weight: 1e2,
-            fov_half_angle_deg: 38.0,
-            sample_period_s: 0.01,
-            control_point_tolerance: 1e-6,
-            dense_tolerance: 0.01,
-        }
-    }
-}
+pub use verdict::{
+    CONTROL_POINT_TOLERANCE, DENSE_SAMPLE_PERIOD_S, DENSE_TOLERANCE, GOAL_TOLERANCE_M,
+    START_STATE_TOLERANCE,
+};
 
 /// The cost J and its weighted terms.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -91,12 +64,20 @@ pub struct Evaluation {
     pub safety: CollisionReport,
     pub control_point_usage: LimitUsage,
     pub dense_usage: LimitUsage,
+    /// Distance from the end point `p(t_f)` to the goal (m).
+    #[serde(default)]
+    pub goal_miss_m: f64,
 }
 
 impl Evaluation {
-    /// Neither collision nor violation.
+    /// Ends within [`GOAL_TOLERANCE_M`] of the goal (false for NaN).
+    pub fn reaches_goal(&self) -> bool {
+        self.goal_miss_m <= GOAL_TOLERANCE_M
+    }
+
+    /// Neither collision nor violation, and the goal reached (docs/cost.md#feasible-and-best-of-n).
     pub fn is_feasible(&self) -> bool {
-        !self.collision && !self.dynamic_violation
+        !self.collision && !self.dynamic_violation && self.reaches_goal()
     }
 }
 
@@ -170,26 +151,36 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
     let mut dense_peak = LimitUsage::default();
     let mut outside_fov = 0usize;
     let mut samples = 0usize;
+    // the camera cone at `t`, located on the position and yaw segments
+    let out_of_view =
+        |t: f64, (segment, tau_s): (usize, f64), (yaw_segment, yaw_tau_s): (usize, f64)| {
+            let p = position_poly.derivative_on(segment, tau_s, 0);
+            let center = obstacle_poly.value(t.min(obstacle_horizon));
+            let psi = yaw_poly.derivative_on(yaw_segment, yaw_tau_s, 0)[0];
+            let to_obstacle = center - p;
+            let distance = to_obstacle.norm();
+            let cos_angle = if distance > 1e-9 {
+                let (sin_psi, cos_psi) = psi.sin_cos();
+                (to_obstacle.x * cos_psi + to_obstacle.y * sin_psi) / distance
+            } else {
+                1.0
+            };
+            cos_angle < cos_half_angle
+        };
+    // The violation check samples at the fixed period; the FOV term at the config's, in the
+    // same pass when the two agree (the default), in a pass of its own otherwise.
+    let fov_in_violation_pass = config.sample_period_s == DENSE_SAMPLE_PERIOD_S;
     // a cubic's jerk is constant on a segment: read once on each segment a sample falls in
     let jerk_is_piecewise_constant = position.degree() <= 3;
     let mut jerk_segment = None;
-    for t in sample_times(t_final, config.sample_period_s) {
-        samples += 1;
+    for t in sample_times(t_final, DENSE_SAMPLE_PERIOD_S) {
         let (segment, tau_s) = position_poly.locate(t);
-        let p = position_poly.derivative_on(segment, tau_s, 0);
-        let center = obstacle_poly.value(t.min(obstacle_horizon));
         let (yaw_segment, yaw_tau_s) = yaw_poly.locate(t);
-        let psi = yaw_poly.derivative_on(yaw_segment, yaw_tau_s, 0)[0];
-        let to_obstacle = center - p;
-        let distance = to_obstacle.norm();
-        let cos_angle = if distance > 1e-9 {
-            let (sin_psi, cos_psi) = psi.sin_cos();
-            (to_obstacle.x * cos_psi + to_obstacle.y * sin_psi) / distance
-        } else {
-            1.0
-        };
-        if cos_angle < cos_half_angle {
-            outside_fov += 1;
+        if fov_in_violation_pass {
+            samples += 1;
+            if out_of_view(t, (segment, tau_s), (yaw_segment, yaw_tau_s)) {
+                outside_fov += 1;
+            }
         }
         let v = position_poly.derivative_on(segment, tau_s, 1);
         let a = position_poly.derivative_on(segment, tau_s, 2);
@@ -202,6 +193,14 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
         }
         let yaw_rate = yaw_poly.derivative_on(yaw_segment, yaw_tau_s, 1)[0];
         dense_peak.yaw_rate = dense_peak.yaw_rate.max(yaw_rate.abs());
+    }
+    if !fov_in_violation_pass {
+        for t in sample_times(t_final, config.sample_period_s) {
+            samples += 1;
+            if out_of_view(t, position_poly.locate(t), yaw_poly.locate(t)) {
+                outside_fov += 1;
+            }
+        }
     }
     let dense_usage = LimitUsage {
         velocity: dense_peak.velocity / limits.velocity,
@@ -224,8 +223,8 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
         let bound = 1.0 + tolerance;
         !(u.velocity <= bound && u.acceleration <= bound && u.jerk <= bound && u.yaw_rate <= bound)
     };
-    let dynamic_violation = over(&control_point_usage, config.control_point_tolerance)
-        || over(&dense_usage, config.dense_tolerance);
+    let dynamic_violation =
+        over(&control_point_usage, CONTROL_POINT_TOLERANCE) || over(&dense_usage, DENSE_TOLERANCE);
     let safety = scene_collision(position, scenario);
     Evaluation {
         cost,
@@ -235,11 +234,12 @@ pub fn evaluate(trajectory: &Trajectory, scenario: &Scenario, config: &CostConfi
         safety,
         control_point_usage,
         dense_usage,
+        goal_miss_m: goal_error.norm(),
     }
 }
 
-/// Best of N (docs/cost.md#feasible-and-best-of-n): the lowest cost among rollouts with neither collision nor violation,
-/// else the lowest cost overall. `None` only for an empty slice. NaN costs rank last.
+/// Best of N (docs/cost.md#feasible-and-best-of-n): the lowest cost among feasible rollouts
+/// (no collision, no violation, the goal reached), else the lowest cost overall. `None` only for an empty slice. NaN costs rank last.
 pub fn select_best(evaluations: &[Evaluation]) -> Option<usize> {
     let by_cost = |a: &(usize, &Evaluation), b: &(usize, &Evaluation)| {
         let key = |e: &Evaluation| {
@@ -444,6 +444,7 @@ mod tests {
             safety: CollisionReport::none(),
             control_point_usage: LimitUsage::default(),
             dense_usage: LimitUsage::default(),
+            goal_miss_m: 0.0,
         };
         let mut cheap_collides = base;
         cheap_collides.cost.total = 1.0;

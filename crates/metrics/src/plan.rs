@@ -137,6 +137,10 @@ pub struct MetricsJson {
     /// The exact collision test's findings over every obstacle.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety: Option<crate::CollisionReport>,
+    /// Distance from the plan's end point to its goal (m); more than
+    /// `verdict::GOAL_TOLERANCE_M` makes the plan infeasible.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_miss_m: Option<f64>,
 }
 
 impl MetricsJson {
@@ -150,6 +154,7 @@ impl MetricsJson {
             control_point_usage: Some(e.control_point_usage),
             dense_usage: Some(e.dense_usage),
             safety: Some(e.safety),
+            goal_miss_m: Some(e.goal_miss_m),
         }
     }
 }
@@ -325,6 +330,49 @@ mod tests {
             parse_plan(&text[..100], "p.json"),
             Err(ScenarioError::Parse { .. })
         ));
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(64))]
+        /// A plan or scenario followed by white space is read; followed by a second value
+        /// (another plan, a colliding one, any JSON, or stray text) after any white space it is
+        /// refused naming the file, never read as its first value alone.
+        #[test]
+        fn concatenated_values_are_refused(
+            gap in "[ \t\r\n]{0,4}",
+            second in proptest::prop_oneof![
+                proptest::strategy::Just(0usize),
+                proptest::strategy::Just(1),
+                proptest::strategy::Just(2),
+                proptest::strategy::Just(3),
+            ],
+            pretty in proptest::prelude::any::<bool>(),
+        ) {
+            let p = plan();
+            let text = if pretty { serde_json::to_string_pretty(&p) } else { serde_json::to_string(&p) }.unwrap();
+            let spaced = format!("{}{}", text, gap);
+            proptest::prop_assert!(parse_plan(&spaced, "c.json").is_ok());
+            let mut colliding = serde_json::to_value(&p).unwrap();
+            colliding["scenario"]["obstacle"]["path"]["control_points"][0] = serde_json::json!([1.0, 0.0, 0.0]);
+            let tail = match second {
+                0 => text.clone(),
+                1 => colliding.to_string(),
+                2 => "{}".to_string(),
+                _ => "x".to_string(),
+            };
+            match parse_plan(&format!("{}{}{}", text, gap, tail), "c.json") {
+                Err(ScenarioError::Parse { path, message }) => {
+                    proptest::prop_assert_eq!(path, "c.json");
+                    proptest::prop_assert!(message.contains("trailing characters"), "{}", message);
+                }
+                other => proptest::prop_assert!(false, "{:?}", other.map(|_| ())),
+            }
+            let scenario = serde_json::to_string(&p.scenario).unwrap();
+            let spaced = format!("{}{}", scenario, gap);
+            proptest::prop_assert!(cgd_scenario::parse_scenario(&spaced, "s.json").is_ok());
+            let twice = format!("{}{}{}", scenario, gap, scenario);
+            proptest::prop_assert!(cgd_scenario::parse_scenario(&twice, "s.json").is_err());
+        }
     }
 
     proptest::proptest! {

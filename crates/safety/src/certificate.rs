@@ -8,7 +8,13 @@
 //! [`verify`] checks a certificate independently of how it was made: the obstacle side is
 //! the exact maximum of `n·c(t) + Σ|n_i| h_i` over the interval (a cubic per path piece: its
 //! end points and the roots of its derivative), the trajectory side the Bézier points
-//! recomputed from the position spline. No tolerance is granted on either side.
+//! recomputed from the position spline. No tolerance is granted on either side, and the
+//! arithmetic cannot overflow into a false proof: each plane is first scaled by a power of
+//! two (exactly: the same plane) so that its largest normal component lies in [1, 2), every
+//! intermediate value must be finite, and the gap the plane leaves between the box and the
+//! Bézier points must exceed what rounding could hide ([`ROUNDING_RELATIVE`]). A plane that
+//! fails any of these is refused, so a certificate that verifies proves the plan
+//! collision-free.
 
 // `!(x >= y)` on floats is how these checks refuse NaN as well as the wrong side.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -23,6 +29,14 @@ use crate::planes::SEGMENTS;
 
 /// The hull a certificate's planes bound (the only one written today).
 pub const BEZIER_HULL: &str = "bezier";
+
+/// The rounding allowance of [`verify`], relative: a plane must leave a gap of at least
+/// `1e-13 · (1 + ‖n‖₁ · X)` between the obstacle's box and the segment's Bézier points, `n`
+/// the scaled normal and `X` the largest coordinate involved (trajectory control points, path
+/// control points plus the box's half sides). The floating-point error of the dot products,
+/// the Bézier points and the support is below 1e-14 of that scale, so a gap the check finds
+/// is a real one. Planes cgd writes leave 1e-9 m beyond the exact support.
+pub const ROUNDING_RELATIVE: f64 = 1e-13;
 
 /// One plane of a certificate.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -70,14 +84,29 @@ pub enum CertificateError {
     },
     #[error("certificate: obstacle {obstacle}, segment {segment} has two planes")]
     Duplicate { obstacle: usize, segment: usize },
-    #[error("certificate: obstacle {obstacle}, segment {segment}: the plane's normal or offset is not finite and non-zero")]
+    #[error("certificate: obstacle {obstacle}, segment {segment}: the plane's normal or offset is not finite and non-zero, or its offset is out of scale with its normal")]
     Degenerate { obstacle: usize, segment: usize },
-    #[error("certificate: obstacle {obstacle}, segment {segment}: the obstacle's box reaches {reach:.6} along the normal, beyond the plane's offset {offset:.6}")]
+    #[error("certificate: obstacle {obstacle}, segment {segment}: the obstacle's box reaches {reach:.6} m along the unit normal, beyond the plane at {offset:.6} m")]
     ObstacleCrosses {
         obstacle: usize,
         segment: usize,
+        /// m along the unit normal
         reach: f64,
+        /// m along the unit normal
         offset: f64,
+    },
+    #[error("certificate: obstacle {obstacle}, segment {segment}: the check's arithmetic leaves the finite numbers (the {what}), so the plane proves nothing")]
+    NotFinite {
+        obstacle: usize,
+        segment: usize,
+        what: &'static str,
+    },
+    #[error("certificate: obstacle {obstacle}, segment {segment}: the plane leaves {gap_m:.3e} m between the box and the Bézier points, less than the {allowance_m:.3e} m rounding could hide")]
+    TooClose {
+        obstacle: usize,
+        segment: usize,
+        gap_m: f64,
+        allowance_m: f64,
     },
     #[error("certificate: obstacle {obstacle}, segment {segment}: Bézier point {point} lies {depth:.3e} on the obstacle's side of the plane")]
     TrajectoryCrosses {
@@ -124,6 +153,9 @@ impl ObstacleTrack {
 
     /// The exact maximum over `t ∈ [t0_s, t1_s]` of `n·x` over the inflated box at time t:
     /// `n·c(t) + Σ|n_i| h_i` (the centre is held at the path's end beyond its horizon).
+    ///
+    /// Any non-finite intermediate value (a NaN from `inf − inf`, say) makes it `+∞`: never a
+    /// reach smaller than the true one.
     pub fn support(&self, normal: &Vector3<f64>, t0_s: f64, t1_s: f64) -> f64 {
         let box_reach = normal.abs().dot(&self.half_size);
         let horizon = self.path.t_final_s();
@@ -148,7 +180,12 @@ impl ObstacleTrack {
                 continue;
             }
             let along = |t: f64| normal.dot(&self.path.value_on_segment(j, t));
-            best = best.max(along(a)).max(along(b));
+            // `f64::max` drops a NaN: one would otherwise vanish from the maximum
+            let (at_a, at_b) = (along(a), along(b));
+            if !(at_a.is_finite() && at_b.is_finite()) {
+                return f64::INFINITY;
+            }
+            best = best.max(at_a).max(at_b);
             // f'(t0 + τ) = d1 + d2 τ + d3 τ² / 2 about the piece's start t0
             let t0 = j as f64 * h;
             let [velocity, acceleration, jerk] = &self.piece_start_derivatives[j];
@@ -160,11 +197,32 @@ impl ObstacleTrack {
             for tau in quadratic_roots(0.5 * d3, d2, d1) {
                 let t = t0 + tau;
                 if t > a && t < b {
-                    best = best.max(along(t));
+                    let at_t = along(t);
+                    if !at_t.is_finite() {
+                        return f64::INFINITY;
+                    }
+                    best = best.max(at_t);
                 }
             }
         }
-        best + box_reach
+        let reach = best + box_reach;
+        if reach.is_nan() {
+            f64::INFINITY
+        } else {
+            reach
+        }
+    }
+
+    /// The largest coordinate the box can take: the path's control points (the centre stays in
+    /// their hull) plus the largest half side.
+    fn coordinate_bound(&self) -> f64 {
+        let centre = self
+            .path
+            .control_points()
+            .iter()
+            .flat_map(|p| p.iter().map(|v| v.abs()))
+            .fold(0.0f64, f64::max);
+        centre + self.half_size.amax()
     }
 }
 
@@ -234,168 +292,107 @@ pub fn verify(
         seen[slot] = true;
     }
     let hulls = segment_hulls(&q);
+    let trajectory_bound = q
+        .iter()
+        .flat_map(|p| p.iter().map(|v| v.abs()))
+        .fold(0.0f64, f64::max);
     let tracks: Vec<ObstacleTrack> = obstacles.iter().map(ObstacleTrack::new).collect();
     let h = position.segment_duration_s();
     for plane in &certificate.planes {
         let (o, s) = (plane.obstacle, plane.segment);
-        let normal = Vector3::from(plane.normal);
-        let finite = normal.iter().all(|v| v.is_finite()) && plane.offset.is_finite();
-        if !finite || normal.norm() == 0.0 {
-            return Err(CertificateError::Degenerate {
-                obstacle: o,
-                segment: s,
-            });
-        }
+        let not_finite = |what| CertificateError::NotFinite {
+            obstacle: o,
+            segment: s,
+            what,
+        };
+        let (normal, offset) = scaled_plane(plane).ok_or(CertificateError::Degenerate {
+            obstacle: o,
+            segment: s,
+        })?;
+        // |n| is in [1, 2√3]: metres along the unit normal for the messages
+        let length = normal.norm();
         let reach = tracks[o].support(&normal, s as f64 * h, (s + 1) as f64 * h);
-        if !(reach <= plane.offset) {
+        if !reach.is_finite() {
+            return Err(not_finite("obstacle's reach along the normal"));
+        }
+        if !(reach <= offset) {
             return Err(CertificateError::ObstacleCrosses {
                 obstacle: o,
                 segment: s,
-                reach,
-                offset: plane.offset,
+                reach: reach / length,
+                offset: offset / length,
             });
         }
+        let mut nearest = f64::INFINITY;
         for (point, b) in hulls[s].iter().enumerate() {
             let value = normal.dot(b);
-            if !(value >= plane.offset) {
+            if !value.is_finite() {
+                return Err(not_finite("trajectory's Bézier points along the normal"));
+            }
+            if !(value >= offset) {
                 return Err(CertificateError::TrajectoryCrosses {
                     obstacle: o,
                     segment: s,
                     point,
-                    depth: (plane.offset - value) / normal.norm(),
+                    depth: (offset - value) / length,
                 });
             }
+            nearest = nearest.min(value);
+        }
+        let scale = normal.lp_norm(1) * trajectory_bound.max(tracks[o].coordinate_bound());
+        let allowance = ROUNDING_RELATIVE * (1.0 + scale);
+        if !allowance.is_finite() {
+            return Err(not_finite("rounding allowance"));
+        }
+        if !(nearest - reach >= allowance) {
+            return Err(CertificateError::TooClose {
+                obstacle: o,
+                segment: s,
+                gap_m: (nearest - reach) / length,
+                allowance_m: allowance / length,
+            });
         }
     }
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use cgd_scenario::distribution::fit_path;
-    use cgd_scenario::OBSTACLE_PATH_HORIZON_S;
-    use proptest::prelude::*;
-
-    fn line(t_final_s: f64, y_m: f64) -> BSpline<3> {
-        let points = (0..10)
-            .map(|i| Vector3::new(3.0 * (i as f64 / 9.0), y_m, 0.0))
-            .collect();
-        BSpline::new(3, t_final_s, points).unwrap()
+/// `plane` scaled by a power of two so that its normal's largest component lies in [1, 2):
+/// the same plane (but for a component so small it underflows: then the check judges the
+/// scaled plane, which proves as much if it holds), and, the factor being a power of two,
+/// every product and sum of the check rounds exactly as it would unscaled, so the planes cgd
+/// writes (unit normals) are judged as before. `None` for a non-finite or zero normal, a non-finite offset, or an offset that
+/// leaves the finite numbers when scaled (it lies beyond any box and any trajectory).
+fn scaled_plane(plane: &SegmentPlane) -> Option<(Vector3<f64>, f64)> {
+    let normal = Vector3::from(plane.normal);
+    if !(normal.iter().all(|v| v.is_finite()) && plane.offset.is_finite()) {
+        return None;
     }
-
-    fn planes_below(obstacle_top_y: f64) -> Certificate {
-        Certificate {
-            hull: BEZIER_HULL.into(),
-            planes: (0..SEGMENTS)
-                .map(|segment| SegmentPlane {
-                    obstacle: 0,
-                    segment,
-                    normal: [0.0, 1.0, 0.0],
-                    offset: obstacle_top_y,
-                })
-                .collect(),
-        }
+    let largest = normal.amax();
+    if largest == 0.0 {
+        return None;
     }
-
-    #[test]
-    fn a_valid_certificate_passes_and_each_fault_is_named() {
-        let obstacle = Obstacle::fixed(Vector3::new(1.5, 0.0, 0.0), Vector3::repeat(1.0));
-        let path = line(3.0, 0.6);
-        let good = planes_below(0.55);
-        assert_eq!(
-            verify(&good, &path, std::slice::from_ref(&obstacle)),
-            Ok(())
-        );
-        // the plane cuts the box
-        let cut = planes_below(0.45);
-        assert!(matches!(
-            verify(&cut, &path, std::slice::from_ref(&obstacle)),
-            Err(CertificateError::ObstacleCrosses { segment: 0, .. })
-        ));
-        // the trajectory crosses the plane on segment 3 only
-        let mut bent = path.clone();
-        bent.control_points_mut()[5].y = 0.4;
-        match verify(&good, &bent, std::slice::from_ref(&obstacle)) {
-            Err(CertificateError::TrajectoryCrosses { segment, .. }) => {
-                assert!((2..=5).contains(&segment))
-            }
-            other => panic!("{other:?}"),
-        }
-        let mut short = good.clone();
-        short.planes.pop();
-        assert!(matches!(
-            verify(&short, &path, std::slice::from_ref(&obstacle)),
-            Err(CertificateError::WrongCount { found: 6, .. })
-        ));
-        let mut twice = good.clone();
-        twice.planes[6].segment = 5;
-        assert!(matches!(
-            verify(&twice, &path, std::slice::from_ref(&obstacle)),
-            Err(CertificateError::Duplicate { segment: 5, .. })
-        ));
-        let mut nan = good.clone();
-        nan.planes[2].normal = [f64::NAN, 1.0, 0.0];
-        assert!(matches!(
-            verify(&nan, &path, std::slice::from_ref(&obstacle)),
-            Err(CertificateError::Degenerate { segment: 2, .. })
-        ));
-        let mut zero = good.clone();
-        zero.planes[2].normal = [0.0; 3];
-        zero.planes[2].offset = 0.0;
-        assert!(verify(&zero, &path, std::slice::from_ref(&obstacle)).is_err());
-        // two obstacles need 14 planes
-        assert!(matches!(
-            verify(&good, &path, &[obstacle.clone(), obstacle]),
-            Err(CertificateError::WrongCount { expected: 14, .. })
-        ));
+    // largest = m · 2^e with m in [1, 2); log2 is exact enough to land within one of e
+    let mut exponent = largest.log2().floor() as i32;
+    while times_power_of_two(largest, -exponent) >= 2.0 {
+        exponent += 1;
     }
-
-    proptest! {
-        /// The exact support bounds the moving box at every sampled instant, and is attained
-        /// (to sampling accuracy) by some instant.
-        #[test]
-        fn support_is_the_maximum_over_the_interval(
-            ax in -1.0..1.0f64, ay in -1.0..1.0f64, w in 0.2..3.0f64, phase in 0.0..6.3f64,
-            nx in -1.0..1.0f64, ny in -1.0..1.0f64, nz in -1.0..1.0f64,
-            t0 in 0.0..11.0f64, length in 0.0..3.0f64,
-        ) {
-            let path = fit_path(|t| Vector3::new(
-                2.0 + ax * (w * t + phase).sin(),
-                ay * (0.5 * w * t).cos(),
-                0.3 * t,
-            )).unwrap();
-            let obstacle = Obstacle { inflated_size: Vector3::new(1.0, 0.8, 0.6), path };
-            let track = ObstacleTrack::new(&obstacle);
-            let n = Vector3::new(nx, ny, nz);
-            let t1 = t0 + length;
-            let support = track.support(&n, t0, t1);
-            let reach = n.abs().dot(&(obstacle.inflated_size * 0.5));
-            let mut sampled = f64::NEG_INFINITY;
-            for k in 0..=2000 {
-                let t = t0 + length * k as f64 / 2000.0;
-                let x = n.dot(&obstacle.center_at(t.min(OBSTACLE_PATH_HORIZON_S))) + reach;
-                prop_assert!(x <= support + 1e-9, "t {t}: {x} > {support}");
-                sampled = sampled.max(x);
-            }
-            let speed = 10.0 * n.norm();
-            prop_assert!(support <= sampled + speed * length / 2000.0 + 1e-9);
-        }
+    while times_power_of_two(largest, -exponent) < 1.0 {
+        exponent -= 1;
     }
-
-    #[test]
-    fn quadratic_roots_are_roots() {
-        for (a, b, c) in [
-            (1.0, -3.0, 2.0),
-            (0.0, 2.0, -1.0),
-            (1e-20, 2.0, -1.0),
-            (2.0, 0.0, 1.0),
-        ] {
-            for r in quadratic_roots(a, b, c) {
-                assert!((a * r * r + b * r + c).abs() < 1e-9, "{a} {b} {c}: {r}");
-            }
-        }
-        assert_eq!(quadratic_roots(2.0, 0.0, 1.0).count(), 0);
-        assert_eq!(quadratic_roots(1.0, -3.0, 2.0).count(), 2);
-    }
+    let scaled = normal.map(|v| times_power_of_two(v, -exponent));
+    let offset = times_power_of_two(plane.offset, -exponent);
+    (scaled.iter().all(|v| v.is_finite()) && offset.is_finite()).then_some((scaled, offset))
 }
+
+/// `x · 2^k` (in steps that keep every factor a finite power of two).
+fn times_power_of_two(mut x: f64, mut k: i32) -> f64 {
+    while k != 0 {
+        let step = k.clamp(-1000, 1000);
+        x *= 2f64.powi(step);
+        k -= step;
+    }
+    x
+}
+
+#[cfg(test)]
+mod tests;

@@ -249,6 +249,12 @@ impl SamplerConfig {
                 reason: reason.into(),
             })
         };
+        if let Err(e) = self.cost.validate() {
+            return Err(SamplerError::Config {
+                field: format!("cost.{}", e.field),
+                reason: e.reason,
+            });
+        }
         if self.threads == 0 || self.threads > 64 {
             return bad("threads", "must be in 1..=64");
         }

@@ -329,14 +329,16 @@ fn check_file_bounds(scenario: &Scenario, source: &str) -> Result<(), ScenarioEr
     Ok(())
 }
 
-/// Deserialises JSON text; an error names the field where it happened (`obstacles[2].path`)
-/// as well as the line and column.
+/// Deserialises JSON text holding exactly one value (a plan, a scenario, one line of a JSON
+/// lines file): anything but white space after it is refused, so a second value is never
+/// silently ignored. An error names the field where it happened (`obstacles[2].path`) as
+/// well as the line and column.
 pub fn parse_json<T: serde::de::DeserializeOwned>(
     text: &str,
     source: &str,
 ) -> Result<T, ScenarioError> {
     let mut deserializer = serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+    let value = serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
         let field = e.path().to_string();
         let message = if field.is_empty() || field == "." {
             e.inner().to_string()
@@ -347,7 +349,12 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(
             path: source.to_string(),
             message,
         }
-    })
+    })?;
+    deserializer.end().map_err(|e| ScenarioError::Parse {
+        path: source.to_string(),
+        message: cgd_io::one_value_only(&e),
+    })?;
+    Ok(value)
 }
 
 /// Parses and validates a scenario from JSON text; `source` names it in errors.

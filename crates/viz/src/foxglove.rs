@@ -577,6 +577,7 @@ mod tests {
                 control_point_usage: None,
                 dense_usage: None,
                 safety: None,
+                goal_miss_m: None,
             }),
             certificate: None,
             extra: Default::default(),
