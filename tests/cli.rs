@@ -550,8 +550,21 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
     );
     weights[middle] ^= 0xff;
     std::fs::write(&inference, &weights).unwrap();
-    // without hashes (an older checkpoint) and without envelope.json: it loads, with warnings
+    // a weight file named without its hash: refused, naming it (issue #30)
+    let inference_name = meta["files"]["inference_weights"].as_str().unwrap();
+    let mut unhashed = meta.clone();
+    unhashed["files"]["sha256"]
+        .as_object_mut()
+        .unwrap()
+        .remove(inference_name);
+    std::fs::write(checkpoint.join("checkpoint.json"), unhashed.to_string()).unwrap();
+    let o = sample(&checkpoint);
+    assert_refused(&o, &["files.sha256", "records no SHA-256", inference_name]);
+    assert!(!plan.exists());
+    // without hashes in an older checkpoint (format version 1), and without envelope.json: it
+    // loads, with warnings naming the file
     let mut old = meta.clone();
+    old["format_version"] = serde_json::json!(1);
     old["files"].as_object_mut().unwrap().remove("sha256");
     std::fs::write(checkpoint.join("checkpoint.json"), old.to_string()).unwrap();
     std::fs::remove_file(checkpoint.join("envelope.json")).unwrap();
@@ -567,6 +580,7 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
         stderr(&o)
     );
     assert!(stderr(&o).contains("no SHA-256"), "{}", stderr(&o));
+    assert!(stderr(&o).contains(inference_name), "{}", stderr(&o));
 }
 
 #[test]
@@ -1099,8 +1113,8 @@ fn bad_checkpoints_are_refused_on_one_line_naming_what_is_wrong() {
         d
     };
     let mut newer = meta.clone();
-    newer["format_version"] = serde_json::json!(2);
-    newer["a_field_of_version_2"] = serde_json::json!(true);
+    newer["format_version"] = serde_json::json!(3);
+    newer["a_field_of_version_3"] = serde_json::json!(true);
     let mut kind = meta.clone();
     kind["student_kind"] = serde_json::json!("transformer");
     let mut marked_ddpm = meta.clone();
@@ -1122,7 +1136,7 @@ fn bad_checkpoints_are_refused_on_one_line_naming_what_is_wrong() {
         ),
         (
             make("newer", Some(&newer), true),
-            "field `format_version`: 2 is newer than this build of cgd reads (1)",
+            "field `format_version`: 3 is newer than this build of cgd reads (2)",
         ),
         (
             make("kind", Some(&kind), true),
@@ -1153,5 +1167,5 @@ fn bad_checkpoints_are_refused_on_one_line_naming_what_is_wrong() {
     )
     .unwrap();
     let o = cgd_in(dir.path(), &["eval", "--config", path(&config)]);
-    assert_refused(&o, &["rows[0].checkpoint", "2 is newer than this build"]);
+    assert_refused(&o, &["rows[0].checkpoint", "3 is newer than this build"]);
 }

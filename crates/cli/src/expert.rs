@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::{anyhow, Context};
+use anyhow::anyhow;
 use cgd_trajectory::Trajectory;
 
 use crate::shared::{load_scenario, read_toml};
@@ -16,6 +16,9 @@ pub(crate) fn expert(
     plot: Option<&Path>,
     config: Option<&Path>,
 ) -> Result<(), Failure> {
+    let mut outputs = vec![("--out", out)];
+    outputs.extend(plot.map(|p| ("--plot", p)));
+    cgd_io::check_distinct_outputs(&outputs).map_err(anyhow::Error::from)?;
     let scenario = load_scenario(scenario_path)?;
     let config = match config {
         Some(path) => read_toml::<cgd_expert::ExpertConfig>(path)?,
@@ -58,14 +61,10 @@ pub(crate) fn expert(
     };
     // the plan and its plot replace their targets together, or neither does
     let mut staged = cgd_io::StagedOutputs::new();
-    let out_tmp = staged
-        .stage(out)
-        .with_context(|| format!("{}: cannot write beside it", out.display()))?;
+    let out_tmp = staged.stage(out).map_err(anyhow::Error::from)?;
     cgd_metrics::save_plan(&out_tmp, &plan).map_err(|e| anyhow!("{}: {e}", out.display()))?;
     if let Some(plot) = plot {
-        let plot_tmp = staged
-            .stage(plot)
-            .with_context(|| format!("{}: cannot write beside it", plot.display()))?;
+        let plot_tmp = staged.stage(plot).map_err(anyhow::Error::from)?;
         let trajectories: Vec<Trajectory> = outcome
             .demonstrations
             .iter()

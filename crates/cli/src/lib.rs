@@ -101,7 +101,8 @@ pub enum Command {
         /// Write every mode (not only the best) into the plan's `modes` field.
         #[arg(long)]
         all: bool,
-        /// Output plan file.
+        /// Output plan file (replaced together with --plot, or neither; the two must be
+        /// different files).
         #[arg(long, default_value = "expert-plan.json")]
         out: PathBuf,
         /// Plot of every mode (top and side views), PNG or SVG by extension.
@@ -142,7 +143,8 @@ pub enum Command {
         #[arg(long, conflicts_with = "overwrite")]
         resume: bool,
         /// Replace the checkpoint the output folder holds (without --resume or --overwrite, a
-        /// folder that holds a checkpoint is refused and nothing is written).
+        /// folder that holds a checkpoint is refused and nothing is written). The old one stays,
+        /// whole, until the first new epoch is saved: a run stopped before that leaves it.
         #[arg(long)]
         overwrite: bool,
         /// Output (checkpoint) folder instead of the config's `output`.
@@ -208,7 +210,10 @@ pub enum Command {
         /// Sampler config (TOML) with module parameters; the flags above override it.
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Output plan file.
+        /// Output plan file. The plan, plot and scene are replaced together or not at all, and
+        /// are refused before planning when two of them are the same file (`--out p.mcap`
+        /// beside the default `--mcap`) or one is not a writable regular file (a pipe, a
+        /// device, a read-only file).
         #[arg(long, default_value = "plan.json")]
         out: PathBuf,
         /// Plot of all rollouts, the chosen one highlighted (PNG or SVG); beside --out with
@@ -297,9 +302,13 @@ pub enum Command {
         #[arg(long, value_enum)]
         clock: Option<ClockArg>,
         /// Output folder (summary.md/.csv/.json, episodes/ROW/NNN.json); defaults to the config's.
+        /// Without --resume, the episodes, summaries and config record an earlier run left there
+        /// are cleared first (once everything is checked).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Keep the finished episodes of a killed run in the output folder.
+        /// Keep the finished episodes in the output folder (a killed run, more --episodes, other
+        /// --rows) and run only the others; refused when they were run with another config
+        /// (the folder's config.sha256). The summary keeps the rows --rows leaves out.
         #[arg(long)]
         resume: bool,
         /// Also draw each episode: episodes/ROW/NNN.png (top and side views).

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::{anyhow, Context};
+use anyhow::anyhow;
 use cgd_metrics::describe_failure;
 use cgd_models::Device;
 use cgd_sampler::{PlanStatus, Planner, SamplerConfig};
@@ -24,7 +24,25 @@ pub(crate) struct SampleArgs<'a> {
     pub(crate) json: bool,
 }
 
+/// How an output was named on the command line: `flag`, or its default beside `--out`.
+fn output_label(flag: &str, path: &Path, out: &Path, extension: &str) -> String {
+    if path == out.with_extension(extension) {
+        format!("{flag} (default: beside --out)")
+    } else {
+        flag.to_string()
+    }
+}
+
 pub(crate) fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
+    // three distinct, replaceable outputs, or nothing is planned and nothing written
+    let plot_label = output_label("--plot", args.plot, args.out, "png");
+    let mcap_label = output_label("--mcap", args.mcap, args.out, "mcap");
+    cgd_io::check_distinct_outputs(&[
+        ("--out", args.out),
+        (plot_label.as_str(), args.plot),
+        (mcap_label.as_str(), args.mcap),
+    ])
+    .map_err(anyhow::Error::from)?;
     let mut planner = Planner::from_source(args.checkpoint, args.sampler.clone(), &args.device)
         .map_err(|e| match e {
             // these two always come from the command line (they override the config's)
@@ -75,14 +93,9 @@ pub(crate) fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
     // Every output goes to a temporary first; they replace the targets together, only when
     // all three were written.
     let mut staged = cgd_io::StagedOutputs::new();
-    let stage = |staged: &mut cgd_io::StagedOutputs, target: &Path| {
-        staged
-            .stage(target)
-            .with_context(|| format!("{}: cannot write beside it", target.display()))
-    };
-    let out_tmp = stage(&mut staged, args.out)?;
-    let plot_tmp = stage(&mut staged, args.plot)?;
-    let mcap_tmp = stage(&mut staged, args.mcap)?;
+    let out_tmp = staged.stage(args.out).map_err(anyhow::Error::from)?;
+    let plot_tmp = staged.stage(args.plot).map_err(anyhow::Error::from)?;
+    let mcap_tmp = staged.stage(args.mcap).map_err(anyhow::Error::from)?;
     cgd_metrics::save_plan(&out_tmp, &plan_file)
         .map_err(|e| anyhow!("{}: {}", args.out.display(), e))?;
     let trajectories: Vec<Trajectory> = plan

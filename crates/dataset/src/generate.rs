@@ -412,6 +412,17 @@ pub fn generate_with_planner(
     // a shard writes its block of the whole data set's indices, each under its own index
     let range = config.scenario_range();
     let total = (range.end - range.start) as usize;
+    // a pipe or device at the output is refused before it is opened (reading it could block)
+    for path in [&output, &partial] {
+        if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+            return Err(DatasetError::Config {
+                path: path.display().to_string(),
+                message: "is not a regular file (a folder, a named pipe or a device): name a \
+                          file as `output`"
+                    .into(),
+            });
+        }
+    }
     // one writer at a time: held until this call returns, released by the OS if it is killed
     let _lock =
         cgd_io::OutputLock::for_file(&output).map_err(|e| DatasetError::Locked(e.to_string()))?;

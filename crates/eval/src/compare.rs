@@ -20,9 +20,9 @@ use serde::Serialize;
 
 use crate::output::{csv_line, csv_number, fmt_ms, fmt_opt, markdown_table};
 use crate::query::{run_student_row, student_label};
-use crate::run::{on_one_thread, progress_bar, sample_scenarios, write_json};
+use crate::run::{on_one_thread, progress_bar, sample_scenarios, stage_json};
 use crate::stats::{match_demonstrations, summarize, DemonstrationMatch, QueryRecord, RowStats};
-use crate::{write_file, EvalError};
+use crate::EvalError;
 
 /// What `cgd compare` asks for.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -372,8 +372,9 @@ pub fn compare(
         plot_error: None,
     };
     let plot_path = out_dir.join("costs.png");
-    // Drawn beside it under a temporary name, then renamed: the write is atomic.
-    let plot_tmp = out_dir.join(format!(".costs.{}.tmp.png", std::process::id()));
+    // every output is staged: they replace the earlier ones together, or none does
+    let mut staged = cgd_io::StagedOutputs::new();
+    let plot_tmp = staged.stage(&plot_path)?;
     let series: Vec<(String, Vec<f64>)> = report
         .rows
         .iter()
@@ -384,21 +385,17 @@ pub fn compare(
         config.distribution,
         config.modules.label()
     );
-    let drawn = cgd_viz::plot_cost_distributions(&plot_tmp, &series, &title)
-        .map_err(|e| e.to_string())
-        .and_then(|()| {
-            std::fs::rename(&plot_tmp, &plot_path)
-                .map_err(|e| format!("{}: {e}", plot_path.display()))
-        });
-    match drawn {
+    match cgd_viz::plot_cost_distributions(&plot_tmp, &series, &title) {
         Ok(()) => report.plot = Some(plot_path),
         Err(e) => {
-            let _ = std::fs::remove_file(&plot_tmp);
-            report.plot_error = Some(e)
+            // the table is still written; the picture is not (an earlier one would mislead)
+            staged.discard(&plot_path);
+            report.plot_error = Some(e.to_string())
         }
     }
-    write_file(&out_dir.join("compare.md"), report.markdown().as_bytes())?;
-    write_file(&out_dir.join("compare.csv"), report.csv().as_bytes())?;
-    write_json(&out_dir.join("compare.json"), &report, true)?;
+    staged.write(&out_dir.join("compare.md"), report.markdown().as_bytes())?;
+    staged.write(&out_dir.join("compare.csv"), report.csv().as_bytes())?;
+    stage_json(&mut staged, &out_dir.join("compare.json"), &report, true)?;
+    staged.commit()?;
     Ok(report)
 }

@@ -9,10 +9,11 @@
 //! aggregated into cost mean / median / spread, collision and violation percentages, failures
 //! and the median computation time of one whole query on one thread.
 //!
-//! Files written by `run_eval` into its output folder (all atomically, temp file + rename):
-//! `table.md`, `table.csv`, `summary.json` and `plans/<NN>-<label>.json` (an array of plan objects,
-//! docs/formats.md#plan, one per query that produced a trajectory). `compare` writes `compare.md`,
-//! `compare.csv`, `compare.json` and `costs.png`.
+//! Files written by `run_eval` into its output folder (staged as temporaries, then all renamed
+//! over the earlier ones or none): `table.md`, `table.csv`, `summary.json` and
+//! `plans/<NN>-<label>.json` (an array of plan objects, docs/formats.md#plan, one per query
+//! that produced a trajectory); an earlier run's plans of other rows are then removed.
+//! `compare` writes `compare.md`, `compare.csv`, `compare.json` and `costs.png` the same way.
 
 pub mod compare;
 pub mod config;
@@ -84,12 +85,4 @@ pub enum EvalError {
     /// Writing a file failed (the message names it).
     #[error(transparent)]
     File(#[from] cgd_io::IoError),
-}
-
-/// Writes `bytes` to `path` atomically (temp file beside it, then rename), creating parents.
-pub(crate) fn write_file(path: &std::path::Path, bytes: &[u8]) -> Result<(), EvalError> {
-    cgd_scenario::file::write_atomically(path, bytes).map_err(|source| EvalError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
 }

@@ -1,6 +1,8 @@
 //! `run_eval`: every row of a table over the same scenarios (rows run by [`crate::query`]),
 //! then `table.md`, `table.csv`, `summary.json` ([`crate::report`]) and
-//! `plans/<NN>-<label>.json`.
+//! `plans/<NN>-<label>.json`, all replaced together or none; then the `plans/<NN>-*.json` an
+//! earlier run left that this one did not write (other rows or labels) are removed, so the
+//! folder holds one run's table and plans.
 //!
 //! Timing mode (`timing = true`, the default) runs every query one after another inside a
 //! one-thread rayon pool, so that neither the students' kernels nor anything else spreads a
@@ -24,7 +26,7 @@ use crate::query::{
 };
 use crate::report::{EvalReport, RowReport};
 use crate::stats::{summarize, QueryRecord};
-use crate::{write_file, EvalError};
+use crate::EvalError;
 
 /// The scenarios of a table: `(seed, scenario)` for `first_seed .. first_seed + count`.
 pub(crate) fn sample_scenarios(
@@ -74,18 +76,47 @@ pub(crate) fn on_one_thread<R: Send>(
     Ok(pool.install(work))
 }
 
-/// Writes `value` as JSON (pretty when `pretty`) atomically.
-pub(crate) fn write_json<T: Serialize>(
+/// Stages `value` as JSON (pretty when `pretty`) for `path`.
+pub(crate) fn stage_json<T: Serialize>(
+    staged: &mut cgd_io::StagedOutputs,
     path: &Path,
     value: &T,
     pretty: bool,
 ) -> Result<(), EvalError> {
-    let layout = if pretty {
-        cgd_io::JsonLayout::Pretty
+    let text = if pretty {
+        serde_json::to_string_pretty(value)
     } else {
-        cgd_io::JsonLayout::Compact
+        serde_json::to_string(value)
+    }
+    .map_err(|e| EvalError::Serialize {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    Ok(staged.write(path, text.as_bytes())?)
+}
+
+/// Removes the `plans/<NN>-*.json` files in `out_dir` that are not among `written` (relative
+/// to `out_dir`): an earlier run's rows.
+fn remove_stale_plans(out_dir: &Path, written: &[String]) -> Result<(), EvalError> {
+    let dir = out_dir.join("plans");
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(());
     };
-    Ok(cgd_io::write_json_atomically(path, value, layout)?)
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let bytes = name.as_bytes();
+        let ours = name.len() > 8
+            && bytes[..2].iter().all(u8::is_ascii_digit)
+            && bytes[2] == b'-'
+            && name.ends_with(".json");
+        if ours && !written.iter().any(|w| w == &format!("plans/{name}")) {
+            std::fs::remove_file(entry.path()).map_err(|source| EvalError::Io {
+                path: entry.path(),
+                source,
+            })?;
+        }
+    }
+    Ok(())
 }
 
 /// Runs every row of `config` over the same scenarios and writes the table into `out_dir`.
@@ -96,14 +127,11 @@ pub fn run_eval(
 ) -> Result<EvalReport, EvalError> {
     let source = Path::new("<eval config>");
     config.validate(source)?;
-    std::fs::create_dir_all(out_dir.join("plans")).map_err(|e| EvalError::Io {
-        path: out_dir.join("plans"),
-        source: e,
-    })?;
+    let mut staged = cgd_io::StagedOutputs::new();
     let scenarios = sample_scenarios(config.distribution, config.first_seed, config.scenarios)?;
     let bar = progress_bar((config.rows.len() * scenarios.len()) as u64, progress);
     let rows = on_one_thread(config.timing, || {
-        run_rows(config, &scenarios, out_dir, &bar)
+        run_rows(config, &scenarios, out_dir, &bar, &mut staged)
     })??;
     bar.finish_and_clear();
     let report = EvalReport {
@@ -115,9 +143,12 @@ pub fn run_eval(
         rows,
         config: config.clone(),
     };
-    write_file(&out_dir.join("table.md"), report.markdown().as_bytes())?;
-    write_file(&out_dir.join("table.csv"), report.csv().as_bytes())?;
-    write_json(&out_dir.join("summary.json"), &report, true)?;
+    staged.write(&out_dir.join("table.md"), report.markdown().as_bytes())?;
+    staged.write(&out_dir.join("table.csv"), report.csv().as_bytes())?;
+    stage_json(&mut staged, &out_dir.join("summary.json"), &report, true)?;
+    staged.commit()?;
+    let written: Vec<String> = report.rows.iter().map(|r| r.plans_file.clone()).collect();
+    remove_stale_plans(out_dir, &written)?;
     Ok(report)
 }
 
@@ -126,6 +157,7 @@ fn run_rows(
     scenarios: &[(u64, Scenario)],
     out_dir: &Path,
     bar: &ProgressBar,
+    staged: &mut cgd_io::StagedOutputs,
 ) -> Result<Vec<RowReport>, EvalError> {
     let parallel = !config.timing;
     let mut cache = PlannerCache::new();
@@ -188,7 +220,7 @@ fn run_rows(
         let (queries, plans): (Vec<QueryRecord>, Vec<Option<PlanJson>>) =
             outcomes.into_iter().unzip();
         let plans: Vec<PlanJson> = plans.into_iter().flatten().collect();
-        write_json(&out_dir.join(&plans_file), &plans, false)?;
+        stage_json(staged, &out_dir.join(&plans_file), &plans, false)?;
         reports.push(RowReport {
             index,
             label,

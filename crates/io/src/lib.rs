@@ -1,16 +1,21 @@
-//! Writing outputs safely, for every crate that writes files: one atomic writer (a temporary
-//! beside the target, synced, then renamed), an advisory lock per output so that a second
-//! writer is refused at once with the holder named, the SHA-256 of a file, strict TOML and
-//! JSON parsing whose errors are one line naming the file and the field, and an error's
-//! causes on one line. One file, just over 600 lines with its tests: every helper here is a
-//! few lines, and they share the one error type.
+//! Writing outputs safely, for every crate that writes files: one atomic writer and staged
+//! outputs that replace all or none (in [`outputs`]), an advisory lock per output so that a
+//! second writer is refused at once with the holder named, the SHA-256 of a file, strict TOML
+//! and JSON parsing whose errors are one line naming the file and the field, and an error's
+//! causes on one line.
+
+mod outputs;
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use sha2::{Digest, Sha256};
+
+pub use outputs::{
+    check_distinct_outputs, check_replaceable, resolved_path, temp_path_beside, write_atomically,
+    StagedOutputs,
+};
 
 /// Errors of this crate; each names the file it concerns, on one line.
 #[derive(Debug, thiserror::Error)]
@@ -42,6 +47,15 @@ pub enum IoError {
     /// A JSON text is malformed or does not fit its type.
     #[error("{0}")]
     Json(String),
+    /// An output that cgd will not replace (not a regular file, read-only, or named twice by
+    /// one command); nothing was written.
+    #[error("{path}: {reason}")]
+    Refused {
+        /// The output.
+        path: String,
+        /// Why, and what to do instead.
+        reason: String,
+    },
     /// A value could not be written as JSON.
     #[error("{path}: {message}")]
     JsonWrite {
@@ -59,45 +73,6 @@ impl IoError {
             error,
         }
     }
-}
-
-static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
-/// A fresh temporary path beside `path` (same folder, so a rename is atomic), hidden, unique in
-/// this process, and ending with `path`'s own extension (writers that pick a format by
-/// extension, such as the plotters, write it as they would the target).
-pub fn temp_path_beside(path: &Path) -> PathBuf {
-    let name = path
-        .file_stem()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-    let mut file = format!(".{name}.{}-{n}.tmp", std::process::id());
-    if let Some(ext) = path.extension() {
-        file.push('.');
-        file.push_str(&ext.to_string_lossy());
-    }
-    path.with_file_name(file)
-}
-
-/// Writes `bytes` to `path` atomically: a temporary file beside it (its folder created when
-/// missing), synced, then renamed over `path`. A failure leaves `path` as it was.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)?;
-    }
-    let tmp = temp_path_beside(path);
-    let result = (|| {
-        let mut file = File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        drop(file);
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
 
 /// How [`write_json_atomically`] lays a file out.
@@ -125,54 +100,6 @@ pub fn write_json_atomically<T: serde::Serialize + ?Sized>(
         message: e.to_string(),
     })?;
     write_atomically(path, text.as_bytes()).map_err(|error| IoError::io(path, error))
-}
-
-/// Outputs staged as temporaries and renamed over their targets only when every one was
-/// written: a command with several outputs either replaces them all or none.
-#[derive(Debug, Default)]
-pub struct StagedOutputs {
-    staged: Vec<(PathBuf, PathBuf)>,
-}
-
-impl StagedOutputs {
-    /// No output staged yet.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// The temporary to write `target` to (its folder is created); renamed by [`Self::commit`].
-    pub fn stage(&mut self, target: &Path) -> std::io::Result<PathBuf> {
-        if let Some(parent) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent)?;
-        }
-        let tmp = temp_path_beside(target);
-        self.staged.push((tmp.clone(), target.to_path_buf()));
-        Ok(tmp)
-    }
-
-    /// Renames every temporary over its target (a target that is a folder is refused before
-    /// any rename).
-    pub fn commit(mut self) -> Result<(), IoError> {
-        if let Some((_, target)) = self.staged.iter().find(|(_, t)| t.is_dir()) {
-            return Err(IoError::io(
-                target,
-                std::io::Error::other("is a folder, not a file"),
-            ));
-        }
-        for (tmp, target) in std::mem::take(&mut self.staged) {
-            std::fs::rename(&tmp, &target).map_err(|e| IoError::io(&target, e))?;
-        }
-        Ok(())
-    }
-}
-
-impl Drop for StagedOutputs {
-    /// Whatever was not committed is removed.
-    fn drop(&mut self) {
-        for (tmp, _) in &self.staged {
-            let _ = std::fs::remove_file(tmp);
-        }
-    }
 }
 
 /// The lock file of an output file: `NAME.lock` beside it.
@@ -491,41 +418,6 @@ pub fn mutate(text: &str, operations: &[(usize, u8, u8)]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn atomic_write_replaces_and_leaves_no_temporary() {
-        let dir = tempfile::tempdir().unwrap();
-        let target = dir.path().join("sub/a.json");
-        write_atomically(&target, b"one").unwrap();
-        write_atomically(&target, b"two").unwrap();
-        assert_eq!(std::fs::read(&target).unwrap(), b"two");
-        let names: Vec<_> = std::fs::read_dir(dir.path().join("sub"))
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
-        assert_eq!(names.len(), 1, "{names:?}");
-    }
-
-    #[test]
-    fn staged_outputs_replace_all_or_none() {
-        let dir = tempfile::tempdir().unwrap();
-        let a = dir.path().join("a.json");
-        std::fs::write(&a, "old").unwrap();
-        {
-            let mut staged = StagedOutputs::new();
-            let tmp = staged.stage(&a).unwrap();
-            assert_eq!(tmp.extension().unwrap(), "json");
-            std::fs::write(&tmp, "new").unwrap();
-            // dropped without commit: the old file stays, the temporary goes
-        }
-        assert_eq!(std::fs::read_to_string(&a).unwrap(), "old");
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
-        let mut staged = StagedOutputs::new();
-        let tmp = staged.stage(&a).unwrap();
-        std::fs::write(&tmp, "new").unwrap();
-        staged.commit().unwrap();
-        assert_eq!(std::fs::read_to_string(&a).unwrap(), "new");
-    }
 
     #[test]
     fn a_second_lock_is_refused_naming_the_holder_then_granted_after_release() {

@@ -5,8 +5,10 @@
 //! `model-eEEEE.bpk` (training weights), `inference-eEEEE.bpk` (what inference loads: the EMA
 //! weights for the DDPM, the trained weights for the MLP), `optimizer-eEEEE.bpk` (AdamW state)
 //! and `checkpoint.json`, written last (temp file + rename) as the commit marker naming them
-//! and recording each one's SHA-256: a weight file whose bytes differ is refused on load
-//! (checkpoints written before the hashes were recorded load without the check). Beside them:
+//! and recording each one's SHA-256: a weight file whose bytes differ is refused on load, and
+//! so is a checkpoint (format version 2) that names a weight file without recording its hash;
+//! a version-1 checkpoint, from before every hash was required, loads an unhashed file with a
+//! warning naming it ([`CheckpointMeta::unhashed_files`]). Beside them:
 //! `envelope.json` (the training data's observation ranges), `losses.csv` (one row per
 //! epoch) and `losses.png` (the same as a picture, drawn by the trainer).
 //!
@@ -40,8 +42,11 @@ pub const ENVELOPE_FILE: &str = "envelope.json";
 pub const LOSSES_CSV: &str = "losses.csv";
 /// Name of the loss curve picture.
 pub const LOSSES_PNG: &str = "losses.png";
-/// Version of the checkpoint layout.
-pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+/// Version of the checkpoint layout this build writes: 2, which records the SHA-256 of every
+/// weight file it names. Version 1 (hashes optional) is still read.
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 2;
+/// The oldest version this build reads.
+pub const OLDEST_CHECKPOINT_FORMAT_VERSION: u32 = 1;
 
 /// Files of one checkpoint, relative to its directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,8 +58,8 @@ pub struct CheckpointFiles {
     pub inference_weights: String,
     /// Optimiser state.
     pub optimizer_state: String,
-    /// SHA-256 (64 lowercase hex digits) of each file above, keyed by its name; empty in
-    /// checkpoints written before hashes were recorded (those load without the check).
+    /// SHA-256 (64 lowercase hex digits) of each file above, keyed by its name: every one in
+    /// format version 2; possibly some or none in version 1 (those load with a warning).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub sha256: BTreeMap<String, String>,
 }
@@ -85,7 +90,8 @@ impl CheckpointFiles {
     }
 
     /// Refuses `dir/name` when checkpoint.json records a hash for it that its bytes do not
-    /// have; a file without a recorded hash passes.
+    /// have; a file without a recorded hash passes (only a version-1 checkpoint has one:
+    /// [`parse_checkpoint_meta`] refuses a newer one that lacks a hash).
     pub fn verify(&self, dir: &Path, name: &str) -> Result<(), ModelError> {
         let Some(expected) = self.sha256.get(name) else {
             return Ok(());
@@ -108,9 +114,20 @@ impl CheckpointFiles {
         Ok(())
     }
 
-    /// Whether checkpoint.json records no hashes (an older checkpoint).
-    pub fn unhashed(&self) -> bool {
-        self.sha256.is_empty()
+    /// The weight files named without a recorded hash, each once, in the order model,
+    /// inference, optimiser.
+    pub fn unhashed_files(&self) -> Vec<&str> {
+        let mut names: Vec<&str> = Vec::new();
+        for name in [
+            &self.model_weights,
+            &self.inference_weights,
+            &self.optimizer_state,
+        ] {
+            if !self.sha256.contains_key(name) && !names.contains(&name.as_str()) {
+                names.push(name);
+            }
+        }
+        names
     }
 }
 
@@ -234,12 +251,14 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
         path: json_path.clone(),
         reason,
     };
+    let readable =
+        u64::from(OLDEST_CHECKPOINT_FORMAT_VERSION)..=u64::from(CHECKPOINT_FORMAT_VERSION);
     match version
         .format_version
         .as_ref()
         .and_then(serde_json::Value::as_u64)
     {
-        Some(v) if v == u64::from(CHECKPOINT_FORMAT_VERSION) => {}
+        Some(v) if readable.contains(&v) => {}
         Some(v) if v > u64::from(CHECKPOINT_FORMAT_VERSION) => {
             return Err(bad(format!(
                 "field `format_version`: {v} is newer than this build of cgd reads \
@@ -248,7 +267,8 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
         }
         _ => {
             return Err(bad(format!(
-                "field `format_version`: must be {CHECKPOINT_FORMAT_VERSION}, got {}",
+                "field `format_version`: must be {OLDEST_CHECKPOINT_FORMAT_VERSION} to \
+                 {CHECKPOINT_FORMAT_VERSION}, got {}",
                 version
                     .format_version
                     .map_or_else(|| "nothing".to_string(), |v| v.to_string())
@@ -287,6 +307,16 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
         return Err(bad(
             "field `files.sha256`: every hash must be 64 lowercase hex digits".into(),
         ));
+    }
+    if meta.format_version >= 2 {
+        if let Some(name) = meta.files.unhashed_files().first() {
+            return Err(bad(format!(
+                "field `files.sha256`: records no SHA-256 of {name}, which `files` names (format \
+                 version {} records one for every weight file): the checkpoint was edited; \
+                 retrain it or restore its checkpoint.json",
+                meta.format_version
+            )));
+        }
     }
     Ok(meta)
 }
@@ -489,89 +519,4 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> 
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    proptest::proptest! {
-        #![proptest_config(proptest::test_runner::Config::with_cases(128))]
-        /// Random mutations of a shipped checkpoint.json never panic: each is accepted or
-        /// refused naming the file.
-        #[test]
-        fn mutated_checkpoint_metadata_is_accepted_or_refused(
-            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
-        ) {
-            let text = include_str!("../../../checkpoints/ddpm/checkpoint.json");
-            let mutated = cgd_io::mutate(text, &operations);
-            if let Err(e) = parse_checkpoint_meta(&mutated, Path::new("m/checkpoint.json")) {
-                let e = e.to_string();
-                proptest::prop_assert!(e.contains("m/checkpoint.json"), "{}", e);
-            }
-        }
-    }
-
-    #[test]
-    fn inference_ignores_the_training_record_but_not_its_own_fields() {
-        let text = include_str!("../../../checkpoints/ddpm/checkpoint.json");
-        let json = Path::new("m/checkpoint.json");
-        let mut value: serde_json::Value = serde_json::from_str(text).unwrap();
-        // a training field renamed by a later cgd, and one removed: still loads
-        value["train_config"]["renamed_in_a_later_version"] = serde_json::json!(1);
-        value.as_object_mut().unwrap().remove("losses");
-        value["some_new_training_counter"] = serde_json::json!(7);
-        let meta = parse_checkpoint_meta(&value.to_string(), json).unwrap();
-        assert_eq!(meta.student_kind, StudentKind::Ddpm);
-        // the trainer's record is read back through the same module
-        let dir = tempfile::tempdir().unwrap();
-        #[derive(Serialize, Deserialize, PartialEq, Debug)]
-        struct Record {
-            global_step: u64,
-        }
-        write_checkpoint_json(dir.path(), &meta, &Record { global_step: 12 }).unwrap();
-        let (back, record): (CheckpointMeta, Record) = read_checkpoint_record(dir.path()).unwrap();
-        assert_eq!(record, Record { global_step: 12 });
-        assert_eq!(back.files, meta.files);
-        // what inference needs is still checked, naming the field
-        value["unet"]["down_dims"] = serde_json::json!("wide");
-        let e = parse_checkpoint_meta(&value.to_string(), json)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("m/checkpoint.json") && e.contains("unet.down_dims"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn shipped_checkpoints_record_their_weight_hashes_and_match_them() {
-        for dir in ["ddpm", "mlp", "ddpm-flight", "mlp-flight"] {
-            let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../../checkpoints")
-                .join(dir);
-            let meta = read_checkpoint_meta(&dir).unwrap();
-            assert_eq!(meta.files.sha256.len(), 3);
-            for name in [
-                &meta.files.model_weights,
-                &meta.files.inference_weights,
-                &meta.files.optimizer_state,
-            ] {
-                meta.files.verify(&dir, name).unwrap();
-            }
-        }
-    }
-
-    #[test]
-    fn a_changed_weight_file_is_refused_naming_it() {
-        let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("w.bpk"), b"weights").unwrap();
-        let mut files = CheckpointFiles::new("w.bpk".into(), "w.bpk".into(), "w.bpk".into());
-        files.record_hashes(dir.path()).unwrap();
-        files.verify(dir.path(), "w.bpk").unwrap();
-        std::fs::write(dir.path().join("w.bpk"), b"weighty").unwrap();
-        let e = files.verify(dir.path(), "w.bpk").unwrap_err().to_string();
-        assert!(e.contains("w.bpk") && e.contains("corrupted"), "{e}");
-        // no recorded hash: no check
-        CheckpointFiles::new("w.bpk".into(), "w.bpk".into(), "w.bpk".into())
-            .verify(dir.path(), "w.bpk")
-            .unwrap();
-    }
-}
+mod tests;

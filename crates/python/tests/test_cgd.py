@@ -122,20 +122,20 @@ def bad_checkpoints(tmp_path):
     newer = tmp_path / "newer"
     newer.mkdir()
     meta = json.loads((source / "checkpoint.json").read_text())
-    meta["format_version"] = 2
-    meta["a_field_of_version_2"] = True
+    meta["format_version"] = 3
+    meta["a_field_of_version_3"] = True
     (newer / "checkpoint.json").write_text(json.dumps(meta))
     kind = tmp_path / "kind"
     kind.mkdir()
     meta["format_version"] = 1
-    del meta["a_field_of_version_2"]
+    del meta["a_field_of_version_3"]
     meta["student_kind"] = "transformer"
     (kind / "checkpoint.json").write_text(json.dumps(meta))
     return [
         (tmp_path / "missing", "no checkpoint: no such file or directory"),
         (incomplete, "incomplete: it holds no checkpoint.json"),
         (no_weights, "incomplete: its inference weights inference-e0300.bpk"),
-        (newer, "format_version`: 2 is newer than this build of cgd reads (1)"),
+        (newer, "format_version`: 3 is newer than this build of cgd reads (2)"),
         (kind, "field `student_kind`: unknown variant `transformer`"),
     ]
 

@@ -171,11 +171,15 @@ impl Planner {
                     .display()
             ));
         }
-        if meta.files.unhashed() {
+        let unhashed = meta.files.unhashed_files();
+        if !unhashed.is_empty() {
+            // only a version-1 checkpoint loads without every hash
             load_warnings.push(format!(
-                "{}: records no SHA-256 of its weight files (an older checkpoint): their \
+                "{}: records no SHA-256 of {} (an older checkpoint, format version {}): its \
                  integrity is not checked",
-                source.json_path().display()
+                source.json_path().display(),
+                unhashed.join(", "),
+                meta.format_version
             ));
         }
         let mut planner = Self::new(student, config)?.with_envelope(envelope);
@@ -184,7 +188,8 @@ impl Planner {
     }
 
     /// What loading the checkpoint found lacking: no training envelope (out-of-distribution
-    /// warnings are off), no recorded weight hashes (integrity unchecked).
+    /// warnings are off), weight files without a recorded hash (a version-1 checkpoint: their
+    /// integrity is unchecked; each is named).
     pub fn load_warnings(&self) -> &[String] {
         &self.load_warnings
     }

@@ -157,9 +157,10 @@ pub(crate) fn resolve_rows(config: &SimConfig) -> Result<Vec<Row>, SimError> {
     Ok(rows)
 }
 
-pub(crate) fn select_rows(rows: Vec<Row>, wanted: &[String]) -> Result<Vec<Row>, SimError> {
+/// Which of `rows` a `--rows` selection names (every one when it is empty).
+pub(crate) fn selected_rows(rows: &[Row], wanted: &[String]) -> Result<Vec<bool>, SimError> {
     if wanted.is_empty() {
-        return Ok(rows);
+        return Ok(vec![true; rows.len()]);
     }
     let mut keep = vec![false; rows.len()];
     for w in wanted {
@@ -185,9 +186,5 @@ pub(crate) fn select_rows(rows: Vec<Row>, wanted: &[String]) -> Result<Vec<Row>,
             }
         }
     }
-    Ok(rows
-        .into_iter()
-        .zip(keep)
-        .filter_map(|(r, k)| k.then_some(r))
-        .collect())
+    Ok(keep)
 }

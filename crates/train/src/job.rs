@@ -5,7 +5,8 @@
 //! Nothing is written before everything was checked: the config, every data set (present,
 //! whole unless `allow_truncated`, its shards complete), the trainer's own checks, and the
 //! output folder (a checkpoint there is continued only with `resume` and replaced only with
-//! `overwrite`). The folder is locked for the whole run, so a second job into it is refused
+//! `overwrite`, and then only when the first epoch is saved: a run killed before that leaves
+//! the old checkpoint as it was). The folder is locked for the whole run, so a second job into it is refused
 //! at once.
 
 use std::path::{Path, PathBuf};
@@ -115,13 +116,8 @@ pub fn run_job(
         reason: e.to_string(),
     })?;
     check_output_folder(output, options.resume, options.overwrite)?;
-    if options.overwrite && !options.resume {
-        // the commit marker goes first: the folder holds no checkpoint until epoch 1 is in
-        let json = output.join(CHECKPOINT_FILE);
-        if json.exists() {
-            std::fs::remove_file(&json).map_err(|e| TrainError::io(&json, e))?;
-        }
-    }
+    // With `overwrite` the checkpoint in the folder stays, whole, until the first epoch's
+    // checkpoint.json replaces it (`train` writes beside it under names it does not use).
     on_start(&JobStart {
         scenarios: examples.len(),
         demonstrations: examples.iter().map(|e| e.demonstrations.len()).sum(),

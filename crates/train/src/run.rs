@@ -26,8 +26,9 @@ use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use cgd_models::checkpoint::{
-    epoch_files, load_weights, remove_stale_weights, write_checkpoint_json, write_envelope,
-    write_losses_csv, write_weights, CheckpointMeta, CHECKPOINT_FILE, CHECKPOINT_FORMAT_VERSION,
+    epoch_files, load_weights, read_checkpoint_meta, remove_stale_weights, write_checkpoint_json,
+    write_envelope, write_losses_csv, write_weights, CheckpointFiles, CheckpointMeta,
+    CHECKPOINT_FILE, CHECKPOINT_FORMAT_VERSION,
 };
 use cgd_models::parameters::read_parameters;
 use cgd_models::{
@@ -142,11 +143,51 @@ struct Trainer<'a> {
     reports: Vec<EpochReport>,
     start_epoch: usize,
     resumed_from_epoch: Option<usize>,
+    /// The training envelope, written beside the first checkpoint this run saves (not
+    /// before: until then the folder keeps the checkpoint it held, envelope included).
+    envelope: Option<ObservationEnvelope>,
+}
+
+/// Epoch `epoch`'s weight file names, unless the `checkpoint.json` already in `out_dir` names
+/// one of them (an `--overwrite` run replacing a checkpoint of the same epoch): then the same
+/// names with the first suffix `-K` that none of them has, so that the checkpoint being
+/// replaced keeps its own files until the new `checkpoint.json` takes over.
+fn unclaimed_epoch_files(out_dir: &Path, epoch: usize) -> CheckpointFiles {
+    let files = epoch_files(epoch);
+    let Ok(current) = read_checkpoint_meta(&out_dir.join(CHECKPOINT_FILE)) else {
+        return files;
+    };
+    let claimed = |f: &CheckpointFiles| {
+        [&f.model_weights, &f.inference_weights, &f.optimizer_state]
+            .iter()
+            .any(|n| {
+                [
+                    &current.files.model_weights,
+                    &current.files.inference_weights,
+                    &current.files.optimizer_state,
+                ]
+                .contains(n)
+            })
+    };
+    let mut suffix = 0;
+    let mut candidate = files;
+    while claimed(&candidate) {
+        suffix += 1;
+        let with = |name: &str| name.replace(".bpk", &format!("-{suffix}.bpk"));
+        let base = epoch_files(epoch);
+        candidate = CheckpointFiles::new(
+            with(&base.model_weights),
+            with(&base.inference_weights),
+            with(&base.optimizer_state),
+        );
+    }
+    candidate
 }
 
 impl<'a> Trainer<'a> {
     /// Fresh weights from the seed, or, with `resume` and a checkpoint in `out_dir`, the
     /// weights, optimiser state, EMA and reports of the checkpoint the run continues.
+    #[allow(clippy::too_many_arguments)]
     fn start(
         kind: StudentKind,
         config: &'a TrainConfig,
@@ -154,6 +195,7 @@ impl<'a> Trainer<'a> {
         dataset_hash: &str,
         out_dir: &Path,
         resume: bool,
+        envelope: ObservationEnvelope,
         device: &Device,
     ) -> Result<(Self, Net), TrainError> {
         let train_device = training_device(device);
@@ -226,6 +268,7 @@ impl<'a> Trainer<'a> {
             reports,
             start_epoch,
             resumed_from_epoch,
+            envelope: Some(envelope),
         };
         Ok((trainer, net))
     }
@@ -360,7 +403,8 @@ impl<'a> Trainer<'a> {
         })
     }
 
-    /// Writes epoch `report.epoch`'s checkpoint: the three weight files, then
+    /// Writes epoch `report.epoch`'s checkpoint: the three weight files (under names the
+    /// checkpoint in the folder does not use), the envelope on this run's first save, then
     /// `checkpoint.json` (the commit marker), then removes the older weights and rewrites
     /// `losses.csv`. Returns the `checkpoint.json` path.
     fn save_epoch(
@@ -372,7 +416,7 @@ impl<'a> Trainer<'a> {
         out_dir: &Path,
     ) -> Result<PathBuf, TrainError> {
         let done = report.epoch + 1;
-        let mut files = epoch_files(done);
+        let mut files = unclaimed_epoch_files(out_dir, done);
         match net {
             Net::Ddpm(m) => write_weights(m.clone(), &out_dir.join(&files.model_weights))?,
             Net::Mlp(m) => write_weights(m.clone(), &out_dir.join(&files.model_weights))?,
@@ -407,6 +451,9 @@ impl<'a> Trainer<'a> {
             ema_updates: self.ema.as_ref().map(Ema::updates).unwrap_or(0),
             losses: self.reports.clone(),
         };
+        if let Some(envelope) = self.envelope.take() {
+            write_envelope(out_dir, &envelope)?;
+        }
         let json_path = write_checkpoint_json(out_dir, &meta, &record)?;
         remove_stale_weights(out_dir, &files);
         write_losses_csv(out_dir, &self.reports)?;
@@ -414,9 +461,11 @@ impl<'a> Trainer<'a> {
     }
 }
 
-/// Trains a student on `examples`, writing to `out_dir` the training envelope (the range of
-/// every observation value trained on) and a checkpoint per epoch; with `resume`, continues
-/// from the last complete checkpoint there (a fresh start when there is none). `device` is
+/// Trains a student on `examples`, writing to `out_dir` a checkpoint per epoch and, with the
+/// first, the training envelope (the range of every observation value trained on); with
+/// `resume`, continues from the last complete checkpoint there (a fresh start when there is
+/// none). A checkpoint already in `out_dir` that the run does not continue stays whole, files
+/// and envelope, until the run's first epoch is saved over it. `device` is
 /// the inference device; training runs on its autodiff twin. `on_epoch` sees each report
 /// after its checkpoint is written.
 #[allow(clippy::too_many_arguments)]
@@ -432,7 +481,8 @@ pub fn train(
 ) -> Result<TrainSummary, TrainError> {
     let data = checked_data(kind, config, examples)?;
     std::fs::create_dir_all(out_dir).map_err(|e| TrainError::io(out_dir, e))?;
-    // the training envelope beside the checkpoint: every folder this writes is complete
+    // the training envelope, saved with the first checkpoint: every folder this writes is
+    // complete
     let observations: Vec<Vec<f64>> = examples
         .iter()
         .map(|e| e.observation.iter().map(|&v| f64::from(v)).collect())
@@ -441,7 +491,6 @@ pub fn train(
         .ok_or_else(|| TrainError::Data {
             reason: "no examples".into(),
         })?;
-    write_envelope(out_dir, &envelope)?;
     let (train_idx, valid_idx) =
         split_indices(examples.len(), config.validation_fraction, config.seed);
     let demonstrations_used = data.demonstrations.iter().map(Vec::len).sum();
@@ -458,8 +507,16 @@ pub fn train(
             reason: "no training items after the validation split".into(),
         });
     }
-    let (mut trainer, mut net) =
-        Trainer::start(kind, config, data, dataset_hash, out_dir, resume, device)?;
+    let (mut trainer, mut net) = Trainer::start(
+        kind,
+        config,
+        data,
+        dataset_hash,
+        out_dir,
+        resume,
+        envelope,
+        device,
+    )?;
     let steps_per_epoch = items.len().div_ceil(config.batch_size) as u64;
     let total_steps = steps_per_epoch * config.epochs as u64;
     let progress = if config.progress_bar && std::io::stderr().is_terminal() {
