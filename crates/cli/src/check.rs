@@ -29,7 +29,8 @@ pub(crate) fn scenario(dist: &str, seed: u64, out: Option<&Path>) -> Result<(), 
 }
 
 pub(crate) fn check(path: &Path, as_json: bool) -> Result<(), Failure> {
-    let text = std::fs::read_to_string(path)
+    // a plans array may be large (a table's plans/ROW.json); a device or FIFO is refused
+    let text = cgd_io::read_to_string_limited(path, cgd_io::MAX_DATA_BYTES)
         .with_context(|| format!("{}: cannot read", path.display()))?;
     if text.trim_start().starts_with('[') {
         return check_many(path, &text, as_json);
@@ -47,7 +48,7 @@ pub(crate) fn check_pair(
 ) -> Result<(), Failure> {
     let scenario = load_scenario(scenario_path)?;
     let source = trajectory_path.display().to_string();
-    let text = std::fs::read_to_string(trajectory_path)
+    let text = cgd_io::read_to_string_limited(trajectory_path, cgd_io::MAX_INPUT_BYTES)
         .with_context(|| format!("{source}: cannot read"))?;
     let json: TrajectoryJson =
         cgd_scenario::file::parse_json(&text, &source).map_err(anyhow::Error::from)?;

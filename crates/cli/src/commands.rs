@@ -2,13 +2,13 @@
 //! (`check`, `expert`, `sample`, `simulate`, `train`; shared helpers in `shared`).
 
 use anyhow::anyhow;
-use cgd_sampler::{ModuleSet, SamplerConfig};
+use cgd_sampler::ModuleSet;
 use cgd_scenario::Distribution;
 
 use crate::check::{check, check_pair, scenario};
 use crate::expert::{expert, generate};
-use crate::sample::{sample, SampleArgs};
-use crate::shared::{device, draw, load_scenario, read_toml};
+use crate::sample::{sample, sampler_config, SampleArgs, SampleFlags, SampleOverrides};
+use crate::shared::{device, draw, load_scenario};
 use crate::simulate::{simulate, SimulateArgs};
 use crate::{Command, Failure};
 
@@ -76,6 +76,12 @@ pub fn run(command: Command) -> Result<(), Failure> {
             let mcap = mcap.unwrap_or_else(|| out.with_extension("mcap"));
             let checkpoint = cgd_models::CheckpointSource::resolve(&checkpoint)
                 .map_err(|e| anyhow!("--checkpoint: {e}"))?;
+            let flags = SampleFlags {
+                start_step: start_step.is_some() || all_steps,
+                rollouts: rollouts.is_some(),
+                threads: threads.is_some(),
+                inference_steps: inference_steps.is_some(),
+            };
             // the student's kind decides the default start step
             let kind = checkpoint
                 .meta()
@@ -85,31 +91,27 @@ pub fn run(command: Command) -> Result<(), Failure> {
                 .map_err(|e| anyhow!("--all-steps: {} is an MLP: {e}", checkpoint.label()))?;
             let scenario = match scenario {
                 Some(path) => load_scenario(&path)?,
-                None => draw(&dist, seed)?,
+                None => draw(&dist, seed.unwrap_or(0))?,
             };
-            let mut sampler = match config {
-                Some(path) => read_toml::<SamplerConfig>(&path)?,
-                None => SamplerConfig::default(),
-            };
-            let modules: ModuleSet = modules
-                .parse()
-                .map_err(|e: String| anyhow!("--modules: {e}"))?;
-            sampler = sampler.with_modules(modules, start_step);
-            sampler.rollouts = rollouts;
-            sampler.seed = seed;
-            if inference_steps.is_some() {
-                sampler.inference_steps = inference_steps;
-            }
-            if let Some(kind) = scheduler {
-                sampler.inference_scheduler = Some(kind.into());
-            }
-            if let Some(threads) = threads {
-                sampler.threads = threads;
-            }
+            let sampler = sampler_config(
+                config.as_deref(),
+                SampleOverrides {
+                    seed,
+                    rollouts,
+                    modules: modules.as_deref(),
+                    start_step,
+                    inference_steps,
+                    scheduler: scheduler.map(Into::into),
+                    threads,
+                },
+                flags.start_step,
+            )?;
             sample(SampleArgs {
                 checkpoint: &checkpoint,
                 scenario: &scenario,
                 sampler,
+                config: config.as_deref(),
+                flags,
                 out: &out,
                 plot: &plot,
                 mcap: &mcap,
@@ -164,6 +166,13 @@ pub fn run(command: Command) -> Result<(), Failure> {
             out,
             demonstrations,
         } => {
+            if checkpoints.len() < 2 {
+                return Err(anyhow!(
+                    "compare: give two or more checkpoints to compare, got {} (`cgd sample --checkpoint` plans with one)",
+                    checkpoints.len()
+                )
+                .into());
+            }
             let modules: ModuleSet = modules
                 .parse()
                 .map_err(|e: String| anyhow!("--modules: {e}"))?;
@@ -173,6 +182,13 @@ pub fn run(command: Command) -> Result<(), Failure> {
                 return Err(anyhow!(
                     "--scenarios: must be in 1..={}, got {scenarios}",
                     cgd_eval::config::MAX_SCENARIOS
+                )
+                .into());
+            }
+            if rollouts == 0 || rollouts > cgd_sampler::MAX_ROLLOUTS {
+                return Err(anyhow!(
+                    "--rollouts: must be in 1..={}, got {rollouts}",
+                    cgd_sampler::MAX_ROLLOUTS
                 )
                 .into());
             }

@@ -174,19 +174,22 @@ pub enum Command {
         /// Distribution of the drawn scenario: id, ood-goal, ood-tight, id-multi-3 or id-multi-5.
         #[arg(long, default_value = "id")]
         dist: String,
-        /// Seed of the drawn scenario (and of the sampler's noise).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Trajectories per query (N), 1 to 1024.
-        #[arg(long, default_value_t = 8)]
-        rollouts: usize,
-        /// Modules to run, comma-separated: goal,tf,collision,qp,safe (or all, none). `safe` (the
-        /// safe QP: separating planes from every obstacle, a certificate) needs `qp`.
-        #[arg(long, default_value = "all")]
-        modules: String,
+        /// Seed of the drawn scenario and of the sampler's noise (default 0; without it, the
+        /// noise seed is the config's `seed`).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Trajectories per query (N), 1 to 1024; the config's `rollouts` (default 8) when absent.
+        #[arg(long)]
+        rollouts: Option<usize>,
+        /// Modules to run, comma-separated: goal,tf,collision,qp,safe (or all, none; an empty
+        /// list is refused). `safe` (the safe QP: separating planes from every obstacle, a
+        /// certificate) needs `qp`. The config's switches (default all) when absent.
+        #[arg(long)]
+        modules: Option<String>,
         /// DDPM only: denoising step (paper numbering t = N..1, so at most the N inference
-        /// steps) at which the guides start. Default for a DDPM: 1, the last step, which the
-        /// evaluation found best (EVALUATION.md); --all-steps guides every step, as the paper.
+        /// steps) at which the guides start. Default for a DDPM: a guide's `start_step` in the
+        /// config, else 1, the last step, which the evaluation found best (EVALUATION.md);
+        /// --all-steps guides every step, as the paper.
         #[arg(long, conflicts_with = "all_steps")]
         start_step: Option<usize>,
         /// DDPM only: guide every denoising step (the paper's configuration) instead of the
@@ -205,7 +208,9 @@ pub enum Command {
         /// 1 to 64; the config's `threads` (default 1, what the tables time) when absent.
         #[arg(long)]
         threads: Option<usize>,
-        /// Sampler config (TOML) with module parameters; the flags above override it.
+        /// Sampler config (TOML): every key it writes is used (rollouts, seed, threads, the
+        /// module switches and start steps, every module's parameters); a flag above
+        /// overrides its key only when given.
         #[arg(long)]
         config: Option<PathBuf>,
         /// Output plan file.
@@ -244,8 +249,8 @@ pub enum Command {
     },
     /// Run the same scenarios through several checkpoints side by side.
     Compare {
-        /// Checkpoints (two or more): directories or shipped names, found as `cgd sample
-        /// --checkpoint` finds one.
+        /// Checkpoints (two or more; one is refused): directories or shipped names, found as
+        /// `cgd sample --checkpoint` finds one.
         #[arg(required = true, num_args = 1..)]
         checkpoints: Vec<PathBuf>,
         /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
@@ -287,7 +292,8 @@ pub enum Command {
         /// Seed of episode 0 instead of the config's (episode i uses seed + i).
         #[arg(long)]
         seed: Option<u64>,
-        /// Replanning period Δ (s) instead of the config's.
+        /// Replanning period Δ (s) instead of the config's: in (0, loop.timeout_s], at most
+        /// 100000 replanning instants per episode (timeout_s / period).
         #[arg(long)]
         period: Option<f64>,
         /// Obstacle prediction instead of the config's.

@@ -6,17 +6,106 @@ use std::path::Path;
 use anyhow::{anyhow, Context};
 use cgd_metrics::describe_failure;
 use cgd_models::Device;
-use cgd_sampler::{PlanStatus, Planner, SamplerConfig};
+use cgd_sampler::{ModuleSet, PlanStatus, Planner, SamplerConfig};
 use cgd_scenario::Scenario;
 use cgd_trajectory::Trajectory;
 
 use crate::shared::print_evaluation;
 use crate::Failure;
 
+/// Which of the flags that override a sampler config's keys were given.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct SampleFlags {
+    /// `--start-step` or `--all-steps`.
+    pub(crate) start_step: bool,
+    pub(crate) rollouts: bool,
+    pub(crate) threads: bool,
+    pub(crate) inference_steps: bool,
+}
+
+/// The flags of `cgd sample` that set a sampler config's keys; `None`: not given.
+pub(crate) struct SampleOverrides<'a> {
+    pub(crate) seed: Option<u64>,
+    pub(crate) rollouts: Option<usize>,
+    pub(crate) modules: Option<&'a str>,
+    /// The guides' start step: the flag's, or the default for the student's kind.
+    pub(crate) start_step: Option<usize>,
+    pub(crate) inference_steps: Option<usize>,
+    pub(crate) scheduler: Option<cgd_models::SchedulerKind>,
+    pub(crate) threads: Option<usize>,
+}
+
+/// The sampler config of `cgd sample`: each key is the flag's when given, else the config
+/// file's when it writes the key, else the default. The guides' start step (`start_step`:
+/// the flag's or the student's default) replaces a guide's only when the flag was given
+/// (`start_step_given`) or the file does not write that guide's `start_step`.
+pub(crate) fn sampler_config(
+    path: Option<&Path>,
+    flags: SampleOverrides<'_>,
+    start_step_given: bool,
+) -> anyhow::Result<SamplerConfig> {
+    let (mut sampler, written) = match path {
+        Some(path) => {
+            let text = cgd_io::read_to_string_limited(path, cgd_io::MAX_INPUT_BYTES)
+                .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+            let sampler: SamplerConfig = cgd_io::parse_toml(&text, &path.display().to_string())?;
+            let table: toml::Table = text
+                .parse()
+                .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+            (sampler, table)
+        }
+        None => (SamplerConfig::default(), toml::Table::new()),
+    };
+    if let Some(modules) = flags.modules {
+        let set: ModuleSet = modules
+            .parse()
+            .map_err(|e: String| anyhow!("--modules: {e}"))?;
+        sampler.goal_conditioning.enabled = set.goal;
+        sampler.tf_guide.enabled = set.tf;
+        sampler.collision_guide.enabled = set.collision;
+        sampler.qp_enabled = set.qp;
+        sampler.safe.enabled = set.safe;
+    }
+    let writes_start = |guide: &str| {
+        written
+            .get(guide)
+            .and_then(|t| t.as_table())
+            .is_some_and(|t| t.contains_key("start_step"))
+    };
+    for (guide, switch) in [
+        ("goal_conditioning", &mut sampler.goal_conditioning),
+        ("tf_guide", &mut sampler.tf_guide),
+        ("collision_guide", &mut sampler.collision_guide),
+    ] {
+        if start_step_given || !writes_start(guide) {
+            switch.start_step = flags.start_step;
+        }
+    }
+    if let Some(seed) = flags.seed {
+        sampler.seed = seed;
+    }
+    if let Some(rollouts) = flags.rollouts {
+        sampler.rollouts = rollouts;
+    }
+    if flags.inference_steps.is_some() {
+        sampler.inference_steps = flags.inference_steps;
+    }
+    if let Some(kind) = flags.scheduler {
+        sampler.inference_scheduler = Some(kind);
+    }
+    if let Some(threads) = flags.threads {
+        sampler.threads = threads;
+    }
+    Ok(sampler)
+}
+
 pub(crate) struct SampleArgs<'a> {
     pub(crate) checkpoint: &'a cgd_models::CheckpointSource,
     pub(crate) scenario: &'a Scenario,
     pub(crate) sampler: SamplerConfig,
+    /// The sampler config file, when one was given (errors about its keys name it).
+    pub(crate) config: Option<&'a Path>,
+    pub(crate) flags: SampleFlags,
     pub(crate) out: &'a Path,
     pub(crate) plot: &'a Path,
     pub(crate) mcap: &'a Path,
@@ -27,17 +116,24 @@ pub(crate) struct SampleArgs<'a> {
 pub(crate) fn sample(args: SampleArgs<'_>) -> Result<(), Failure> {
     let mut planner = Planner::from_source(args.checkpoint, args.sampler.clone(), &args.device)
         .map_err(|e| match e {
-            // these two always come from the command line (they override the config's)
-            cgd_sampler::SamplerError::Config { field, reason }
-                if field.ends_with("start_step") =>
-            {
-                anyhow!("--start-step: {reason}")
-            }
-            cgd_sampler::SamplerError::Config { field, reason } if field == "rollouts" => {
-                anyhow!("--rollouts: {reason}")
-            }
-            cgd_sampler::SamplerError::Config { field, reason } if field == "threads" => {
-                anyhow!("--threads: {reason}")
+            // a key a flag set names the flag; one the config file set names the file
+            cgd_sampler::SamplerError::Config { field, reason } => {
+                let f = args.flags;
+                let flag = match field.as_str() {
+                    s if s.ends_with("start_step") && f.start_step => Some("--start-step"),
+                    "rollouts" if f.rollouts => Some("--rollouts"),
+                    "threads" if f.threads => Some("--threads"),
+                    "inference_steps" if f.inference_steps => Some("--inference-steps"),
+                    s if s.ends_with("start_step") && args.config.is_none() => Some("--start-step"),
+                    _ => None,
+                };
+                match (flag, args.config) {
+                    (Some(flag), _) => anyhow!("{flag}: {reason}"),
+                    (None, Some(path)) => {
+                        anyhow!("{}: field `{field}`: {reason}", path.display())
+                    }
+                    (None, None) => anyhow!("sampler: field `{field}`: {reason}"),
+                }
             }
             // the checkpoint's own files (weights missing or changed)
             cgd_sampler::SamplerError::Model(e) => {

@@ -33,11 +33,6 @@ pub(crate) fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
         config.seed = s;
     }
     if let Some(p) = args.period {
-        if !(p.is_finite() && p > 0.0) {
-            return Err(
-                anyhow!("--period (loop.period_s): must be positive and finite, got {p}").into(),
-            );
-        }
         config.loop_.period_s = p;
     }
     if let Some(p) = args.prediction {
@@ -55,7 +50,10 @@ pub(crate) fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
     if args.record_queries {
         config.loop_.record_queries = true;
     }
-    config.validate(args.config).map_err(anyhow::Error::from)?;
+    // the file was valid as written: what fails now is a flag's doing, and names the flag
+    config
+        .validate(args.config)
+        .map_err(|e| blame_flag(e, &args))?;
     for w in config.warnings() {
         eprintln!("warning: {w}");
     }
@@ -77,4 +75,23 @@ pub(crate) fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
     println!("{}", report.markdown());
     println!("wrote {}", out.display());
     Ok(())
+}
+
+/// A config error after the flags were applied, naming the flag that set the field (`--period`
+/// for `loop.period_s`, `--seed` or else `--episodes` for `seed + episodes`), not the file.
+fn blame_flag(e: cgd_sim::SimError, args: &SimulateArgs<'_>) -> anyhow::Error {
+    let cgd_sim::SimError::Config { field, reason, .. } = &e else {
+        return e.into();
+    };
+    let flag = match field.as_str() {
+        "loop.period_s" if args.period.is_some() => Some("--period"),
+        "episodes" if args.episodes.is_some() => Some("--episodes"),
+        "seed" if args.seed.is_some() => Some("--seed"),
+        "seed" if args.episodes.is_some() => Some("--episodes"),
+        _ => None,
+    };
+    match flag {
+        Some(flag) => anyhow!("{flag} ({field}): {reason}"),
+        None => e.into(),
+    }
 }

@@ -1,6 +1,10 @@
 //! The data-set config (TOML): name, output, scenario distribution and count, seed, shard,
 //! threads, the scenario sampler's numbers and the expert's. Defaults live in [`DatasetConfig::default`]
-//! only; unknown keys and bad values are refused naming the file and the field.
+//! only; unknown keys and bad values are refused naming the file and the field. The ranges:
+//! `scenarios` 1 to 4294967295, `seed` 0 to 2^63 − 1, `threads` 1 to 4 × the cores, every
+//! `[scenario]` number finite and within ±1e6, the `[expert]` table's as `ExpertConfig` says;
+//! the file itself at most 64 MiB and a `queries` file at most 2 GiB (docs/formats.md, "Valid
+//! ranges").
 
 use std::path::{Path, PathBuf};
 
@@ -27,16 +31,17 @@ pub struct DatasetConfig {
     /// (`cgd simulate --record-queries` writes `queries.jsonl`); scenario `i` of `n` is line
     /// `⌊i · lines / n⌋`, so `n` may be fewer than the lines (spread over the whole file).
     pub queries: Option<PathBuf>,
-    /// Number of scenarios (planning queries).
+    /// Number of scenarios (planning queries), 1 to 4294967295.
     pub scenarios: usize,
-    /// Master seed; scenario `i` uses [`crate::scenario_seed`]`(seed, i)`.
+    /// Master seed, 0 to 2^63 − 1; scenario `i` uses [`crate::scenario_seed`]`(seed, i)`.
     pub seed: u64,
     /// Write only shard `K/N` of the data set: scenarios `⌊K·n/N⌋..⌊(K+1)·n/N⌋` of the
     /// `scenarios = n`, into `<output stem>.shard-K-of-N.mcap` (see [`crate::shard`]); the
     /// whole data set when absent. `cgd generate --shard K/N` sets it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub shard: Option<Shard>,
-    /// Worker threads for the expert; all cores when absent.
+    /// Worker threads for the expert, 1 to [`THREADS_PER_CORE`] × the machine's cores; all
+    /// cores when absent.
     pub threads: Option<usize>,
     /// The scenario sampler's numbers.
     pub scenario: DistributionConfig,
@@ -65,9 +70,11 @@ impl DatasetConfig {
     /// Reads and validates a TOML config; errors name `path` and the offending field.
     pub fn load(path: &Path) -> Result<Self, DatasetError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| DatasetError::Io {
-            path: shown.clone(),
-            source: e,
+        let text = cgd_io::read_to_string_limited(path, cgd_io::MAX_INPUT_BYTES).map_err(|e| {
+            DatasetError::Io {
+                path: shown.clone(),
+                source: e,
+            }
         })?;
         Self::parse(&text, &shown)
     }
@@ -139,11 +146,16 @@ impl DatasetConfig {
                 format!("must be at most {} (TOML integers are signed)", i64::MAX),
             ));
         }
-        if self.threads == Some(0) {
-            return Err(invalid(
-                "threads",
-                "must be at least 1 (leave it out to use every core)".into(),
-            ));
+        if let Some(threads) = self.threads {
+            let max = max_threads();
+            if threads == 0 || threads > max {
+                return Err(invalid(
+                    "threads",
+                    format!(
+                        "must be in 1..={max} ({THREADS_PER_CORE} per core of this machine; leave it out to use every core), got {threads}"
+                    ),
+                ));
+            }
         }
         if self.expert.max_modes == 0 {
             return Err(invalid("expert.max_modes", "must be at least 1".into()));
@@ -207,10 +219,11 @@ impl DatasetConfig {
             return Ok(None);
         };
         let shown = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|e| DatasetError::Io {
-            path: shown.clone(),
-            source: e,
-        })?;
+        let bytes =
+            cgd_io::read_limited(path, cgd_io::MAX_DATA_BYTES).map_err(|e| DatasetError::Io {
+                path: shown.clone(),
+                source: e,
+            })?;
         let sha = cgd_io::sha256_bytes(&bytes);
         let text = String::from_utf8(bytes).map_err(|_| DatasetError::Config {
             path: shown.clone(),
@@ -263,6 +276,14 @@ impl DatasetConfig {
         }
         .to_toml()
     }
+}
+
+/// `threads` may be at most this many per core of the machine.
+pub const THREADS_PER_CORE: usize = 4;
+
+/// Most worker threads a config may ask for: [`THREADS_PER_CORE`] × the cores available.
+pub fn max_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()) * THREADS_PER_CORE
 }
 
 /// Largest magnitude any number of the `[scenario]` table may have.
@@ -445,6 +466,7 @@ mod tests {
         for (text, field) in [
             ("scenarios = 0\n", "scenarios"),
             ("threads = 0\n", "threads"),
+            ("threads = 100000\n", "threads"),
             ("name = \"a/b\"\n", "name"),
             ("[expert]\nmax_modes = 0\n", "expert.max_modes"),
         ] {

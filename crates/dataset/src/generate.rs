@@ -190,7 +190,7 @@ struct PartialWriter {
 impl PartialWriter {
     fn create(path: &Path, identity_toml: &str) -> Result<Self, DatasetError> {
         let shown = path.display().to_string();
-        let mcap_err = |e: mcap::McapError| DatasetError::Mcap {
+        let mcap_err = |e: mcap::McapError| DatasetError::McapWrite {
             path: shown.clone(),
             message: e.to_string(),
         };
@@ -252,7 +252,7 @@ impl PartialWriter {
     }
 
     fn mcap_err(&self) -> impl Fn(mcap::McapError) -> DatasetError + '_ {
-        move |e| DatasetError::Mcap {
+        move |e| DatasetError::McapWrite {
             path: self.path.display().to_string(),
             message: e.to_string(),
         }
@@ -303,7 +303,7 @@ impl PartialWriter {
     /// Writes the metadata and the summary, syncs the file and renames it to `output`.
     fn finish(mut self, metadata: &DatasetMetadata, output: &Path) -> Result<(), DatasetError> {
         let shown = self.path.display().to_string();
-        let mcap_err = |e: mcap::McapError| DatasetError::Mcap {
+        let mcap_err = |e: mcap::McapError| DatasetError::McapWrite {
             path: shown.clone(),
             message: e.to_string(),
         };

@@ -58,6 +58,9 @@ pub enum DatasetError {
     NotADataset { path: String, reason: String },
     #[error("{path}: reading the MCAP failed: {message}")]
     Mcap { path: String, message: String },
+    /// Writing a data set's (partial) file failed: a full disk, a lost mount.
+    #[error("{path}: writing the MCAP failed: {message}")]
+    McapWrite { path: String, message: String },
     #[error(
         "{path}: topic `/demonstrations` has schema `{found}`, expected `{}`",
         record::SCHEMA_NAME

@@ -248,13 +248,17 @@ pub(crate) fn scan(bytes: &[u8], source: &str, lenient: bool) -> Result<Scan, Da
     })
 }
 
+/// Most bytes a data set file may have (16 GiB).
+pub const MAX_DATASET_BYTES: u64 = 16 << 30;
+
 /// Reads a data set. A truncated file gives every whole scenario before the cut
 /// (`truncated = true`); a missing file, a file that is not an MCAP, one whose
 /// `/demonstrations` schema is foreign, or one written with a newer schema version is refused
 /// naming the file.
 pub fn read_dataset(path: &Path) -> Result<Dataset, DatasetError> {
     let source = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|e| DatasetError::Io {
+    // a regular file of at most 16 GiB: a device (/dev/zero) or a FIFO is refused at once
+    let bytes = cgd_io::read_limited(path, MAX_DATASET_BYTES).map_err(|e| DatasetError::Io {
         path: source.clone(),
         source: e,
     })?;

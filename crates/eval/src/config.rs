@@ -132,10 +132,13 @@ impl RowConfig {
 impl EvalConfig {
     /// Reads, parses and validates a config; errors name `path` and the field.
     pub fn load(path: &Path) -> Result<EvalConfig, EvalError> {
-        let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            cgd_io::read_to_string_limited(path, cgd_io::MAX_INPUT_BYTES).map_err(|source| {
+                EvalError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                }
+            })?;
         Self::parse(&text, path)
     }
 

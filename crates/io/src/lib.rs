@@ -2,7 +2,7 @@
 //! beside the target, synced, then renamed), an advisory lock per output so that a second
 //! writer is refused at once with the holder named, the SHA-256 of a file, strict TOML and
 //! JSON parsing whose errors are one line naming the file and the field, and an error's
-//! causes on one line. One file, just over 600 lines with its tests: every helper here is a
+//! causes on one line; reading an input with a size limit is its child module `read`. One file, just over 600 lines with its tests: every helper here is a
 //! few lines, and they share the one error type.
 
 use std::fs::{File, OpenOptions};
@@ -11,6 +11,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use sha2::{Digest, Sha256};
+
+mod read;
+pub use read::{read_limited, read_to_string_limited, MAX_DATA_BYTES, MAX_INPUT_BYTES};
 
 /// Errors of this crate; each names the file it concerns, on one line.
 #[derive(Debug, thiserror::Error)]
@@ -354,9 +357,10 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, source: &str) -> R
     })
 }
 
-/// Reads and parses a TOML file with [`parse_toml`].
+/// Reads (at most [`MAX_INPUT_BYTES`], a regular file only: [`read_to_string_limited`]) and
+/// parses a TOML file with [`parse_toml`].
 pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, IoError> {
-    let text = std::fs::read_to_string(path).map_err(|e| IoError::io(path, e))?;
+    let text = read_to_string_limited(path, MAX_INPUT_BYTES).map_err(|e| IoError::io(path, e))?;
     parse_toml(&text, &path.display().to_string())
 }
 
@@ -381,7 +385,8 @@ pub fn error_line(error: &(dyn std::error::Error + 'static)) -> String {
 }
 
 /// A message on one line: its lines joined with `; `, and every number written with more than
-/// 17 digits (what `{}` makes of 1e308) shortened to scientific notation.
+/// 17 digits (what `{}` makes of 1e308) shortened to scientific notation, except an integer
+/// of up to 20 digits, which every `u64` is (`18446744073709551615` stays as written).
 pub fn one_line(message: &str) -> String {
     let joined = message
         .split('\n')
@@ -392,7 +397,8 @@ pub fn one_line(message: &str) -> String {
     short_numbers(&joined)
 }
 
-/// `text` with every decimal number of more than 17 digits written as `{:e}` (`1e308`).
+/// `text` with every decimal number of more than 17 digits written as `{:e}` (`1e308`), but
+/// for integers of up to 20 digits (every `u64`), which are kept as written.
 pub fn short_numbers(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
     let bytes = text.as_bytes();
@@ -417,8 +423,11 @@ pub fn short_numbers(text: &str) -> String {
                 i += 1;
             }
             let number = &text[start..i];
+            // an integer of up to 20 digits (any u64 or i64: a count, a seed, one past
+            // u64::MAX) is echoed as written
+            let integer = !seen_dot && digits <= 20;
             match number.parse::<f64>() {
-                Ok(v) if digits > 17 => out.push_str(&format!("{v:e}")),
+                Ok(v) if digits > 17 && !integer => out.push_str(&format!("{v:e}")),
                 _ => out.push_str(number),
             }
         } else {
@@ -589,6 +598,16 @@ mod tests {
             "épsilon 12 ab123456789012345678901"
         );
         assert_eq!(one_line("a\n  b\n"), "a; b");
+        // counts and seeds are integers, echoed as such
+        assert_eq!(
+            one_line("got 18446744073709551615, max 100000"),
+            "got 18446744073709551615, max 100000"
+        );
+        assert_eq!(
+            short_numbers("got 18446744073709551616"),
+            "got 18446744073709551616"
+        );
+        assert_eq!(short_numbers(&format!("{}", 1e21)), "1e21");
     }
 
     #[test]

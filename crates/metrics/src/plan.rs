@@ -217,9 +217,11 @@ pub fn parse_plan(
 
 pub fn load_plan(path: &Path) -> Result<(PlanJson, Scenario, Trajectory), ScenarioError> {
     let source = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
-        path: source.clone(),
-        source: e,
+    let text = cgd_io::read_to_string_limited(path, cgd_io::MAX_INPUT_BYTES).map_err(|e| {
+        ScenarioError::Io {
+            path: source.clone(),
+            source: e,
+        }
     })?;
     parse_plan(&text, &source)
 }

@@ -210,16 +210,26 @@ pub fn checkpoint_json_path(path: &Path) -> PathBuf {
     }
 }
 
+/// Reads `checkpoint.json` (at most [`cgd_io::MAX_INPUT_BYTES`], a regular file) as text.
+fn read_checkpoint_text(json_path: &Path) -> Result<String, ModelError> {
+    cgd_io::read_to_string_limited(json_path, cgd_io::MAX_INPUT_BYTES)
+        .map_err(|e| ModelError::io(json_path, e))
+}
+
 /// Reads and checks `checkpoint.json`.
 pub fn read_checkpoint_meta(path: &Path) -> Result<CheckpointMeta, ModelError> {
     let json_path = checkpoint_json_path(path);
-    let text = std::fs::read_to_string(&json_path).map_err(|e| ModelError::io(&json_path, e))?;
+    let text = read_checkpoint_text(&json_path)?;
     parse_checkpoint_meta(&text, &json_path)
 }
 
 /// Parses and checks the text of a `checkpoint.json`; `json_path` names it in errors. The
 /// format version is read first, so that a checkpoint from a newer cgd is refused as such
-/// rather than for a field this build does not know.
+/// rather than for a field this build does not know. Every number is then checked against
+/// its range before anything is built from it: the network's sizes (`unet.down_dims` and the
+/// other widths, `mlp.hidden_sizes`, the parameter count), the scheduler's timesteps
+/// (`num_train_timesteps` at most 10000) and the normaliser; and the weight files must be
+/// plain names of files in the folder.
 pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointMeta, ModelError> {
     let json_path = json_path.to_path_buf();
     #[derive(Deserialize)]
@@ -278,6 +288,35 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
             format!("{:?}", meta.student_kind).to_uppercase()
         )));
     }
+    // the network's sizes and the schedule, before anything is allocated for them
+    let network = match meta.student_kind {
+        StudentKind::Ddpm => meta.unet.as_ref().map(UnetConfig::validate),
+        StudentKind::Mlp => meta.mlp.as_ref().map(MlpConfig::validate),
+    };
+    for checked in [
+        network.unwrap_or(Ok(())),
+        meta.scheduler.validate(),
+        meta.normalizer.validate(),
+    ] {
+        if let Err(ModelError::InvalidConfig { field, reason }) = checked {
+            return Err(bad(format!("field `{field}`: {reason}")));
+        }
+        checked?;
+    }
+    // weight files are files of the checkpoint folder: plain names, never a path elsewhere
+    for (field, name) in [
+        ("files.model_weights", &meta.files.model_weights),
+        ("files.inference_weights", &meta.files.inference_weights),
+        ("files.optimizer_state", &meta.files.optimizer_state),
+    ] {
+        let plain =
+            !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0']);
+        if !plain {
+            return Err(bad(format!(
+                "field `{field}`: `{name}` must be the name of a file in the checkpoint folder, not a path"
+            )));
+        }
+    }
     let hashes_ok = meta.files.sha256.values().all(|h| {
         h.len() == 64
             && h.bytes()
@@ -297,7 +336,7 @@ pub fn read_checkpoint_record<T: DeserializeOwned>(
     path: &Path,
 ) -> Result<(CheckpointMeta, T), ModelError> {
     let json_path = checkpoint_json_path(path);
-    let text = std::fs::read_to_string(&json_path).map_err(|e| ModelError::io(&json_path, e))?;
+    let text = read_checkpoint_text(&json_path)?;
     let meta = parse_checkpoint_meta(&text, &json_path)?;
     let mut deserializer = serde_json::Deserializer::from_str(&text);
     let training: T = serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
@@ -424,7 +463,8 @@ pub fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, ModelError> 
             std::io::Error::new(std::io::ErrorKind::NotFound, "weights file missing"),
         ));
     }
-    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    let bytes =
+        cgd_io::read_limited(path, cgd_io::MAX_DATA_BYTES).map_err(|e| ModelError::io(path, e))?;
     load_weights_bytes(module, path, &bytes)
 }
 
@@ -486,92 +526,4 @@ impl UnwrapUnet for Option<UnetConfig> {
 /// Writes `bytes` to `path` atomically, with the workspace's one atomic writer.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
     cgd_io::write_atomically(path, bytes).map_err(|e| ModelError::io(path, e))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    proptest::proptest! {
-        #![proptest_config(proptest::test_runner::Config::with_cases(128))]
-        /// Random mutations of a shipped checkpoint.json never panic: each is accepted or
-        /// refused naming the file.
-        #[test]
-        fn mutated_checkpoint_metadata_is_accepted_or_refused(
-            operations in proptest::collection::vec((proptest::prelude::any::<usize>(), 0u8..6, proptest::prelude::any::<u8>()), 1..6),
-        ) {
-            let text = include_str!("../../../checkpoints/ddpm/checkpoint.json");
-            let mutated = cgd_io::mutate(text, &operations);
-            if let Err(e) = parse_checkpoint_meta(&mutated, Path::new("m/checkpoint.json")) {
-                let e = e.to_string();
-                proptest::prop_assert!(e.contains("m/checkpoint.json"), "{}", e);
-            }
-        }
-    }
-
-    #[test]
-    fn inference_ignores_the_training_record_but_not_its_own_fields() {
-        let text = include_str!("../../../checkpoints/ddpm/checkpoint.json");
-        let json = Path::new("m/checkpoint.json");
-        let mut value: serde_json::Value = serde_json::from_str(text).unwrap();
-        // a training field renamed by a later cgd, and one removed: still loads
-        value["train_config"]["renamed_in_a_later_version"] = serde_json::json!(1);
-        value.as_object_mut().unwrap().remove("losses");
-        value["some_new_training_counter"] = serde_json::json!(7);
-        let meta = parse_checkpoint_meta(&value.to_string(), json).unwrap();
-        assert_eq!(meta.student_kind, StudentKind::Ddpm);
-        // the trainer's record is read back through the same module
-        let dir = tempfile::tempdir().unwrap();
-        #[derive(Serialize, Deserialize, PartialEq, Debug)]
-        struct Record {
-            global_step: u64,
-        }
-        write_checkpoint_json(dir.path(), &meta, &Record { global_step: 12 }).unwrap();
-        let (back, record): (CheckpointMeta, Record) = read_checkpoint_record(dir.path()).unwrap();
-        assert_eq!(record, Record { global_step: 12 });
-        assert_eq!(back.files, meta.files);
-        // what inference needs is still checked, naming the field
-        value["unet"]["down_dims"] = serde_json::json!("wide");
-        let e = parse_checkpoint_meta(&value.to_string(), json)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("m/checkpoint.json") && e.contains("unet.down_dims"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn shipped_checkpoints_record_their_weight_hashes_and_match_them() {
-        for dir in ["ddpm", "mlp", "ddpm-flight", "mlp-flight"] {
-            let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../../checkpoints")
-                .join(dir);
-            let meta = read_checkpoint_meta(&dir).unwrap();
-            assert_eq!(meta.files.sha256.len(), 3);
-            for name in [
-                &meta.files.model_weights,
-                &meta.files.inference_weights,
-                &meta.files.optimizer_state,
-            ] {
-                meta.files.verify(&dir, name).unwrap();
-            }
-        }
-    }
-
-    #[test]
-    fn a_changed_weight_file_is_refused_naming_it() {
-        let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("w.bpk"), b"weights").unwrap();
-        let mut files = CheckpointFiles::new("w.bpk".into(), "w.bpk".into(), "w.bpk".into());
-        files.record_hashes(dir.path()).unwrap();
-        files.verify(dir.path(), "w.bpk").unwrap();
-        std::fs::write(dir.path().join("w.bpk"), b"weighty").unwrap();
-        let e = files.verify(dir.path(), "w.bpk").unwrap_err().to_string();
-        assert!(e.contains("w.bpk") && e.contains("corrupted"), "{e}");
-        // no recorded hash: no check
-        CheckpointFiles::new("w.bpk".into(), "w.bpk".into(), "w.bpk".into())
-            .verify(dir.path(), "w.bpk")
-            .unwrap();
-    }
 }

@@ -25,6 +25,8 @@ mod unet_host;
 
 #[cfg(test)]
 mod backend_tests;
+#[cfg(test)]
+mod checkpoint_tests;
 
 pub use burn::tensor::Device;
 pub use checkpoint::{

@@ -118,7 +118,13 @@ impl CheckpointSource {
                 } else {
                     self.file_path(name)
                 };
-                match std::fs::read(&path) {
+                // metadata at most 64 MiB, weights at most 2 GiB; a device or FIFO refused
+                let limit = if name.ends_with(".json") {
+                    cgd_io::MAX_INPUT_BYTES
+                } else {
+                    cgd_io::MAX_DATA_BYTES
+                };
+                match cgd_io::read_limited(&path, limit) {
                     Ok(bytes) => Ok(Some(Cow::Owned(bytes))),
                     Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
                     Err(e) => Err(ModelError::io(path, e)),

@@ -15,8 +15,18 @@ use crate::layout::{ACTION_DIM, OBSERVATION_DIM};
 use crate::native::NativeLinear;
 use crate::normalizer::Normalizer;
 use crate::topology::mlp_run;
+use crate::unet::{MAX_PARAMETERS, MAX_WIDTH};
 
-/// Hyper-parameters of the MLP student.
+/// Most heads (output trajectories) of an MLP: the sampler's most rollouts.
+pub const MAX_HEADS: usize = 1024;
+
+/// Most hidden layers of an MLP.
+pub const MAX_HIDDEN_LAYERS: usize = 16;
+
+/// Hyper-parameters of the MLP student. Ranges (checked by [`MlpConfig::validate`], so also
+/// when a checkpoint's metadata is read): 1 to [`MAX_HEADS`] heads, at most
+/// [`MAX_HIDDEN_LAYERS`] hidden layers each 1 to [`MAX_WIDTH`] wide, at most
+/// [`MAX_PARAMETERS`] in all.
 #[derive(Config, Debug, PartialEq)]
 pub struct MlpConfig {
     /// Observation length (43).
@@ -42,13 +52,47 @@ impl MlpConfig {
         if self.heads == 0 {
             return Err(ModelError::config("mlp.heads", "must be >= 1"));
         }
-        if let Some(i) = self.hidden_sizes.iter().position(|h| *h == 0) {
+        if self.heads > MAX_HEADS {
+            return Err(ModelError::config(
+                "mlp.heads",
+                format!("must be at most {MAX_HEADS}, got {}", self.heads),
+            ));
+        }
+        if self.hidden_sizes.len() > MAX_HIDDEN_LAYERS {
+            return Err(ModelError::config(
+                "mlp.hidden_sizes",
+                format!(
+                    "must list at most {MAX_HIDDEN_LAYERS} layers, got {}",
+                    self.hidden_sizes.len()
+                ),
+            ));
+        }
+        if let Some(i) = self
+            .hidden_sizes
+            .iter()
+            .position(|h| *h == 0 || *h > MAX_WIDTH)
+        {
             return Err(ModelError::config(
                 format!("mlp.hidden_sizes[{i}]"),
-                "must be > 0",
+                format!("must be in 1..={MAX_WIDTH}, got {}", self.hidden_sizes[i]),
+            ));
+        }
+        let parameters = self.parameter_count();
+        if parameters > MAX_PARAMETERS {
+            return Err(ModelError::config(
+                "mlp.hidden_sizes",
+                format!("the network would have {parameters} parameters, more than the {MAX_PARAMETERS} allowed"),
             ));
         }
         Ok(())
+    }
+
+    /// The number of weights and biases of the network [`MlpConfig::init`] builds (exact).
+    pub fn parameter_count(&self) -> u128 {
+        let mut dims = vec![self.observation_dim as u128];
+        dims.extend(self.hidden_sizes.iter().map(|&h| h as u128));
+        dims.push(self.heads as u128 * ACTION_DIM as u128);
+        dims.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
     }
 
     /// Builds the network on `device` (random weights).

@@ -45,7 +45,12 @@ pub enum PredictionType {
     Sample,
 }
 
-/// Scheduler hyper-parameters (stored in the checkpoint).
+/// Most diffusion steps in training (the schedule's tables hold one entry per step).
+pub const MAX_TRAIN_TIMESTEPS: usize = 10_000;
+
+/// Scheduler hyper-parameters (stored in the checkpoint). Ranges: `num_train_timesteps` 2 to
+/// [`MAX_TRAIN_TIMESTEPS`], `num_inference_steps` 1 to it, `clip_sample_range` positive,
+/// `ddim_eta` in [0, 1], a linear schedule's betas `0 < beta_start <= beta_end < 1`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DdpmSchedulerConfig {
@@ -89,10 +94,13 @@ impl Default for DdpmSchedulerConfig {
 impl DdpmSchedulerConfig {
     /// Checks the values.
     pub fn validate(&self) -> Result<(), ModelError> {
-        if self.num_train_timesteps < 2 {
+        if self.num_train_timesteps < 2 || self.num_train_timesteps > MAX_TRAIN_TIMESTEPS {
             return Err(ModelError::config(
                 "scheduler.num_train_timesteps",
-                "must be >= 2",
+                format!(
+                    "must be in 2..={MAX_TRAIN_TIMESTEPS}, got {}",
+                    self.num_train_timesteps
+                ),
             ));
         }
         if self.num_inference_steps == 0 || self.num_inference_steps > self.num_train_timesteps {
@@ -117,8 +125,11 @@ impl DdpmSchedulerConfig {
                 "need 0 < start <= end < 1",
             ));
         }
-        if !(self.ddim_eta.is_finite() && self.ddim_eta >= 0.0) {
-            return Err(ModelError::config("scheduler.ddim_eta", "must be >= 0"));
+        if !(self.ddim_eta.is_finite() && self.ddim_eta >= 0.0 && self.ddim_eta <= 1.0) {
+            return Err(ModelError::config(
+                "scheduler.ddim_eta",
+                "must be in [0, 1]",
+            ));
         }
         Ok(())
     }

@@ -83,7 +83,33 @@ pub fn sinusoidal_embedding(timestep: f32, dim: usize, out: &mut [f32]) {
     }
 }
 
-/// Hyper-parameters of the U-Net.
+/// Largest channel count of a U-Net level and largest embedding width (U-Net and MLP).
+pub const MAX_WIDTH: usize = 4096;
+
+/// Most levels of a U-Net (`down_dims` entries).
+pub const MAX_LEVELS: usize = 8;
+
+/// Largest convolution kernel of a U-Net.
+pub const MAX_KERNEL_SIZE: usize = 15;
+
+/// Most parameters (weights and biases) a network may have, U-Net or MLP: 50 million
+/// (200 MB of f32; the shipped DDPM has under 0.3 million).
+pub const MAX_PARAMETERS: u128 = 50_000_000;
+
+/// Parameters of a `Linear(i, o)`.
+fn linear_parameters(i: u128, o: u128) -> u128 {
+    i * o + o
+}
+
+/// Parameters of a `Conv1d(i, o, k)` or `ConvTranspose1d(i, o, k)`.
+fn conv_parameters(i: u128, o: u128, k: u128) -> u128 {
+    i * o * k + o
+}
+
+/// Hyper-parameters of the U-Net. Ranges (checked by [`UnetConfig::validate`], so also when
+/// a checkpoint's metadata is read): every width 1 to [`MAX_WIDTH`], 1 to [`MAX_LEVELS`]
+/// levels, an odd kernel of at most [`MAX_KERNEL_SIZE`], and at most [`MAX_PARAMETERS`] in
+/// all.
 #[derive(Config, Debug, PartialEq)]
 pub struct UnetConfig {
     /// Input/output channels (4 for the action layout).
@@ -110,13 +136,54 @@ pub struct UnetConfig {
 }
 
 impl UnetConfig {
-    /// Checks the hyper-parameters.
+    /// Checks the hyper-parameters, the size of the network included (before anything is
+    /// allocated for it).
     pub fn validate(&self) -> Result<(), ModelError> {
-        if self.down_dims.is_empty() {
-            return Err(ModelError::config("unet.down_dims", "must not be empty"));
+        if self.down_dims.is_empty() || self.down_dims.len() > MAX_LEVELS {
+            return Err(ModelError::config(
+                "unet.down_dims",
+                format!(
+                    "must list 1 to {MAX_LEVELS} levels, got {}",
+                    self.down_dims.len()
+                ),
+            ));
         }
-        if self.kernel_size.is_multiple_of(2) || self.kernel_size == 0 {
-            return Err(ModelError::config("unet.kernel_size", "must be odd"));
+        if self.kernel_size.is_multiple_of(2) || self.kernel_size > MAX_KERNEL_SIZE {
+            return Err(ModelError::config(
+                "unet.kernel_size",
+                format!(
+                    "must be odd and at most {MAX_KERNEL_SIZE}, got {}",
+                    self.kernel_size
+                ),
+            ));
+        }
+        let widths = [
+            ("unet.action_channels".to_string(), self.action_channels),
+            ("unet.observation_dim".to_string(), self.observation_dim),
+            (
+                "unet.observation_embedding_dim".to_string(),
+                self.observation_embedding_dim,
+            ),
+            (
+                "unet.step_embedding_dim".to_string(),
+                self.step_embedding_dim,
+            ),
+            ("unet.group_norm_groups".to_string(), self.group_norm_groups),
+        ];
+        let levels = self
+            .down_dims
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| (format!("unet.down_dims[{i}]"), d));
+        if let Some((field, width)) = widths
+            .into_iter()
+            .chain(levels)
+            .find(|(_, w)| *w > MAX_WIDTH)
+        {
+            return Err(ModelError::config(
+                field,
+                format!("must be at most {MAX_WIDTH}, got {width}"),
+            ));
         }
         if self.step_embedding_dim < 4 || !self.step_embedding_dim.is_multiple_of(2) {
             return Err(ModelError::config(
@@ -144,7 +211,53 @@ impl UnetConfig {
                 "channel and embedding sizes must be > 0",
             ));
         }
+        let parameters = self.parameter_count();
+        if parameters > MAX_PARAMETERS {
+            return Err(ModelError::config(
+                "unet.down_dims",
+                format!("the network would have {parameters} parameters, more than the {MAX_PARAMETERS} allowed"),
+            ));
+        }
         Ok(())
+    }
+
+    /// The number of weights and biases of the network [`UnetConfig::init`] builds (exact;
+    /// u128, so that no size this config can hold overflows it).
+    pub fn parameter_count(&self) -> u128 {
+        let k = self.kernel_size as u128;
+        let cond = self.condition_dim() as u128;
+        let conv_block = |i: u128, o: u128| conv_parameters(i, o, k) + 2 * o;
+        let res_block = |i: u128, o: u128| {
+            conv_block(i, o)
+                + conv_block(o, o)
+                + linear_parameters(cond, 2 * o)
+                + if i != o { conv_parameters(i, o, 1) } else { 0 }
+        };
+        let d = self.step_embedding_dim as u128;
+        let e = self.observation_embedding_dim as u128;
+        let mut dims = vec![self.action_channels as u128];
+        dims.extend(self.down_dims.iter().map(|&x| x as u128));
+        let levels = dims.len() - 1;
+        let mut total = linear_parameters(d, 4 * d)
+            + linear_parameters(4 * d, d)
+            + linear_parameters(self.observation_dim as u128, e)
+            + linear_parameters(e, e);
+        for (i, w) in dims.windows(2).enumerate() {
+            total += res_block(w[0], w[1]) + res_block(w[1], w[1]);
+            if i + 1 < levels {
+                total += conv_parameters(w[1], w[1], 3);
+            }
+        }
+        let mid = *dims.last().unwrap_or(&0);
+        total += 2 * res_block(mid, mid);
+        for (i, w) in dims.windows(2).skip(1).rev().enumerate() {
+            total += res_block(2 * w[1], w[0]) + res_block(w[0], w[0]);
+            if i + 1 < levels {
+                total += conv_parameters(w[0], w[0], 4);
+            }
+        }
+        let start = dims.get(1).copied().unwrap_or(0);
+        total + conv_block(start, start) + conv_parameters(start, self.action_channels as u128, 1)
     }
 
     /// Width of the FiLM condition.

@@ -92,6 +92,9 @@ impl ModuleSet {
 impl std::str::FromStr for ModuleSet {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s.split(',').all(|n| n.trim().is_empty()) {
+            return Err("no module listed: write `none` for no module, `all` for every one".into());
+        }
         let mut set = ModuleSet::NONE;
         for name in s.split(',').map(str::trim).filter(|n| !n.is_empty()) {
             match name {

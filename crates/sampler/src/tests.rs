@@ -130,6 +130,12 @@ fn start_step_controls_when_modules_act() {
     assert_eq!("goal,qp".parse::<ModuleSet>().unwrap().label(), "goal,qp");
     assert_eq!("all".parse::<ModuleSet>().unwrap(), ModuleSet::ALL);
     assert!("goal,warp".parse::<ModuleSet>().is_err());
+    // an empty list is a mistake, not `none`
+    for empty in ["", " ", ",", " , "] {
+        let e = empty.parse::<ModuleSet>().unwrap_err();
+        assert!(e.contains("`none`"), "{e}");
+    }
+    assert_eq!("none".parse::<ModuleSet>().unwrap(), ModuleSet::NONE);
     let bad = SamplerConfig {
         rollouts: 0,
         ..SamplerConfig::default()

@@ -359,9 +359,11 @@ pub fn parse_scenario(text: &str, source: &str) -> Result<Scenario, ScenarioErro
 /// Reads and validates a scenario file.
 pub fn load_scenario(path: &Path) -> Result<Scenario, ScenarioError> {
     let source = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
-        path: source.clone(),
-        source: e,
+    let text = cgd_io::read_to_string_limited(path, cgd_io::MAX_INPUT_BYTES).map_err(|e| {
+        ScenarioError::Io {
+            path: source.clone(),
+            source: e,
+        }
     })?;
     parse_scenario(&text, &source)
 }

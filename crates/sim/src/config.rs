@@ -5,23 +5,47 @@
 //! are errors) and every error names the file and the field. Every default is in the
 //! `Default` impls below.
 //!
+//! Every number has a range, checked at load before anything is allocated (the comments
+//! below give them; docs/formats.md, "Valid ranges"): an episode is bounded in time
+//! ([`MAX_TIMEOUT_S`]) and in the work it does — at most [`MAX_REPLANS`] replanning instants
+//! (`timeout_s / period_s`), [`MAX_SAMPLES`] metric samples (`timeout_s / sample_period_s`),
+//! [`MAX_PATH_SEGMENTS`] path segments per obstacle (`(timeout_s + 11 s) / path_segment_s`)
+//! and [`MAX_BACKOFF_STEPS`] goal back-off steps (`local_goal_m / goal_backoff_step_m`);
+//! every position, size and amplitude is within the world size [`MAX_WORLD_M`], so every
+//! number a run writes is finite and reads back.
+//!
 //! ```toml
 //! title = "Single moving obstacle"
-//! episodes = 20
-//! seed = 0                        # episode i uses seed + i
+//! episodes = 20                   # 1..=100000
+//! seed = 0                        # episode i uses seed + i (seed + episodes < 2^64)
 //! output = "results/sim/single"
 //!
 //! [loop]
-//! period_s = 0.1                  # Δ
-//! timeout_s = 40.0
-//! local_goal_m = 3.0
+//! period_s = 0.1                  # Δ, (0, timeout_s]; timeout_s / period_s <= 100000
+//! timeout_s = 40.0                # (0, 3600] s
+//! local_goal_m = 3.0              # (0, 1000] m
 //! prediction = "exact"            # exact | constant-velocity
 //! clock = "frozen"                # frozen | wall
+//! goal_tolerance_m = 0.1          # (0, 10000] m
+//! goal_speed_m_s = 0.1            # (0, 100] m/s
+//! goal_backoff_step_m = 0.05      # (0, 10000] m; local_goal_m / it <= 10000
+//! path_segment_s = 0.25           # (0, 3611] s; (timeout_s + 11) / it <= 2000
+//! sample_period_s = 0.01          # (0, timeout_s]; timeout_s / it <= 1000000
 //!
 //! [world]
-//! goal = [10.0, 0.0, 0.0]
-//! [[world.obstacles]]
+//! start = [0.0, 0.0, 0.0]         # each |x| <= 10000 m
+//! start_yaw_rad = 0.0             # |ψ| <= 2π
+//! goal = [10.0, 0.0, 0.0]         # each |x| <= 10000 m
+//! # limits: positive, at most 100 m/s, 1000 m/s², 100000 m/s³, 100 rad/s (as a scenario's)
+//! [[world.obstacles]]             # 1 to 100 obstacles
 //! families = ["trefoil", "figure-eight", "square", "epitrochoid", "static"]
+//! side_m = [0.8, 0.8]             # ranges [lo, hi], lo <= hi: (0, 10000] m
+//! uav_radius_m = 0.1              # [0, 10000] m
+//! crossing_fraction = [0.35, 0.65]   # [0, 1]
+//! crossing_offset_m = [0.0, 0.0]  # [0, 10000] m
+//! crossing_time_s = [2.0, 4.0]    # [0, 3600] s
+//! amplitude_m = [0.6, 1.2]        # [0, 10000] m
+//! period_s = [6.0, 10.0]          # (0, 1000000] s
 //!
 //! [[rows]]
 //! kind = "expert"
@@ -31,10 +55,12 @@ use std::path::{Path, PathBuf};
 
 use cgd_eval::RowConfig;
 use cgd_expert::ExpertConfig;
-use cgd_sampler::{ModuleSet, SamplerConfig};
+use cgd_sampler::{ModuleSet, SamplerConfig, MAX_ROLLOUTS};
+use cgd_scenario::file::{MAX_GOAL_DISTANCE_M, MAX_LIMITS};
 use cgd_trajectory::Limits;
 use serde::{Deserialize, Serialize};
 
+use crate::world::PREDICTION_HORIZON_S;
 use crate::SimError;
 
 /// How an obstacle's centre moves (a closed curve of unit size, scaled by the amplitude and
@@ -215,8 +241,37 @@ fn default_episodes() -> usize {
     20
 }
 
-/// Most episodes per row a run may be asked for (`--episodes`, Python's `episodes=`).
+/// Most episodes per row a run may be asked for (`episodes`, `--episodes`, Python's
+/// `episodes=`).
 pub const MAX_EPISODES: usize = 100_000;
+
+/// Longest episode: `loop.timeout_s` at most this (s).
+pub const MAX_TIMEOUT_S: f64 = 3600.0;
+
+/// Most replanning instants per episode: `loop.timeout_s / loop.period_s` at most this.
+pub const MAX_REPLANS: f64 = 100_000.0;
+
+/// Most samples of the flight metrics per episode: `loop.timeout_s / loop.sample_period_s` at
+/// most this.
+pub const MAX_SAMPLES: f64 = 1_000_000.0;
+
+/// Most segments of an obstacle's whole-episode path: `(loop.timeout_s + 11 s) /
+/// loop.path_segment_s` at most this (the fit solves a dense system of that size).
+pub const MAX_PATH_SEGMENTS: f64 = 2_000.0;
+
+/// Most steps a blocked local goal is moved back by: `loop.local_goal_m /
+/// loop.goal_backoff_step_m` at most this.
+pub const MAX_BACKOFF_STEPS: f64 = 10_000.0;
+
+/// The world size: every position, side, offset and amplitude of a config at most this in
+/// magnitude (m), as a scenario file's coordinates.
+pub const MAX_WORLD_M: f64 = cgd_scenario::file::MAX_COORDINATE_M;
+
+/// Longest obstacle period (s).
+pub const MAX_OBSTACLE_PERIOD_S: f64 = 1e6;
+
+/// Most obstacles in a world.
+pub const MAX_OBSTACLES: usize = 100;
 
 /// `episodes` when it is in `1..=MAX_EPISODES`, else why not.
 pub fn checked_episodes(episodes: usize) -> Result<usize, String> {
@@ -264,10 +319,13 @@ pub const TRAINED_GOAL_DISTANCE_M: [f64; 2] = [2.0, 4.0];
 impl SimConfig {
     /// Reads, parses and validates a config; errors name `path` and the field.
     pub fn load(path: &Path) -> Result<SimConfig, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            cgd_io::read_to_string_limited(path, cgd_io::MAX_INPUT_BYTES).map_err(|source| {
+                SimError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                }
+            })?;
         Self::parse(&text, path)
     }
 
@@ -286,51 +344,152 @@ impl SimConfig {
             field: field.to_string(),
             reason,
         };
-        let positive = |field: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
+        let within = |field: &str, v: f64, lo_open: bool, lo: f64, hi: f64| {
+            let above = if lo_open { v > lo } else { v >= lo };
+            if v.is_finite() && above && v <= hi {
                 Ok(())
             } else {
-                Err(bad(field, format!("must be positive and finite, got {v}")))
+                let open = if lo_open { "(" } else { "[" };
+                Err(bad(field, format!("must be in {open}{lo}, {hi}], got {v}")))
             }
         };
-        if self.episodes == 0 {
-            return Err(bad("episodes", "must be at least 1".into()));
-        }
+        let ratio = |field: &str, what: &str, count: f64, cap: f64| {
+            if count <= cap {
+                Ok(())
+            } else {
+                Err(bad(
+                    field,
+                    format!("{what} = {count:.0} exceeds the {cap:.0} an episode may have"),
+                ))
+            }
+        };
+        checked_episodes(self.episodes).map_err(|e| bad("episodes", e))?;
         if self.seed.checked_add(self.episodes as u64).is_none() {
-            return Err(bad("seed", "seed + episodes overflows".into()));
-        }
-        let l = &self.loop_;
-        positive("loop.period_s", l.period_s)?;
-        positive("loop.timeout_s", l.timeout_s)?;
-        positive("loop.local_goal_m", l.local_goal_m)?;
-        positive("loop.goal_tolerance_m", l.goal_tolerance_m)?;
-        positive("loop.goal_speed_m_s", l.goal_speed_m_s)?;
-        positive("loop.goal_backoff_step_m", l.goal_backoff_step_m)?;
-        positive("loop.path_segment_s", l.path_segment_s)?;
-        positive("loop.sample_period_s", l.sample_period_s)?;
-        if l.period_s > l.timeout_s {
             return Err(bad(
-                "loop.period_s",
-                format!("exceeds loop.timeout_s {}", l.timeout_s),
+                "seed",
+                format!(
+                    "seed {} + {} episodes overflows 2^64",
+                    self.seed, self.episodes
+                ),
             ));
         }
+        let l = &self.loop_;
+        within("loop.timeout_s", l.timeout_s, true, 0.0, MAX_TIMEOUT_S)?;
+        within("loop.period_s", l.period_s, true, 0.0, l.timeout_s)?;
+        ratio(
+            "loop.period_s",
+            "loop.timeout_s / loop.period_s (replanning instants)",
+            l.timeout_s / l.period_s,
+            MAX_REPLANS,
+        )?;
+        within(
+            "loop.local_goal_m",
+            l.local_goal_m,
+            true,
+            0.0,
+            MAX_GOAL_DISTANCE_M,
+        )?;
+        within(
+            "loop.goal_tolerance_m",
+            l.goal_tolerance_m,
+            true,
+            0.0,
+            MAX_WORLD_M,
+        )?;
+        within(
+            "loop.goal_speed_m_s",
+            l.goal_speed_m_s,
+            true,
+            0.0,
+            MAX_LIMITS.velocity,
+        )?;
+        within(
+            "loop.goal_backoff_step_m",
+            l.goal_backoff_step_m,
+            true,
+            0.0,
+            MAX_WORLD_M,
+        )?;
+        ratio(
+            "loop.goal_backoff_step_m",
+            "loop.local_goal_m / loop.goal_backoff_step_m (back-off steps)",
+            l.local_goal_m / l.goal_backoff_step_m,
+            MAX_BACKOFF_STEPS,
+        )?;
+        let episode_s = l.timeout_s + PREDICTION_HORIZON_S + 1.0;
+        within(
+            "loop.path_segment_s",
+            l.path_segment_s,
+            true,
+            0.0,
+            episode_s,
+        )?;
+        ratio(
+            "loop.path_segment_s",
+            "(loop.timeout_s + 11 s) / loop.path_segment_s (path segments)",
+            episode_s / l.path_segment_s,
+            MAX_PATH_SEGMENTS,
+        )?;
+        within(
+            "loop.sample_period_s",
+            l.sample_period_s,
+            true,
+            0.0,
+            l.timeout_s,
+        )?;
+        ratio(
+            "loop.sample_period_s",
+            "loop.timeout_s / loop.sample_period_s (metric samples)",
+            l.timeout_s / l.sample_period_s,
+            MAX_SAMPLES,
+        )?;
         let w = &self.world;
         for (field, v) in [("world.start", w.start), ("world.goal", w.goal)] {
-            if !v.iter().all(|x| x.is_finite()) {
-                return Err(bad(field, format!("non-finite value {v:?}")));
+            if !v.iter().all(|x| x.is_finite() && x.abs() <= MAX_WORLD_M) {
+                return Err(bad(
+                    field,
+                    format!(
+                        "every coordinate must be finite and within ±{MAX_WORLD_M} m, got {v:?}"
+                    ),
+                ));
             }
         }
-        if !w.start_yaw_rad.is_finite() {
-            return Err(bad("world.start_yaw_rad", "must be finite".into()));
+        if w.start_yaw_rad.is_nan() || w.start_yaw_rad.abs() > std::f64::consts::TAU {
+            return Err(bad(
+                "world.start_yaw_rad",
+                format!("must be within ±2π, got {}", w.start_yaw_rad),
+            ));
         }
-        positive("world.limits.velocity", w.limits.velocity)?;
-        positive("world.limits.acceleration", w.limits.acceleration)?;
-        positive("world.limits.jerk", w.limits.jerk)?;
-        positive("world.limits.yaw_rate", w.limits.yaw_rate)?;
-        if w.obstacles.is_empty() {
+        let m = MAX_LIMITS;
+        within(
+            "world.limits.velocity",
+            w.limits.velocity,
+            true,
+            0.0,
+            m.velocity,
+        )?;
+        within(
+            "world.limits.acceleration",
+            w.limits.acceleration,
+            true,
+            0.0,
+            m.acceleration,
+        )?;
+        within("world.limits.jerk", w.limits.jerk, true, 0.0, m.jerk)?;
+        within(
+            "world.limits.yaw_rate",
+            w.limits.yaw_rate,
+            true,
+            0.0,
+            m.yaw_rate,
+        )?;
+        if w.obstacles.is_empty() || w.obstacles.len() > MAX_OBSTACLES {
             return Err(bad(
                 "world.obstacles",
-                "give at least one [[world.obstacles]] entry".into(),
+                format!(
+                    "give 1 to {MAX_OBSTACLES} [[world.obstacles]] entries, got {}",
+                    w.obstacles.len()
+                ),
             ));
         }
         for (i, o) in w.obstacles.iter().enumerate() {
@@ -338,18 +497,20 @@ impl SimConfig {
             if o.families.is_empty() {
                 return Err(bad(&field("families"), "list at least one family".into()));
             }
+            // (name, range, lo exclusive, largest hi)
             let ranges = [
-                ("side_m", o.side_m, true),
-                ("crossing_fraction", o.crossing_fraction, false),
-                ("crossing_offset_m", o.crossing_offset_m, false),
-                ("crossing_time_s", o.crossing_time_s, false),
-                ("amplitude_m", o.amplitude_m, false),
-                ("period_s", o.period_s, true),
+                ("side_m", o.side_m, true, MAX_WORLD_M),
+                ("crossing_fraction", o.crossing_fraction, false, 1.0),
+                ("crossing_offset_m", o.crossing_offset_m, false, MAX_WORLD_M),
+                ("crossing_time_s", o.crossing_time_s, false, MAX_TIMEOUT_S),
+                ("amplitude_m", o.amplitude_m, false, MAX_WORLD_M),
+                ("period_s", o.period_s, true, MAX_OBSTACLE_PERIOD_S),
             ];
-            for (name, [lo, hi], strictly_positive) in ranges {
+            for (name, [lo, hi], strictly_positive, max) in ranges {
                 let ok = lo.is_finite()
                     && hi.is_finite()
                     && lo <= hi
+                    && hi <= max
                     && if strictly_positive {
                         lo > 0.0
                     } else {
@@ -359,15 +520,19 @@ impl SimConfig {
                     return Err(bad(
                         &field(name),
                         format!(
-                            "need a range [lo, hi] with {} lo <= hi, got [{lo}, {hi}]",
+                            "need a range [lo, hi] with {} lo <= hi <= {max}, got [{lo}, {hi}]",
                             if strictly_positive { "0 <" } else { "0 <=" }
                         ),
                     ));
                 }
             }
-            if !(o.uav_radius_m.is_finite() && o.uav_radius_m >= 0.0) {
-                return Err(bad(&field("uav_radius_m"), "must be >= 0".into()));
-            }
+            within(
+                &field("uav_radius_m"),
+                o.uav_radius_m,
+                false,
+                0.0,
+                MAX_WORLD_M,
+            )?;
         }
         if self.rows.is_empty() {
             return Err(bad("rows", "at least one [[rows]] entry is needed".into()));
@@ -397,8 +562,11 @@ impl SimConfig {
                         "denoising steps are numbered from 1".into(),
                     ));
                 }
-                if *rollouts == Some(0) {
-                    return Err(bad(&field("rollouts"), "must be at least 1".into()));
+                if let Some(n) = rollouts.filter(|n| *n == 0 || *n > MAX_ROLLOUTS) {
+                    return Err(bad(
+                        &field("rollouts"),
+                        format!("must be in 1..={MAX_ROLLOUTS}, got {n}"),
+                    ));
                 }
                 if let Err(e) = cgd_models::CheckpointSource::resolve(checkpoint) {
                     return Err(bad(&field("checkpoint"), e.to_string()));

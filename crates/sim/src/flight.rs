@@ -116,9 +116,11 @@ pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Sim
 
 /// Reads a flight file strictly.
 pub fn load_flight(path: &Path) -> Result<FlightJson, SimError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
-        path: path.to_path_buf(),
-        source,
+    let text = cgd_io::read_to_string_limited(path, cgd_io::MAX_DATA_BYTES).map_err(|source| {
+        SimError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     })?;
     serde_json::from_str(&text).map_err(|e| SimError::Parse {
         path: path.to_path_buf(),

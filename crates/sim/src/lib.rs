@@ -75,4 +75,6 @@ pub enum SimError {
 }
 
 #[cfg(test)]
+mod config_tests;
+#[cfg(test)]
 mod tests;

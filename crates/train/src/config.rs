@@ -75,9 +75,24 @@ impl Default for MlpLossWeights {
     }
 }
 
+/// Most epochs a run may ask for.
+pub const MAX_EPOCHS: usize = 100_000;
+
+/// Largest batch (items per optimisation step).
+pub const MAX_BATCH_SIZE: usize = 65_536;
+
+/// Most warm-up steps of the learning rate.
+pub const MAX_WARMUP_STEPS: u64 = 1_000_000_000;
+
 /// Everything training needs; every default lives here.
 ///
 /// The `unet` and `mlp` sections are Burn `Config`s: when given, they must list every field.
+///
+/// Ranges: `epochs` 1 to [`MAX_EPOCHS`], `batch_size` 1 to [`MAX_BATCH_SIZE`],
+/// `optimizer.warmup_steps` at most [`MAX_WARMUP_STEPS`], `validation_fraction` in [0, 1),
+/// `seed` 0 to 2^63 − 1 (a TOML integer), the networks' sizes and the scheduler's timesteps as
+/// `UnetConfig`, `MlpConfig` and `DdpmSchedulerConfig` say (at most 50 million parameters,
+/// 10000 train timesteps).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
@@ -138,11 +153,26 @@ impl TrainConfig {
         self.mlp.validate()?;
         self.scheduler.validate()?;
         self.normalizer.validate()?;
-        if self.epochs == 0 {
-            return Err(TrainError::config("epochs", "must be >= 1"));
+        if self.epochs == 0 || self.epochs > MAX_EPOCHS {
+            return Err(TrainError::config(
+                "epochs",
+                format!("must be in 1..={MAX_EPOCHS}, got {}", self.epochs),
+            ));
         }
-        if self.batch_size == 0 {
-            return Err(TrainError::config("batch_size", "must be >= 1"));
+        if self.batch_size == 0 || self.batch_size > MAX_BATCH_SIZE {
+            return Err(TrainError::config(
+                "batch_size",
+                format!("must be in 1..={MAX_BATCH_SIZE}, got {}", self.batch_size),
+            ));
+        }
+        if self.optimizer.warmup_steps > MAX_WARMUP_STEPS {
+            return Err(TrainError::config(
+                "optimizer.warmup_steps",
+                format!(
+                    "must be at most {MAX_WARMUP_STEPS}, got {}",
+                    self.optimizer.warmup_steps
+                ),
+            ));
         }
         if let Some(ratio) = self.max_demonstration_cost_ratio {
             if !(ratio >= 1.0 && ratio.is_finite()) {

@@ -43,6 +43,10 @@ pub enum TrainError {
         /// What is wrong.
         reason: String,
     },
+    /// The output folder cannot be locked: another run holds it, or it cannot be made (a
+    /// file is in the way); the message names it once.
+    #[error(transparent)]
+    Lock(cgd_io::IoError),
     /// A checkpoint could not be resumed from, or its files could not be written.
     #[error("bad checkpoint {path}: {reason}")]
     Checkpoint {

@@ -110,10 +110,7 @@ pub fn run_job(
     )?;
 
     // Everything checked: from here on the folder is ours alone.
-    let _lock = cgd_io::OutputLock::for_dir(output).map_err(|e| TrainError::Output {
-        path: output.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    let _lock = cgd_io::OutputLock::for_dir(output).map_err(TrainError::Lock)?;
     check_output_folder(output, options.resume, options.overwrite)?;
     if options.overwrite && !options.resume {
         // the commit marker goes first: the folder holds no checkpoint until epoch 1 is in
