@@ -758,7 +758,7 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
                 "--out",
                 q,
             ],
-            vec!["inference_steps", "MLP"],
+            vec!["--inference-steps", "MLP"],
         ),
         (
             vec![
