@@ -5,14 +5,10 @@
 //! are errors) and every error names the file and the field. Every default is in the
 //! `Default` impls below.
 //!
-//! Every number has a range, checked at load before anything is allocated (the comments
-//! below give them; docs/formats.md, "Valid ranges"): an episode is bounded in time
-//! ([`MAX_TIMEOUT_S`]) and in the work it does — at most [`MAX_REPLANS`] replanning instants
-//! (`timeout_s / period_s`), [`MAX_SAMPLES`] metric samples (`timeout_s / sample_period_s`),
-//! [`MAX_PATH_SEGMENTS`] path segments per obstacle (`(timeout_s + 11 s) / path_segment_s`)
-//! and [`MAX_BACKOFF_STEPS`] goal back-off steps (`local_goal_m / goal_backoff_step_m`);
-//! every position, size and amplitude is within the world size [`MAX_WORLD_M`], so every
-//! number a run writes is finite and reads back.
+//! Every number has a range (the comments below; docs/formats.md, "Valid ranges"), checked at
+//! load before anything is allocated: an episode is bounded in time ([`MAX_TIMEOUT_S`]) and in
+//! work ([`MAX_REPLANS`], [`MAX_SAMPLES`], [`MAX_PATH_SEGMENTS`], [`MAX_BACKOFF_STEPS`]), and
+//! every position, size and amplitude is within [`MAX_WORLD_M`], so what a run writes reads back.
 //!
 //! ```toml
 //! title = "Single moving obstacle"
