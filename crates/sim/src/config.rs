@@ -25,7 +25,7 @@
 //! goal_tolerance_m = 0.1          # (0, 10000] m
 //! goal_speed_m_s = 0.1            # (0, 100] m/s
 //! goal_backoff_step_m = 0.05      # (0, 10000] m; local_goal_m / it <= 10000
-//! path_segment_s = 0.25           # (0, 3611] s; (timeout_s + 11) / it <= 2000
+//! path_segment_s = 0.25           # (0, timeout_s + 11] s; (timeout_s + 11) / it <= 2000
 //! sample_period_s = 0.01          # (0, timeout_s]; timeout_s / it <= 1000000
 //!
 //! [world]
