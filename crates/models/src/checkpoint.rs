@@ -227,16 +227,26 @@ pub fn checkpoint_json_path(path: &Path) -> PathBuf {
     }
 }
 
+/// Reads `checkpoint.json` (at most [`cgd_io::MAX_INPUT_BYTES`], a regular file) as text.
+fn read_checkpoint_text(json_path: &Path) -> Result<String, ModelError> {
+    cgd_io::read_to_string_limited(json_path, cgd_io::MAX_INPUT_BYTES)
+        .map_err(|e| ModelError::io(json_path, e))
+}
+
 /// Reads and checks `checkpoint.json`.
 pub fn read_checkpoint_meta(path: &Path) -> Result<CheckpointMeta, ModelError> {
     let json_path = checkpoint_json_path(path);
-    let text = std::fs::read_to_string(&json_path).map_err(|e| ModelError::io(&json_path, e))?;
+    let text = read_checkpoint_text(&json_path)?;
     parse_checkpoint_meta(&text, &json_path)
 }
 
 /// Parses and checks the text of a `checkpoint.json`; `json_path` names it in errors. The
 /// format version is read first, so that a checkpoint from a newer cgd is refused as such
-/// rather than for a field this build does not know.
+/// rather than for a field this build does not know. Every number is then checked against
+/// its range before anything is built from it: the network's sizes (`unet.down_dims` and the
+/// other widths, `mlp.hidden_sizes`, the parameter count), the scheduler's timesteps
+/// (`num_train_timesteps` at most 10000) and the normaliser; and the weight files must be
+/// plain names of files in the folder.
 pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointMeta, ModelError> {
     let json_path = json_path.to_path_buf();
     #[derive(Deserialize)]
@@ -298,6 +308,35 @@ pub fn parse_checkpoint_meta(text: &str, json_path: &Path) -> Result<CheckpointM
             format!("{:?}", meta.student_kind).to_uppercase()
         )));
     }
+    // the network's sizes and the schedule, before anything is allocated for them
+    let network = match meta.student_kind {
+        StudentKind::Ddpm => meta.unet.as_ref().map(UnetConfig::validate),
+        StudentKind::Mlp => meta.mlp.as_ref().map(MlpConfig::validate),
+    };
+    for checked in [
+        network.unwrap_or(Ok(())),
+        meta.scheduler.validate(),
+        meta.normalizer.validate(),
+    ] {
+        if let Err(ModelError::InvalidConfig { field, reason }) = checked {
+            return Err(bad(format!("field `{field}`: {reason}")));
+        }
+        checked?;
+    }
+    // weight files are files of the checkpoint folder: plain names, never a path elsewhere
+    for (field, name) in [
+        ("files.model_weights", &meta.files.model_weights),
+        ("files.inference_weights", &meta.files.inference_weights),
+        ("files.optimizer_state", &meta.files.optimizer_state),
+    ] {
+        let plain =
+            !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0']);
+        if !plain {
+            return Err(bad(format!(
+                "field `{field}`: `{name}` must be the name of a file in the checkpoint folder, not a path"
+            )));
+        }
+    }
     let hashes_ok = meta.files.sha256.values().all(|h| {
         h.len() == 64
             && h.bytes()
@@ -327,7 +366,7 @@ pub fn read_checkpoint_record<T: DeserializeOwned>(
     path: &Path,
 ) -> Result<(CheckpointMeta, T), ModelError> {
     let json_path = checkpoint_json_path(path);
-    let text = std::fs::read_to_string(&json_path).map_err(|e| ModelError::io(&json_path, e))?;
+    let text = read_checkpoint_text(&json_path)?;
     let meta = parse_checkpoint_meta(&text, &json_path)?;
     let mut deserializer = serde_json::Deserializer::from_str(&text);
     let training: T = serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
@@ -454,7 +493,8 @@ pub fn load_weights<M: Module>(module: M, path: &Path) -> Result<M, ModelError> 
             std::io::Error::new(std::io::ErrorKind::NotFound, "weights file missing"),
         ));
     }
-    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    let bytes =
+        cgd_io::read_limited(path, cgd_io::MAX_DATA_BYTES).map_err(|e| ModelError::io(path, e))?;
     load_weights_bytes(module, path, &bytes)
 }
 

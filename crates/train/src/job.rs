@@ -111,10 +111,7 @@ pub fn run_job(
     )?;
 
     // Everything checked: from here on the folder is ours alone.
-    let _lock = cgd_io::OutputLock::for_dir(output).map_err(|e| TrainError::Output {
-        path: output.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    let _lock = cgd_io::OutputLock::for_dir(output).map_err(TrainError::Lock)?;
     check_output_folder(output, options.resume, options.overwrite)?;
     // With `overwrite` the checkpoint in the folder stays, whole, until the first epoch's
     // checkpoint.json replaces it (`train` writes beside it under names it does not use).

@@ -122,3 +122,133 @@ fn a_named_weight_file_without_a_hash_is_refused_unless_the_checkpoint_is_older(
     let old = parse_checkpoint_meta(&value.to_string(), json).unwrap();
     assert_eq!(old.files.unhashed_files(), [inference.as_str()]);
 }
+
+/// A shipped checkpoint.json with `edit` applied, as text.
+fn edited(text: &str, edit: impl FnOnce(&mut serde_json::Value)) -> String {
+    let mut value: serde_json::Value = serde_json::from_str(text).unwrap();
+    edit(&mut value);
+    value.to_string()
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::test_runner::Config::with_cases(64))]
+    /// Metadata grown to huge networks and schedules (`unet.down_dims`, the embedding widths,
+    /// `mlp.hidden_sizes`, `mlp.heads`, `num_train_timesteps`) is refused by
+    /// `parse_checkpoint_meta` naming the file and the field, at once: nothing is allocated for
+    /// the network or the schedule before the check. What passes is within the caps.
+    #[test]
+    fn huge_networks_and_schedules_are_refused_at_once(
+        which in 0usize..6,
+        size in proptest::prop_oneof![
+            proptest::prelude::Just(100_000usize),
+            proptest::prelude::Just(1_000_000_000),
+            proptest::prelude::Just(usize::MAX / 2),
+            proptest::prelude::Just(4096),
+            8usize..512,
+        ],
+        levels in 1usize..12,
+    ) {
+        let ddpm = include_str!("../../../../checkpoints/ddpm/checkpoint.json");
+        let mlp = include_str!("../../../../checkpoints/mlp/checkpoint.json");
+        let size8 = size / 8 * 8;
+        let (text, field) = match which {
+            0 => (edited(ddpm, |v| v["unet"]["down_dims"] = serde_json::json!(vec![size8; levels])), "unet.down_dims"),
+            1 => (edited(ddpm, |v| v["unet"]["observation_embedding_dim"] = serde_json::json!(size)), "unet."),
+            2 => (edited(ddpm, |v| v["scheduler"]["num_train_timesteps"] = serde_json::json!(size)), "scheduler."),
+            3 => (edited(mlp, |v| v["mlp"]["hidden_sizes"] = serde_json::json!(vec![size; levels])), "mlp.hidden_sizes"),
+            4 => (edited(mlp, |v| v["mlp"]["heads"] = serde_json::json!(size)), "mlp."),
+            _ => (edited(ddpm, |v| v["unet"]["kernel_size"] = serde_json::json!(size | 1)), "unet.kernel_size"),
+        };
+        let started = std::time::Instant::now();
+        let parsed = parse_checkpoint_meta(&text, Path::new("m/checkpoint.json"));
+        proptest::prop_assert!(started.elapsed().as_secs_f64() < 0.1);
+        match parsed {
+            Ok(meta) => {
+                if let Some(unet) = &meta.unet {
+                    proptest::prop_assert!(unet.parameter_count() <= crate::unet::MAX_PARAMETERS);
+                    proptest::prop_assert!(unet.down_dims.iter().all(|&d| d <= crate::unet::MAX_WIDTH));
+                }
+                if let Some(m) = meta.mlp.as_ref().filter(|_| meta.student_kind == StudentKind::Mlp) {
+                    proptest::prop_assert!(m.parameter_count() <= crate::unet::MAX_PARAMETERS);
+                }
+                proptest::prop_assert!(
+                    meta.scheduler.num_train_timesteps <= crate::scheduler::MAX_TRAIN_TIMESTEPS
+                );
+            }
+            Err(e) => {
+                let e = e.to_string();
+                proptest::prop_assert!(e.contains("m/checkpoint.json"), "{}", e);
+                proptest::prop_assert!(e.contains(field), "{}: {}", field, e);
+                proptest::prop_assert_eq!(e.lines().count(), 1, "{}", e);
+            }
+        }
+    }
+}
+
+#[test]
+fn the_issues_checkpoints_are_refused_by_field() {
+    let ddpm = include_str!("../../../../checkpoints/ddpm/checkpoint.json");
+    let json = Path::new("m/checkpoint.json");
+    for (text, field) in [
+        (
+            edited(ddpm, |v| {
+                v["unet"]["down_dims"] = serde_json::json!([100000, 100000])
+            }),
+            "unet.down_dims[0]",
+        ),
+        (
+            edited(ddpm, |v| {
+                v["unet"]["down_dims"] = serde_json::json!([4096, 4096])
+            }),
+            "unet.down_dims",
+        ),
+        (
+            edited(ddpm, |v| {
+                v["scheduler"]["num_train_timesteps"] = serde_json::json!(1_000_000_000)
+            }),
+            "scheduler.num_train_timesteps",
+        ),
+        (
+            edited(ddpm, |v| {
+                v["files"]["inference_weights"] = serde_json::json!("/dev/zero")
+            }),
+            "files.inference_weights",
+        ),
+        (
+            edited(ddpm, |v| {
+                v["files"]["model_weights"] = serde_json::json!("../other/model.bpk")
+            }),
+            "files.model_weights",
+        ),
+    ] {
+        let e = parse_checkpoint_meta(&text, json).unwrap_err().to_string();
+        assert!(
+            e.contains("m/checkpoint.json") && e.contains(&format!("field `{field}")),
+            "{field}: {e}"
+        );
+        assert_eq!(e.lines().count(), 1, "{e}");
+    }
+}
+
+#[test]
+fn the_parameter_counts_are_exact() {
+    let device = crate::default_device();
+    for config in [
+        crate::UnetConfig::new(),
+        crate::UnetConfig::new()
+            .with_down_dims(vec![8, 16, 24])
+            .with_kernel_size(5),
+    ] {
+        let model = config.init(&device);
+        assert_eq!(
+            config.parameter_count(),
+            burn::module::Module::num_params(&model) as u128
+        );
+    }
+    let mlp = crate::MlpConfig::new().with_hidden_sizes(vec![16, 32, 8]);
+    let model = mlp.init(&device);
+    assert_eq!(
+        mlp.parameter_count(),
+        burn::module::Module::num_params(&model) as u128
+    );
+}
