@@ -290,7 +290,8 @@ pub enum Command {
         /// Replanning period Δ (s) instead of the config's.
         #[arg(long)]
         period: Option<f64>,
-        /// Obstacle prediction instead of the config's.
+        /// Obstacle prediction instead of the config's (`tracked` takes its sensor and filter
+        /// from the config's `[loop.tracking]`, which must give `sensor_rate_hz`).
         #[arg(long, value_enum)]
         prediction: Option<PredictionArg>,
         /// Clock instead of the config's.
@@ -326,6 +327,9 @@ pub enum PredictionArg {
     Exact,
     /// The last observed centre and velocity, on a line.
     ConstantVelocity,
+    /// The centre measured with Gaussian noise at the config's `[loop.tracking]`
+    /// sensor_rate_hz (required), a Kalman filter per obstacle, its mean extrapolated.
+    Tracked,
 }
 
 /// Whether `cgd simulate` charges planning time.

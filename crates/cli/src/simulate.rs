@@ -44,6 +44,7 @@ pub(crate) fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
         config.loop_.prediction = match p {
             PredictionArg::Exact => cgd_sim::Prediction::Exact,
             PredictionArg::ConstantVelocity => cgd_sim::Prediction::ConstantVelocity,
+            PredictionArg::Tracked => cgd_sim::Prediction::Tracked,
         };
     }
     if let Some(c) = args.clock {

@@ -15,8 +15,14 @@
 //! period_s = 0.1                  # Δ
 //! timeout_s = 40.0
 //! local_goal_m = 3.0
-//! prediction = "exact"            # exact | constant-velocity
+//! prediction = "exact"            # exact | constant-velocity | tracked
 //! clock = "frozen"                # frozen | wall
+//!
+//! [loop.tracking]                 # prediction = "tracked"
+//! sensor_rate_hz = 20.0           # no default: tracked needs it
+//! noise_sigma_m = 0.05
+//! model = "constant-velocity"     # constant-velocity | constant-acceleration
+//! process_noise = 1.0             # m²/s³ (constant velocity), m²/s⁵ (constant acceleration)
 //!
 //! [world]
 //! goal = [10.0, 0.0, 0.0]
@@ -69,6 +75,91 @@ pub enum Prediction {
     Exact,
     /// The centre and velocity observed at the replanning instant, extrapolated on a line.
     ConstantVelocity,
+    /// The centre measured at `[loop.tracking] sensor_rate_hz` with Gaussian noise, a Kalman
+    /// filter per obstacle, its mean extrapolated with its model (`crate::predict::tracked`).
+    Tracked,
+}
+
+/// The motion model of the tracked prediction's Kalman filter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrackingModel {
+    /// Position and velocity, driven by white acceleration.
+    ConstantVelocity,
+    /// Position, velocity and acceleration, driven by white jerk.
+    ConstantAcceleration,
+}
+
+/// The sensor and filter of `prediction = "tracked"` (`[loop.tracking]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingConfig {
+    /// Measurements of each obstacle's centre per second (Hz), at world times k / rate; no
+    /// default: a tracked run must give it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor_rate_hz: Option<f64>,
+    /// 1σ of the Gaussian noise on each axis of a measured centre (m).
+    pub noise_sigma_m: f64,
+    pub model: TrackingModel,
+    /// Spectral density of the white noise driving the model's highest derivative:
+    /// acceleration for `constant-velocity` (m²/s³), jerk for `constant-acceleration` (m²/s⁵).
+    pub process_noise: f64,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            sensor_rate_hz: None,
+            noise_sigma_m: 0.05,
+            model: TrackingModel::ConstantVelocity,
+            process_noise: 1.0,
+        }
+    }
+}
+
+/// The fastest sensor a tracked run may ask for (Hz).
+pub const MAX_SENSOR_RATE_HZ: f64 = 1000.0;
+/// The largest measurement noise (m) and process noise a tracked run may ask for.
+pub const MAX_NOISE_SIGMA_M: f64 = 100.0;
+pub const MAX_PROCESS_NOISE: f64 = 1e6;
+
+impl TrackingConfig {
+    /// The tracking settings' one-line error, as `(field, reason)`; `tracked` says whether the
+    /// run predicts with them (then the sensor rate must be given).
+    pub fn check(&self, tracked: bool) -> Result<(), (&'static str, String)> {
+        match self.sensor_rate_hz {
+            None if tracked => {
+                return Err((
+                    "loop.tracking.sensor_rate_hz",
+                    "prediction = \"tracked\" needs a sensor rate (Hz)".into(),
+                ))
+            }
+            Some(r) if !(r.is_finite() && r > 0.0 && r <= MAX_SENSOR_RATE_HZ) => {
+                return Err((
+                    "loop.tracking.sensor_rate_hz",
+                    format!("must be in (0, {MAX_SENSOR_RATE_HZ}] Hz, got {r}"),
+                ))
+            }
+            _ => {}
+        }
+        for (field, v, most) in [
+            (
+                "loop.tracking.noise_sigma_m",
+                self.noise_sigma_m,
+                MAX_NOISE_SIGMA_M,
+            ),
+            (
+                "loop.tracking.process_noise",
+                self.process_noise,
+                MAX_PROCESS_NOISE,
+            ),
+        ] {
+            if !(v.is_finite() && (0.0..=most).contains(&v)) {
+                return Err((field, format!("must be in [0, {most}], got {v}")));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Whether planning time is charged.
@@ -106,6 +197,9 @@ pub struct LoopConfig {
     /// the straight line to it (m).
     pub local_goal_m: f64,
     pub prediction: Prediction,
+    /// The sensor and filter of `prediction = "tracked"` (`[loop.tracking]`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<TrackingConfig>,
     pub clock: Clock,
     pub agent_box: AgentBox,
     /// Success: within this distance of the goal ...
@@ -131,6 +225,7 @@ impl Default for LoopConfig {
             timeout_s: 40.0,
             local_goal_m: 3.0,
             prediction: Prediction::Exact,
+            tracking: None,
             clock: Clock::Frozen,
             agent_box: AgentBox::Bounding,
             goal_tolerance_m: 0.1,
@@ -308,6 +403,11 @@ impl SimConfig {
         positive("loop.goal_backoff_step_m", l.goal_backoff_step_m)?;
         positive("loop.path_segment_s", l.path_segment_s)?;
         positive("loop.sample_period_s", l.sample_period_s)?;
+        let tracking = l.tracking.clone().unwrap_or_default();
+        let tracked = l.prediction == Prediction::Tracked;
+        tracking
+            .check(tracked)
+            .map_err(|(f, reason)| bad(f, reason))?;
         if l.period_s > l.timeout_s {
             return Err(bad(
                 "loop.period_s",

@@ -13,11 +13,13 @@
 //!    point `local_goal_m` along the straight line to it; a local goal inside a predicted box
 //!    (at 0 or 10 s, the scenario validator's rule) is moved back toward `p` in steps of
 //!    `goal_backoff_step_m` (none left: a fallback);
-//! 3. every obstacle's predicted centre path over `[t_s, t_s + 10]` — `exact`: the true path;
-//!    `constant-velocity`: the centre and velocity observed at `t`, on a line — is fitted
-//!    with `cgd_scenario::distribution::fit_path` in world coordinates (10 control points, the
-//!    planners' format; an exact prediction's box grows by the fit's deviation from the true
-//!    path), then mapped into the agent frame (control points, exactly); the box is the
+//! 3. every obstacle's predicted centre path over `[t_s, t_s + 10]` ([`crate::predict`]) —
+//!    `exact`: the true path; `constant-velocity`: the centre and velocity observed at `t`, on
+//!    a line; `tracked`: the Kalman filter's mean after the noisy measurements up to `t`,
+//!    extrapolated with its model — is fitted with `cgd_scenario::distribution::fit_path` in
+//!    world coordinates (10 control points, the planners' format; an exact prediction's box
+//!    grows by the fit's deviation from the true path), then mapped into the agent frame
+//!    (control points, exactly); the box is the
 //!    rotated box's bounding box (or the same size, `agent_box = "same"`); the frame is turned
 //!    back toward the committed piece's own when the state exceeds a per-axis limit in it;
 //! 4. the agent-frame scenario is validated (a state whose per-axis velocity or acceleration
@@ -26,7 +28,7 @@
 //!    control points rotated and translated; the yaw's shifted so it starts at the UAV's yaw);
 //! 5. the plan is committed only if the planner reports it feasible *and* the exact test finds
 //!    it clear, in the world frame, of every true path (exact prediction) or predicted path
-//!    (constant velocity: what the drone knows), with the true axis-aligned box; else
+//!    (constant velocity, tracked: what the drone knows), with the true axis-aligned box; else
 //!    the drone keeps its plan (a fallback). A planner error ends the episode as a failure
 //!    with the reason. A committed plan that ends within `goal_tolerance_m` of the goal and is
 //!    clear of every judged obstacle (as in 5) over the next 10 s (exact test) is kept without a
@@ -52,13 +54,14 @@ use std::time::Instant;
 use cgd_expert::{ExpertConfig, ExpertError};
 use cgd_metrics::{exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
 use cgd_sampler::{PlanStatus, Planner};
-use cgd_scenario::{distribution::fit_path, Obstacle, Scenario};
+use cgd_scenario::{Obstacle, Scenario};
 use cgd_trajectory::{BSpline, InitialState, Trajectory};
 use nalgebra::{Vector1, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{AgentBox, Clock, LoopConfig, Prediction};
 use crate::frame::AgentFrame;
+use crate::predict::{predictors, Predictor, TrackInstant};
 use crate::world::{World, PREDICTION_HORIZON_S};
 
 /// Half-angle of the camera cone of the FOV metric (deg), as the cost's.
@@ -228,6 +231,9 @@ pub struct Episode {
     /// The agent-frame scenarios the planner was asked, in order (kept only when the loop
     /// config asks for it: `record_queries`).
     pub queries: Vec<Scenario>,
+    /// `tracked`: what was measured and estimated at each replanning instant, in order (empty
+    /// for the other predictions).
+    pub tracking: Vec<TrackInstant>,
 }
 
 /// The UAV's state at `tau_s` on `trajectory`; beyond its end, hovering at the end point.
@@ -265,55 +271,6 @@ pub fn hover(
     })
 }
 
-/// Samples per predicted horizon at which an exact prediction's fit is compared with the
-/// true path, to size the planner's box (only the planner's input: plans are judged exactly).
-const FIT_CHECK_SAMPLES: usize = 400;
-
-/// The predicted centre path of `obstacle` (true path in world time) over
-/// `[t_switch, t_switch + 10]`, observed at `t_observe`, fitted in world coordinates with
-/// time 0 at `t_switch`. An exact prediction's box is grown on each axis by 1.25× the fit's largest sampled
-/// deviation from the true path on that axis (+ 1 mm a side), so that a plan clear of the fit
-/// is usually clear of the truth too; the commit is judged against the truth regardless.
-pub fn predict(
-    obstacle: &Obstacle,
-    prediction: Prediction,
-    t_observe_s: f64,
-    t_switch_s: f64,
-) -> Result<Obstacle, String> {
-    let fit_error = |e| format!("prediction fit: {e}");
-    match prediction {
-        Prediction::Exact => {
-            let path = fit_path(|tau| obstacle.path.value(t_switch_s + tau)).map_err(fit_error)?;
-            let mut deviation = Vector3::<f64>::zeros();
-            for k in 0..=FIT_CHECK_SAMPLES {
-                let tau = PREDICTION_HORIZON_S * k as f64 / FIT_CHECK_SAMPLES as f64;
-                let d = (path.value(tau) - obstacle.path.value(t_switch_s + tau)).abs();
-                deviation = deviation.sup(&d);
-            }
-            Ok(Obstacle {
-                inflated_size: obstacle.inflated_size
-                    + (deviation * 1.25 + Vector3::repeat(0.001)) * 2.0,
-                path,
-            })
-        }
-        Prediction::ConstantVelocity => {
-            let c0 = obstacle.path.value(t_observe_s);
-            let v = if t_observe_s < obstacle.path.t_final_s() {
-                obstacle.path.derivative().value(t_observe_s)
-            } else {
-                Vector3::zeros()
-            };
-            // a line: the fit reproduces it exactly
-            let path =
-                fit_path(|tau| c0 + v * (t_switch_s + tau - t_observe_s)).map_err(fit_error)?;
-            Ok(Obstacle {
-                inflated_size: obstacle.inflated_size,
-                path,
-            })
-        }
-    }
-}
-
 /// A stretch of a trajectory to judge: `position` has its time 0 at world time `start_s`; the
 /// stretch is `[from_s, until_s]` in its own time (held at its end beyond `t_final`).
 pub struct JudgedStretch<'a> {
@@ -325,8 +282,8 @@ pub struct JudgedStretch<'a> {
 
 /// Whether a stretch may be committed: clear, by the exact test, of every true path (exact
 /// prediction: the planner was given the 10-point fits, which deviate from them by up to a
-/// few cm) or of every predicted path (constant velocity: the drone knows nothing better;
-/// `predicted` has its time 0 at `t_switch_s`). Never sampled.
+/// few cm) or of every predicted path (constant velocity, tracked: the drone knows nothing
+/// better; `predicted` has its time 0 at `t_switch_s`). Never sampled.
 pub fn judged_clear(
     world: &World,
     predicted: &[Obstacle],
@@ -336,7 +293,9 @@ pub fn judged_clear(
 ) -> bool {
     let (judged, clock_s) = match prediction {
         Prediction::Exact => (&world.obstacles[..], stretch.start_s),
-        Prediction::ConstantVelocity => (predicted, stretch.start_s - t_switch_s),
+        Prediction::ConstantVelocity | Prediction::Tracked => {
+            (predicted, stretch.start_s - t_switch_s)
+        }
     };
     let window = CollisionWindow {
         obstacle_time_offset_s: clock_s,
@@ -427,9 +386,26 @@ pub fn run_episode(
                 pieces: Vec::new(),
                 record,
                 queries: Vec::new(),
+                tracking: Vec::new(),
             };
         }
     };
+    let mut predictors = match predictors(config, world.obstacles.len(), seed) {
+        Ok(p) => p,
+        Err(reason) => {
+            record.outcome = Outcome::Failure;
+            record.reason = Some(reason);
+            record.min_clearance_m = f64::MAX;
+            return Episode {
+                world: world.clone(),
+                pieces: Vec::new(),
+                record,
+                queries: Vec::new(),
+                tracking: Vec::new(),
+            };
+        }
+    };
+    let mut tracking = Vec::new();
     let mut t = 0.0;
     let mut step_index: u64 = 0;
     let mut last_planning_s = 0.0;
@@ -466,6 +442,8 @@ pub fn run_episode(
             t,
             t_switch,
             planner,
+            &mut predictors,
+            &mut tracking,
             query_seed,
             &mut record,
             if config.record_queries {
@@ -551,6 +529,7 @@ pub fn run_episode(
         pieces,
         record,
         queries,
+        tracking,
     }
 }
 
@@ -563,6 +542,8 @@ fn replan(
     t_observe_s: f64,
     t_switch_s: f64,
     planner: &mut dyn LocalPlanner,
+    predictors: &mut [Box<dyn Predictor>],
+    tracking: &mut Vec<TrackInstant>,
     query_seed: u64,
     record: &mut EpisodeRecord,
     queries: Option<&mut Vec<Scenario>>,
@@ -571,11 +552,21 @@ fn replan(
     let state = state_at(&current.trajectory, tau_switch_s);
     let p = state.position;
     let mut predicted_world = Vec::with_capacity(world.obstacles.len());
-    for o in &world.obstacles {
-        match predict(o, config.prediction, t_observe_s, t_switch_s) {
-            Ok(p) => predicted_world.push(p),
+    let mut steps = Vec::new();
+    for (o, predictor) in world.obstacles.iter().zip(predictors.iter_mut()) {
+        match predictor.predict(o, t_observe_s, t_switch_s) {
+            Ok(p) => {
+                predicted_world.push(p.obstacle);
+                steps.extend(p.track);
+            }
             Err(e) => return Replan::Error(e),
         }
+    }
+    if !steps.is_empty() {
+        tracking.push(TrackInstant {
+            t_s: t_observe_s,
+            obstacles: steps,
+        });
     }
     let clear_of_judged = |position: &BSpline<3>, start_s: f64, from_s: f64, until_s: f64| {
         judged_clear(

@@ -8,7 +8,10 @@
 //!                           "path": {"degree": 3, "knots": [...], "control_points": [...]}}]},
 //!  "pieces": [{"t_start": 0.0, "t_end": 0.1,
 //!              "trajectory": {"t_final": ..., "position": {...}, "yaw": {...}}}],
-//!  "result": {"outcome": "success", "flight_time_s": 7.9, "collision": false}}
+//!  "result": {"outcome": "success", "flight_time_s": 7.9, "collision": false},
+//!  "tracking": [{"t": 0.1, "obstacles": [{"measurements": [{"t": 0.05, "center": [..]}],
+//!                "center": [..], "velocity": [..], "position_sigma": [..],
+//!                "velocity_sigma": [..]}]}]}
 //! ```
 //!
 //! Everything is in world coordinates and world time (s, m, rad). An obstacle's `path` is its
@@ -16,7 +19,11 @@
 //! beyond `T`). Piece `k` is flown from `t_start` to `t_end` (= the next piece's `t_start`):
 //! the UAV is at `trajectory.position(t − t_start)`, held at the trajectory's end point when
 //! `t − t_start` exceeds `t_final` (hovering). `outcome` is `success`, `collision`, `timeout` or
-//! `failure`; a failure adds `reason`. Written atomically.
+//! `failure`; a failure adds `reason`. `tracking` (only with `prediction = "tracked"`) holds
+//! one entry per replanning instant `t`: per obstacle, the noisy centres measured since the
+//! previous instant (world time, m) and the Kalman filter's estimate at `t` — centre,
+//! velocity (absent from a single measurement), acceleration (constant-acceleration model),
+//! 1σ per axis of the centre and of the velocity. Written atomically.
 
 use std::path::Path;
 
@@ -26,6 +33,7 @@ use cgd_trajectory::Limits;
 use serde::{Deserialize, Serialize};
 
 use crate::episode::{Episode, Outcome};
+use crate::predict::TrackInstant;
 use crate::SimError;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,6 +63,68 @@ pub struct ResultJson {
     pub reason: Option<String>,
 }
 
+/// One measured centre (world time, m).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasurementJson {
+    pub t: f64,
+    pub center: [f64; 3],
+}
+
+/// One obstacle's measurements since the previous instant and its estimate at this one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleTrackJson {
+    pub measurements: Vec<MeasurementJson>,
+    pub center: [f64; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub acceleration: Option<[f64; 3]>,
+    pub position_sigma: [f64; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_sigma: Option<[f64; 3]>,
+}
+
+/// What the tracked prediction measured and estimated at one replanning instant `t`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingJson {
+    pub t: f64,
+    pub obstacles: Vec<ObstacleTrackJson>,
+}
+
+impl TrackingJson {
+    pub fn from_instant(instant: &TrackInstant) -> Self {
+        let v = |v: &nalgebra::Vector3<f64>| [v.x, v.y, v.z];
+        Self {
+            t: instant.t_s,
+            obstacles: instant
+                .obstacles
+                .iter()
+                .map(|step| {
+                    let e = &step.estimate;
+                    ObstacleTrackJson {
+                        measurements: step
+                            .measurements
+                            .iter()
+                            .map(|m| MeasurementJson {
+                                t: m.t_s,
+                                center: v(&m.center_m),
+                            })
+                            .collect(),
+                        center: v(&e.center_m),
+                        velocity: e.velocity_m_s.as_ref().map(v),
+                        acceleration: e.acceleration_m_s2.as_ref().map(v),
+                        position_sigma: v(&e.position_sigma_m),
+                        velocity_sigma: e.velocity_sigma_m_s.as_ref().map(v),
+                    }
+                })
+                .collect(),
+        }
+    }
+}
+
 /// One flight file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -62,6 +132,9 @@ pub struct FlightJson {
     pub world: WorldJson,
     pub pieces: Vec<PieceJson>,
     pub result: ResultJson,
+    /// `prediction = "tracked"` only: one entry per replanning instant.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tracking: Vec<TrackingJson>,
 }
 
 impl FlightJson {
@@ -101,6 +174,7 @@ impl FlightJson {
                 collision: e.record.collision,
                 reason: e.record.reason.clone(),
             },
+            tracking: e.tracking.iter().map(TrackingJson::from_instant).collect(),
         }
     }
 }

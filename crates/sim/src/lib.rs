@@ -2,7 +2,8 @@
 //! limits, boxes whose centres follow one cubic B-spline each over the whole episode) is drawn
 //! per episode from a config ([`config`], [`world`]); a perfect tracker flies the committed
 //! plan and every period Δ the expert or a student plans again in the agent frame toward a
-//! local goal with each obstacle's predicted path ([`episode`]); a new plan is committed only if
+//! local goal with each obstacle's predicted path ([`episode`]; exact, constant velocity or a
+//! Kalman filter's over noisy measurements: [`predict`]); a new plan is committed only if
 //! it is reported feasible and the exact test finds it clear of every predicted obstacle. Each
 //! episode ends in success, collision (decided exactly against the true paths), timeout or
 //! failure (a planner error). [`run`] runs every row of a config over the same worlds, writes
@@ -13,6 +14,7 @@ pub mod episode;
 pub mod flight;
 pub mod frame;
 pub mod plot;
+pub mod predict;
 pub mod rows;
 pub mod run;
 pub mod summary;
@@ -21,12 +23,14 @@ pub mod world;
 use std::path::PathBuf;
 
 pub use config::{
-    AgentBox, Clock, Family, LoopConfig, ObstacleConfig, Prediction, SimConfig, WorldConfig,
+    AgentBox, Clock, Family, LoopConfig, ObstacleConfig, Prediction, SimConfig, TrackingConfig,
+    TrackingModel, WorldConfig,
 };
 pub use episode::{
     run_episode, Episode, EpisodeRecord, ExpertPlanner, LocalPlanner, Outcome, Piece, Proposal,
 };
 pub use flight::{load_flight, FlightJson};
+pub use predict::{ObstaclePrediction, Predictor};
 pub use run::{run_simulation, RunOptions};
 pub use summary::{RowSummary, SimReport};
 pub use world::{draw_world, fit_long_path, World};

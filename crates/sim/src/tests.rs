@@ -404,7 +404,8 @@ fn a_state_beyond_the_limits_of_the_yaw_frame_is_planned_in_a_turned_back_frame(
 
 #[test]
 fn exact_prediction_judges_the_true_path_and_grows_the_planners_box_by_the_fit_error() {
-    use crate::episode::{judged_clear, predict, JudgedStretch};
+    use crate::episode::{judged_clear, JudgedStretch};
+    use crate::predict::{ExactPredictor, Predictor};
     use crate::{Prediction, World};
     use cgd_scenario::Obstacle;
     use cgd_trajectory::{BSpline, InitialState, Limits};
@@ -421,7 +422,10 @@ fn exact_prediction_judges_the_true_path_and_grows_the_planners_box_by_the_fit_e
         path: long,
     };
     let t_switch = 3.0;
-    let predicted = predict(&truth, Prediction::Exact, t_switch - 0.1, t_switch).unwrap();
+    let predicted = ExactPredictor
+        .predict(&truth, t_switch - 0.1, t_switch)
+        .unwrap()
+        .obstacle;
     // the planner's box covers the true box at every (densely sampled) instant of the horizon
     for k in 0..=2000 {
         let tau = k as f64 * 0.005;

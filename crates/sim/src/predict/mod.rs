@@ -1,0 +1,77 @@
+//! Where the planner's predicted obstacle paths come from: one [`Predictor`] per obstacle and
+//! episode, as `[loop] prediction` says ([`predictors`]) — [`exact::ExactPredictor`] (the true
+//! path), [`constant_velocity::ConstantVelocityPredictor`] (the true centre and velocity at the
+//! replanning instant, on a line) or [`tracked::TrackedPredictor`] (noisy measurements of the
+//! centre at a sensor rate, a Kalman filter ([`kalman`]), its mean extrapolated with its model).
+//! Every predictor answers in the planners' format: the box and its centre path over
+//! `[t_switch, t_switch + 10 s]` in world coordinates, time 0 at `t_switch`, 10 control points;
+//! the tracked one adds what it measured and estimated ([`tracked::TrackStep`]: the estimate's
+//! 1σ at the replanning instant and a forecast of it over the horizon).
+
+pub mod constant_velocity;
+pub mod exact;
+pub mod kalman;
+pub mod tracked;
+
+use cgd_scenario::Obstacle;
+
+use crate::config::{LoopConfig, Prediction};
+
+pub use constant_velocity::ConstantVelocityPredictor;
+pub use exact::ExactPredictor;
+pub use tracked::{Estimate, Forecast, Measurement, TrackStep, TrackedPredictor};
+
+/// What a predictor gives the planner for one obstacle at one replanning instant.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObstaclePrediction {
+    /// The predicted box and centre path (world coordinates, time 0 at `t_switch`).
+    pub obstacle: Obstacle,
+    /// `tracked`: the measurements fused since the previous instant and the estimate.
+    pub track: Option<TrackStep>,
+}
+
+/// One obstacle's predictor over an episode.
+pub trait Predictor {
+    /// The prediction at the replanning instant `t_observe_s` for a plan that takes over at
+    /// `t_switch_s`, from what this predictor observes of `truth` (the obstacle's true box and
+    /// whole-episode path, world time) up to `t_observe_s`. Called at increasing instants.
+    fn predict(
+        &mut self,
+        truth: &Obstacle,
+        t_observe_s: f64,
+        t_switch_s: f64,
+    ) -> Result<ObstaclePrediction, String>;
+}
+
+/// The predictors of an episode's `obstacles` obstacles; `seed` is the episode's (the tracked
+/// measurements' noise). `Err` names the missing setting.
+pub fn predictors(
+    config: &LoopConfig,
+    obstacles: usize,
+    seed: u64,
+) -> Result<Vec<Box<dyn Predictor>>, String> {
+    (0..obstacles)
+        .map(|i| {
+            let predictor: Box<dyn Predictor> = match config.prediction {
+                Prediction::Exact => Box::new(ExactPredictor),
+                Prediction::ConstantVelocity => Box::new(ConstantVelocityPredictor),
+                Prediction::Tracked => {
+                    let tracking = config.tracking.clone().unwrap_or_default();
+                    Box::new(TrackedPredictor::new(&tracking, seed, i)?)
+                }
+            };
+            Ok(predictor)
+        })
+        .collect()
+}
+
+/// The tracked predictors' record of one replanning instant, one entry per obstacle.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackInstant {
+    /// The replanning instant (world time, s).
+    pub t_s: f64,
+    pub obstacles: Vec<TrackStep>,
+}
+
+#[cfg(test)]
+mod tests;
