@@ -425,6 +425,16 @@ mod tests {
             ("scenarioz = 3\n", "scenarioz"),
             ("[scenario]\ngoal_distance = [1.0, 2.0]\n", "goal_distance"),
             ("[expert]\nmax_mode = 3\n", "max_mode"),
+            // the violation tolerances are fixed, not settings; a weight must be a sane number
+            ("[expert.cost]\ndense_tolerance = 1e9\n", "dense_tolerance"),
+            (
+                "[expert.cost]\ntime_weight = nan\n",
+                "expert.cost.time_weight",
+            ),
+            (
+                "[expert.cost]\ngoal_weight = 1e300\n",
+                "expert.cost.goal_weight",
+            ),
         ] {
             match DatasetConfig::parse(text, "conf/data.toml") {
                 Err(e @ DatasetError::Toml(_)) => {
@@ -508,6 +518,33 @@ mod tests {
             assert!(e.contains(wanted), "{line}: {e}");
             assert_eq!(e.lines().count(), 1, "{e}");
         }
+    }
+
+    /// Each line of a queries file holds exactly one scenario: a line holding two is refused
+    /// naming the file and the line, never read as its first.
+    #[test]
+    fn a_queries_line_holding_two_scenarios_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("queries.jsonl");
+        let s = cgd_scenario::DistributionConfig::default()
+            .sample(Distribution::Id, 3)
+            .unwrap();
+        let line = serde_json::to_string(&cgd_scenario::ScenarioJson::from_scenario(&s)).unwrap();
+        let config = DatasetConfig {
+            distribution: Distribution::Flight,
+            queries: Some(path.clone()),
+            scenarios: 1,
+            ..Default::default()
+        };
+        std::fs::write(&path, format!("{line}\n{line}\n")).unwrap();
+        assert_eq!(config.load_queries().unwrap().unwrap().0.len(), 2);
+        std::fs::write(&path, format!("{line}\n{line} {line}\n")).unwrap();
+        let e = config.load_queries().unwrap_err().to_string();
+        assert!(
+            e.contains("queries.jsonl:2") && e.contains("trailing characters"),
+            "{e}"
+        );
+        assert_eq!(e.lines().count(), 1, "{e}");
     }
 
     #[test]
