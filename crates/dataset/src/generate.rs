@@ -340,7 +340,7 @@ fn recover_partial(
     first: u64,
 ) -> Result<Vec<Encoded>, DatasetError> {
     let source = partial.display().to_string();
-    let bytes = match std::fs::read(partial) {
+    let bytes = match cgd_io::read_limited(partial, crate::read::MAX_DATASET_BYTES) {
         Ok(bytes) => bytes,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => {

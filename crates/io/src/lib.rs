@@ -17,7 +17,9 @@ pub use outputs::{
     check_distinct_outputs, check_replaceable, resolved_path, temp_path_beside, write_atomically,
     StagedOutputs,
 };
-pub use read::{read_limited, read_to_string_limited, MAX_DATA_BYTES, MAX_INPUT_BYTES};
+pub use read::{
+    read_limited, read_to_string_limited, regular_file_metadata, MAX_DATA_BYTES, MAX_INPUT_BYTES,
+};
 
 /// Errors of this crate; each names the file it concerns, on one line.
 #[derive(Debug, thiserror::Error)]
@@ -220,8 +222,11 @@ fn same_file(_file: &File, path: &Path) -> bool {
     path.exists()
 }
 
-/// The SHA-256 of a file's bytes, as 64 lowercase hex digits.
+/// The SHA-256 of a regular file's bytes, as 64 lowercase hex digits; anything else (a device
+/// such as `/dev/zero`, a FIFO, a folder, a link to one of them) is refused at once
+/// ([`regular_file_metadata`]).
 pub fn sha256_file(path: &Path) -> std::io::Result<String> {
+    regular_file_metadata(path)?;
     let mut file = File::open(path)?;
     let mut hasher = Sha256::new();
     let mut buffer = vec![0u8; 1 << 16];
@@ -540,5 +545,16 @@ mod tests {
             "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
         );
         assert_eq!(sha256_bytes(b"abc"), sha256_file(&p).unwrap());
+        // a device, a folder or a link to a device is refused at once, never read
+        let link = dir.path().join("zero.bpk");
+        std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
+        for refused in [Path::new("/dev/zero"), dir.path(), link.as_path()] {
+            let e = sha256_file(refused).unwrap_err();
+            assert_eq!(
+                e.kind(),
+                std::io::ErrorKind::InvalidInput,
+                "{refused:?}: {e}"
+            );
+        }
     }
 }

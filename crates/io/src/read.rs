@@ -30,19 +30,7 @@ fn shown(bytes: u64) -> String {
 /// file (kind `InvalidInput`), a file over the limit (kind `FileTooLarge`); a missing file is
 /// the system's `NotFound`.
 pub fn read_limited(path: &Path, max_bytes: u64) -> std::io::Result<Vec<u8>> {
-    // decided on the path before opening it: opening a FIFO blocks until a writer comes
-    let metadata = std::fs::metadata(path)?;
-    if !metadata.is_file() {
-        let what = if metadata.is_dir() {
-            "a folder"
-        } else {
-            "a device, FIFO or socket"
-        };
-        return Err(Error::new(
-            ErrorKind::InvalidInput,
-            format!("not a regular file ({what}): give a file"),
-        ));
-    }
+    let metadata = regular_file_metadata(path)?;
     let too_large = || {
         Error::new(
             ErrorKind::FileTooLarge,
@@ -63,6 +51,26 @@ pub fn read_limited(path: &Path, max_bytes: u64) -> std::io::Result<Vec<u8>> {
         return Err(too_large());
     }
     Ok(bytes)
+}
+
+/// The metadata of `path` (a symbolic link followed) when it is a regular file; refused at
+/// once, kind `InvalidInput`, when it is a folder, a device such as `/dev/zero`, a FIFO or a
+/// socket. Decided on the path before anything opens it: opening a FIFO blocks until a writer
+/// comes, and reading a device may never end.
+pub fn regular_file_metadata(path: &Path) -> std::io::Result<std::fs::Metadata> {
+    let metadata = std::fs::metadata(path)?;
+    if !metadata.is_file() {
+        let what = if metadata.is_dir() {
+            "a folder"
+        } else {
+            "a device, FIFO or socket"
+        };
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!("not a regular file ({what}): give a file"),
+        ));
+    }
+    Ok(metadata)
 }
 
 /// [`read_limited`] as UTF-8 text (kind `InvalidData` when it is not).

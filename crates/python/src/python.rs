@@ -77,7 +77,8 @@ fn text_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(String, String)> {
     match as_path(obj)? {
         Some(path) => {
             let source = path.display().to_string();
-            std::fs::read_to_string(&path)
+            // a plan array (a table's plans file) may be large: the limit of a data input
+            cgd_io::read_to_string_limited(&path, cgd_io::MAX_DATA_BYTES)
                 .map(|text| (text, source.clone()))
                 .map_err(|e| PyValueError::new_err(format!("{source}: cannot read: {e}")))
         }
