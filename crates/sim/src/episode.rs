@@ -332,6 +332,21 @@ enum Replan {
     Error(String),
 }
 
+/// The episode of a world that could not be flown at all (`reason` says why): a failure with
+/// no piece flown.
+fn failed_before_flight(world: &World, mut record: EpisodeRecord, reason: String) -> Episode {
+    record.outcome = Outcome::Failure;
+    record.reason = Some(reason);
+    record.min_clearance_m = f64::MAX;
+    Episode {
+        world: world.clone(),
+        pieces: Vec::new(),
+        record,
+        queries: Vec::new(),
+        tracking: Vec::new(),
+    }
+}
+
 /// Runs one episode of `world` with `planner`; never panics on planner trouble (a planner
 /// error is a failure outcome). `seed` is the episode's seed: query `k` uses
 /// `seed × 1_000_003 + k` (wrapping) as its noise seed.
@@ -378,32 +393,12 @@ pub fn run_episode(
             frame_yaw_rad: world.start.yaw,
         }],
         Err(e) => {
-            record.outcome = Outcome::Failure;
-            record.reason = Some(format!("cannot hover at the start: {e}"));
-            record.min_clearance_m = f64::MAX;
-            return Episode {
-                world: world.clone(),
-                pieces: Vec::new(),
-                record,
-                queries: Vec::new(),
-                tracking: Vec::new(),
-            };
+            return failed_before_flight(world, record, format!("cannot hover at the start: {e}"))
         }
     };
     let mut predictors = match predictors(config, world.obstacles.len(), seed) {
         Ok(p) => p,
-        Err(reason) => {
-            record.outcome = Outcome::Failure;
-            record.reason = Some(reason);
-            record.min_clearance_m = f64::MAX;
-            return Episode {
-                world: world.clone(),
-                pieces: Vec::new(),
-                record,
-                queries: Vec::new(),
-                tracking: Vec::new(),
-            };
-        }
+        Err(reason) => return failed_before_flight(world, record, reason),
     };
     let mut tracking = Vec::new();
     let mut t = 0.0;
