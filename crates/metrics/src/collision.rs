@@ -26,6 +26,12 @@
 //! at a root of that `r_i'`). Every candidate is evaluated, so each reported number is exact up
 //! to the root tolerance and floating-point rounding, not up to a sampling period.
 //!
+//! A box that grows with the prediction's age ([`cgd_scenario::Growth`]) has half sides
+//! `h_i(τ) = h0_i + g_i(τ)`, `g_i` a quadratic in the obstacle's time: the same method runs on
+//! the face functions `r_i − g_i` (crossing `+h0_i`) and `r_i + g_i` (crossing `−h0_i`), and each
+//! `σ_i r_i` above becomes `σ_i r_i − g_i` — still polynomials, so the test stays exact. With no
+//! growth the face functions are `r_i` itself and the arithmetic is the same as without it.
+//!
 //! Intervals whose Bernstein enclosure of `r` keeps them farther from the box than the best
 //! clearance already known (the distances at all interval ends are computed first) cannot hold
 //! a collision or the minimum and are skipped: on a typical plan only the intervals near the
@@ -135,6 +141,8 @@ pub enum ExactCollisionError {
     NonFinite(&'static str),
     #[error("exact collision test: obstacle.inflated_size has a negative side {0:?}")]
     NegativeSize([f64; 3]),
+    #[error("exact collision test: obstacle.growth.{0} has a negative or non-finite coefficient")]
+    InvalidGrowth(&'static str),
     #[error(
         "exact collision test: the {which} spline has degree {degree}, above {MAX_SPLINE_DEGREE}"
     )]
@@ -227,6 +235,7 @@ pub fn try_exact_collision_window(
     }
     let half_size_m: [f64; 3] = std::array::from_fn(|axis| 0.5 * obstacle.inflated_size[axis]);
     let intervals = relative_intervals(position, obstacle, window)?;
+    let faces: Vec<Faces> = intervals.iter().map(Faces::of).collect();
     let mut found = Accumulator {
         first_inside_s: None,
         time_inside_s: 0.0,
@@ -236,14 +245,22 @@ pub fn try_exact_collision_window(
     // Clearance at every interval end: an upper bound on the minimum, for pruning.
     for interval in &intervals {
         for tau_s in [0.0, interval.length_s] {
-            found.observe_clearance(distance_sq_m2(&interval.relative_at(tau_s), &half_size_m));
+            found.observe_clearance(distance_sq_m2(
+                &interval.relative_at(tau_s),
+                &interval.half_at(&half_size_m, tau_s),
+            ));
         }
     }
     // Solve the intervals nearest the box first, skip those that cannot matter.
     let mut by_bound: Vec<(f64, usize)> = intervals
         .iter()
         .enumerate()
-        .map(|(index, interval)| (interval.clearance_lower_bound_sq_m2(&half_size_m), index))
+        .map(|(index, interval)| {
+            (
+                faces[index].clearance_lower_bound_sq_m2(interval.length_s, &half_size_m),
+                index,
+            )
+        })
         .collect();
     by_bound.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut breakpoints = Vec::with_capacity(4 * MAX_COEFFICIENTS);
@@ -255,6 +272,7 @@ pub fn try_exact_collision_window(
         }
         solve_interval(
             &intervals[index],
+            &faces[index],
             &half_size_m,
             &mut found,
             &mut breakpoints,
@@ -292,6 +310,9 @@ fn validate(position: &BSpline<3>, obstacle: &Obstacle) -> Result<(), ExactColli
         return Err(ExactCollisionError::NegativeSize(
             obstacle.inflated_size.into(),
         ));
+    }
+    if let Some(field) = obstacle.growth.invalid_field() {
+        return Err(ExactCollisionError::InvalidGrowth(field));
     }
     for (t_final_s, what) in [
         (position.t_final_s(), "trajectory t_final"),
@@ -344,11 +365,13 @@ impl Accumulator {
 }
 
 /// A piece of `[0, t_final]` on which neither spline has a knot: `r(τ) = p − c` per axis, in
-/// the local time `τ ∈ [0, length_s]` from `start_s`.
+/// the local time `τ ∈ [0, length_s]` from `start_s`, and the box's growth `g(τ)` there.
 struct Interval {
     start_s: f64,
     length_s: f64,
     relative_m: [Poly; 3],
+    /// What each half side has grown by, in local time; None when the box keeps its size.
+    growth_m: Option<[Poly; 3]>,
 }
 
 impl Interval {
@@ -356,12 +379,85 @@ impl Interval {
         std::array::from_fn(|axis| self.relative_m[axis].eval(tau_s))
     }
 
+    /// The half sides at local time `tau_s` (m).
+    fn half_at(&self, half_size_m: &[f64; 3], tau_s: f64) -> [f64; 3] {
+        match &self.growth_m {
+            None => *half_size_m,
+            Some(g) => std::array::from_fn(|axis| half_size_m[axis] + g[axis].eval(tau_s)),
+        }
+    }
+}
+
+/// The face functions of one interval: `upper = r − g` (inside while below `+h0`) and
+/// `lower = r + g` (inside while above `−h0`) per axis, with their monotone pieces; with no
+/// growth both are `r`.
+struct Faces {
+    upper_m: [Poly; 3],
+    lower_m: [Poly; 3],
+    upper_pieces: [MonotonePieces; 3],
+    lower_pieces: [MonotonePieces; 3],
+    /// Pieces of `r` itself (its sign changes split the sub-intervals).
+    relative_pieces: [MonotonePieces; 3],
+}
+
+impl Faces {
+    fn of(interval: &Interval) -> Self {
+        let r = &interval.relative_m;
+        let length_s = interval.length_s;
+        let relative_pieces: [MonotonePieces; 3] =
+            std::array::from_fn(|axis| r[axis].monotone_pieces(0.0, length_s));
+        match &interval.growth_m {
+            None => Self {
+                upper_m: *r,
+                lower_m: *r,
+                upper_pieces: relative_pieces,
+                lower_pieces: relative_pieces,
+                relative_pieces,
+            },
+            Some(g) => {
+                let upper_m: [Poly; 3] = std::array::from_fn(|axis| r[axis] - g[axis]);
+                let lower_m: [Poly; 3] = std::array::from_fn(|axis| r[axis] + g[axis]);
+                Self {
+                    upper_pieces: std::array::from_fn(|axis| {
+                        upper_m[axis].monotone_pieces(0.0, length_s)
+                    }),
+                    lower_pieces: std::array::from_fn(|axis| {
+                        lower_m[axis].monotone_pieces(0.0, length_s)
+                    }),
+                    upper_m,
+                    lower_m,
+                    relative_pieces,
+                }
+            }
+        }
+    }
+
+    /// `σ r − g` on `axis` for the sign `σ` (±1): the term whose distance to `h0` is the
+    /// depth (inside) or the gap (outside).
+    fn signed(&self, axis: usize, sign: f64) -> Poly {
+        if sign > 0.0 {
+            self.upper_m[axis]
+        } else {
+            self.lower_m[axis].scale(-1.0)
+        }
+    }
+
+    /// The monotone pieces of [`Faces::signed`] (the same critical points).
+    fn signed_pieces(&self, axis: usize, sign: f64) -> &MonotonePieces {
+        if sign > 0.0 {
+            &self.upper_pieces[axis]
+        } else {
+            &self.lower_pieces[axis]
+        }
+    }
+
     /// A lower bound on the squared distance to the box over the interval, from the Bernstein
-    /// enclosure of each axis; 0 when the interval may be inside.
-    fn clearance_lower_bound_sq_m2(&self, half_size_m: &[f64; 3]) -> f64 {
+    /// enclosure of each face function; 0 when the interval may be inside.
+    fn clearance_lower_bound_sq_m2(&self, length_s: f64, half_size_m: &[f64; 3]) -> f64 {
         (0..3)
             .map(|axis| {
-                let (low_m, high_m) = self.relative_m[axis].range_on(self.length_s);
+                let (low_m, _) = self.upper_m[axis].range_on(length_s);
+                let (_, high_m) = self.lower_m[axis].range_on(length_s);
                 let gap_m = (low_m - half_size_m[axis])
                     .max(-half_size_m[axis] - high_m)
                     .max(0.0);
@@ -488,10 +584,31 @@ fn relative_intervals(
                     "relative polynomial (arithmetic overflow)",
                 ));
             }
+            let growth_m = (!obstacle.growth.is_none()).then(|| {
+                let t0_s = (start_s + offset_s).max(0.0);
+                let (v, a) = (obstacle.growth.speed_m_s, obstacle.growth.acceleration_m_s2);
+                std::array::from_fn(|axis| {
+                    Poly::from_coefficients(&[
+                        v[axis] * t0_s + 0.5 * a[axis] * t0_s * t0_s,
+                        v[axis] + a[axis] * t0_s,
+                        0.5 * a[axis],
+                    ])
+                    .unwrap_or(Poly::ZERO)
+                })
+            });
+            if growth_m
+                .as_ref()
+                .is_some_and(|g: &[Poly; 3]| !g.iter().all(Poly::is_finite))
+            {
+                return Err(ExactCollisionError::NonFinite(
+                    "growth polynomial (arithmetic overflow)",
+                ));
+            }
             intervals.push(Interval {
                 start_s,
                 length_s: end_s - start_s,
                 relative_m,
+                growth_m,
             });
         }
         if next_trajectory_knot_s <= end_s {
@@ -530,31 +647,31 @@ fn depth_m(relative_m: &[f64; 3], half_size_m: &[f64; 3]) -> f64 {
 /// clearance. `breakpoints` is scratch space reused across intervals.
 fn solve_interval(
     interval: &Interval,
+    faces: &Faces,
     half_size_m: &[f64; 3],
     found: &mut Accumulator,
     breakpoints: &mut Vec<f64>,
 ) -> Result<(), ExactCollisionError> {
     let length_s = interval.length_s;
     let r = &interval.relative_m;
-    let pieces: [MonotonePieces; 3] = [
-        r[0].monotone_pieces(0.0, length_s),
-        r[1].monotone_pieces(0.0, length_s),
-        r[2].monotone_pieces(0.0, length_s),
-    ];
     breakpoints.clear();
     breakpoints.extend([0.0, length_s]);
     for axis in 0..3 {
         let h = half_size_m[axis];
-        for level in [h, -h, 0.0] {
-            let crossings = pieces[axis].level_crossings(&r[axis], level);
+        for (pieces, poly, level) in [
+            (&faces.upper_pieces[axis], &faces.upper_m[axis], h),
+            (&faces.lower_pieces[axis], &faces.lower_m[axis], -h),
+            (&faces.relative_pieces[axis], &r[axis], 0.0),
+        ] {
+            let crossings = pieces.level_crossings(poly, level);
             breakpoints.extend_from_slice(crossings.as_slice());
         }
     }
     breakpoints.sort_by(f64::total_cmp);
     breakpoints.dedup();
-    // critical points of r_i strictly inside the interval, all axes
-    let critical = |axis: usize| {
-        let points = pieces[axis].points();
+    // critical points of σ_i r_i − g_i strictly inside the interval
+    let critical = |axis: usize, sign: f64| {
+        let points = faces.signed_pieces(axis, sign).points();
         points[1..points.len().saturating_sub(1)].iter().copied()
     };
     for window in breakpoints.windows(2) {
@@ -562,21 +679,28 @@ fn solve_interval(
         if to_s.partial_cmp(&from_s) != Some(std::cmp::Ordering::Greater) {
             continue;
         }
-        let middle = interval.relative_at(0.5 * (from_s + to_s));
+        let middle_s = 0.5 * (from_s + to_s);
+        let middle = interval.relative_at(middle_s);
+        let middle_half = interval.half_at(half_size_m, middle_s);
         let sign: [f64; 3] = middle.map(|v| if v < 0.0 { -1.0 } else { 1.0 });
-        let inside: [bool; 3] = std::array::from_fn(|axis| middle[axis].abs() < half_size_m[axis]);
+        let inside: [bool; 3] = std::array::from_fn(|axis| middle[axis].abs() < middle_half[axis]);
         let within = |tau_s: f64| tau_s > from_s && tau_s < to_s;
         if inside.iter().all(|&x| x) {
-            let depth_at = |tau_s: f64| depth_m(&interval.relative_at(tau_s), half_size_m);
+            let depth_at = |tau_s: f64| {
+                depth_m(
+                    &interval.relative_at(tau_s),
+                    &interval.half_at(half_size_m, tau_s),
+                )
+            };
             let mut deepest_m = depth_at(from_s).max(depth_at(to_s));
             for axis in 0..3 {
-                for tau_s in critical(axis).filter(|&t| within(t)) {
+                for tau_s in critical(axis, sign[axis]).filter(|&t| within(t)) {
                     deepest_m = deepest_m.max(depth_at(tau_s));
                 }
             }
             for (i, j) in [(0, 1), (0, 2), (1, 2)] {
-                // (h_i − σ_i r_i) − (h_j − σ_j r_j) = 0
-                let difference = (r[j].scale(sign[j]) - r[i].scale(sign[i]))
+                // (h_i − σ_i r_i) − (h_j − σ_j r_j) = 0, each h = h0 + g
+                let difference = (faces.signed(j, sign[j]) - faces.signed(i, sign[i]))
                     .add_constant(half_size_m[i] - half_size_m[j]);
                 for &tau_s in difference.real_roots_in(from_s, to_s).as_slice() {
                     deepest_m = deepest_m.max(depth_at(tau_s));
@@ -584,8 +708,12 @@ fn solve_interval(
             }
             found.observe_inside(interval.start_s + from_s, to_s - from_s, deepest_m.max(0.0));
         } else {
-            let clearance_at =
-                |tau_s: f64| distance_sq_m2(&interval.relative_at(tau_s), half_size_m);
+            let clearance_at = |tau_s: f64| {
+                distance_sq_m2(
+                    &interval.relative_at(tau_s),
+                    &interval.half_at(half_size_m, tau_s),
+                )
+            };
             let mut nearest_sq_m2 = clearance_at(from_s).min(clearance_at(to_s));
             let mut outside = [0usize; 3];
             let mut outside_count = 0;
@@ -594,14 +722,16 @@ fn solve_interval(
                 outside_count += 1;
             }
             if let [axis] = outside[..outside_count] {
-                for tau_s in critical(axis).filter(|&t| within(t)) {
+                for tau_s in critical(axis, sign[axis]).filter(|&t| within(t)) {
                     nearest_sq_m2 = nearest_sq_m2.min(clearance_at(tau_s));
                 }
             } else {
                 // d/dτ Σ q_i² / 2 = Σ q_i q_i', q_i = σ_i r_i − h_i
                 let mut half_slope = Poly::ZERO;
                 for &axis in &outside[..outside_count] {
-                    let gap = r[axis].scale(sign[axis]).add_constant(-half_size_m[axis]);
+                    let gap = faces
+                        .signed(axis, sign[axis])
+                        .add_constant(-half_size_m[axis]);
                     let term =
                         gap.mul(&gap.derivative())
                             .ok_or(ExactCollisionError::DegreeTooHigh {
@@ -642,6 +772,7 @@ mod tests {
         let moving = |shift_s: f64| Obstacle {
             inflated_size: Vector3::repeat(1.0),
             path: fit_path(move |t| Vector3::new(2.0, 3.0 - (t + shift_s), 0.0)).unwrap(),
+            growth: cgd_scenario::Growth::NONE,
         };
         // the whole window with offset 0 is the plain test
         let plain = exact_collision(&position, &moving(0.0));
@@ -715,7 +846,6 @@ mod tests {
         let trajectory_poly = PiecewisePolynomial::from_spline(position);
         let obstacle_poly = PiecewisePolynomial::from_spline(&obstacle.path);
         let horizon_s = obstacle.path.t_final_s();
-        let half_size_m: [f64; 3] = std::array::from_fn(|i| 0.5 * obstacle.inflated_size[i]);
         let mut out = Sampled {
             first_inside_s: None,
             inside_samples: 0,
@@ -727,6 +857,8 @@ mod tests {
         for t_s in cgd_trajectory::sample_times(position.t_final_s(), dt_s) {
             let d = trajectory_poly.value(t_s) - obstacle_poly.value(t_s.min(horizon_s));
             let relative_m = [d.x, d.y, d.z];
+            let half = obstacle.half_size_at(t_s);
+            let half_size_m = [half.x, half.y, half.z];
             let inside = (0..3).all(|i| relative_m[i].abs() < half_size_m[i]);
             if inside {
                 out.inside_samples += 1;
@@ -744,7 +876,8 @@ mod tests {
         out
     }
 
-    /// A bound on |d/dt (p − c)|: the largest velocity control point of each spline (convex hull).
+    /// A bound on how fast the distance to the box can change: the largest velocity control
+    /// point of each spline (convex hull) plus the box's fastest growth over the span.
     fn relative_speed_bound(position: &BSpline<3>, obstacle: &Obstacle) -> f64 {
         let speed = |spline: &BSpline<3>| {
             spline
@@ -754,7 +887,9 @@ mod tests {
                 .map(|v| v.norm())
                 .fold(0.0, f64::max)
         };
-        speed(position) + speed(&obstacle.path)
+        let g = &obstacle.growth;
+        let growth_rate = (g.speed_m_s + g.acceleration_m_s2 * position.t_final_s()).norm();
+        speed(position) + speed(&obstacle.path) + growth_rate
     }
 
     /// Every property the sampled check can confirm or refute.
@@ -803,8 +938,9 @@ mod tests {
         if let Some(first_s) = report.first_inside_s.filter(|&t| t > 0.0) {
             // the first instant inside lies within 1e-9 s of a face crossing
             let relative = position.value(first_s) - obstacle.center_at(first_s);
+            let half = obstacle.half_size_at(first_s);
             let residual_m = (0..3)
-                .map(|i| (relative[i].abs() - 0.5 * obstacle.inflated_size[i]).abs())
+                .map(|i| (relative[i].abs() - half[i]).abs())
                 .fold(f64::INFINITY, f64::min);
             let speed_bound = relative_speed_bound(position, obstacle);
             prop_assert!(
@@ -928,10 +1064,12 @@ mod tests {
             Motion::Linear(velocity) => Obstacle {
                 inflated_size: size,
                 path: fit_path(|t| anchor + velocity * (t - anchor_s)).unwrap(),
+                growth: cgd_scenario::Growth::NONE,
             },
             Motion::Wild(jitter) => Obstacle {
                 inflated_size: size,
                 path: BSpline::new(3, 10.0, jitter.iter().map(|j| anchor + j).collect()).unwrap(),
+                growth: cgd_scenario::Growth::NONE,
             },
         }
     }
@@ -954,6 +1092,69 @@ mod tests {
             let obstacle = obstacle_near(&position, anchor_fraction, offset, size, &motion);
             check_against_samples(&position, &obstacle, 1e-3)?;
         }
+
+        /// A box that grows with the prediction's age is decided as exactly as a fixed one.
+        #[test]
+        fn growing_boxes_agree_with_a_1_ms_sampler(
+            position in trajectory(),
+            anchor_fraction in 0.0..1.0f64,
+            offset in vec3(2.5),
+            size in size(),
+            motion in motion(),
+            speed in (0.0..0.6f64, 0.0..0.6f64, 0.0..0.6f64),
+            acceleration in (0.0..0.4f64, 0.0..0.4f64, 0.0..0.4f64),
+        ) {
+            let growth = cgd_scenario::Growth {
+                speed_m_s: Vector3::new(speed.0, speed.1, speed.2),
+                acceleration_m_s2: Vector3::new(acceleration.0, acceleration.1, acceleration.2),
+            };
+            let obstacle = obstacle_near(&position, anchor_fraction, offset, size, &motion)
+                .with_growth(growth);
+            let grown = check_against_samples(&position, &obstacle, 1e-3)?;
+            // growth only ever adds: a collision of the fixed box is one of the grown box
+            let fixed = obstacle_near(&position, anchor_fraction, offset, size, &motion);
+            let plain = exact_collision(&position, &fixed);
+            prop_assert!(!plain.collision || grown.collision);
+            prop_assert!(grown.min_clearance_m <= plain.min_clearance_m + 1e-12);
+        }
+    }
+
+    #[test]
+    fn a_box_grown_to_the_trajectory_is_hit_when_it_reaches_it() {
+        // hovering 2 m from a static box of half side 0.5: a growth of 0.5 m/s reaches it at
+        // 3 s, of 0.5 m/s² (½ a τ²) at √6 s
+        let position = BSpline::new(3, 1.0, vec![Vector3::new(2.0, 0.0, 0.0); 10]).unwrap();
+        let fixed = Obstacle::fixed(Vector3::zeros(), Vector3::repeat(1.0));
+        let window = CollisionWindow {
+            obstacle_time_offset_s: 0.0,
+            from_s: 0.0,
+            until_s: 5.0,
+        };
+        assert!(!exact_collision_window(&position, &fixed, &window).collision);
+        for (growth, expected_s) in [
+            (cgd_scenario::Growth::uniform(0.5, 0.0), 3.0),
+            (cgd_scenario::Growth::uniform(0.0, 0.5), 6.0f64.sqrt()),
+        ] {
+            let grown = fixed.clone().with_growth(growth);
+            let r = exact_collision_window(&position, &grown, &window);
+            let first_s = r.first_inside_s.unwrap();
+            assert!(
+                (first_s - expected_s).abs() < 1e-9,
+                "{first_s} vs {expected_s}"
+            );
+            // an offset clock sees the box already grown
+            let late = CollisionWindow {
+                obstacle_time_offset_s: 1.0,
+                ..window
+            };
+            let r = exact_collision_window(&position, &grown, &late);
+            assert!((r.first_inside_s.unwrap() - (expected_s - 1.0)).abs() < 1e-9);
+        }
+        let bad = fixed.with_growth(cgd_scenario::Growth::uniform(-0.1, 0.0));
+        assert!(matches!(
+            try_exact_collision(&position, &bad),
+            Err(ExactCollisionError::InvalidGrowth("speed_m_s"))
+        ));
     }
 
     proptest! {
@@ -1080,6 +1281,7 @@ mod tests {
         let late = Obstacle {
             inflated_size: size,
             path: fit_path(|t| Vector3::new(1.5, 5.0 - 0.5 * t, 0.0)).unwrap(),
+            growth: cgd_scenario::Growth::NONE,
         };
         let report = exact_collision(&line, &late);
         assert!(!report.collision, "{report:?}");
@@ -1107,6 +1309,7 @@ mod tests {
         let early = Obstacle {
             inflated_size: size,
             path: fit_path(|t| Vector3::new(1.5, 0.2 * t, 0.0)).unwrap(),
+            growth: cgd_scenario::Growth::NONE,
         };
         let report = check_against_samples(&line, &early, 1e-3).unwrap();
         assert!((report.first_inside_s.unwrap() - time_at_x(&line, 1.0)).abs() < 1e-9);
@@ -1119,6 +1322,7 @@ mod tests {
         let arriving = Obstacle {
             inflated_size: Vector3::new(1.0, 1.0, 1.0),
             path: fit_path(|t| Vector3::new(4.0, 10.0 - t, 0.0)).unwrap(),
+            growth: cgd_scenario::Growth::NONE,
         };
         let report = check_against_samples(&line, &arriving, 1e-3).unwrap();
         assert!(report.collision);

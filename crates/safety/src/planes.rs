@@ -288,6 +288,7 @@ mod tests {
         let obstacle = Obstacle {
             inflated_size: Vector3::new(1.0, 1.0, 1.0),
             path,
+            growth: cgd_scenario::Growth::NONE,
         };
         let sweep = ObstacleSweep::new(&obstacle, 3);
         let swept = sweep.swept_box(0.4, 1.3);

@@ -333,6 +333,7 @@ impl DistributionConfig {
                 Obstacle {
                     inflated_size,
                     path: fit_path(|t| center + v * t)?,
+                    growth: crate::Growth::NONE,
                 }
             }
             ObstacleMotion::Trefoil => {
@@ -354,6 +355,7 @@ impl DistributionConfig {
                 Obstacle {
                     inflated_size,
                     path: fit_path(trefoil)?,
+                    growth: crate::Growth::NONE,
                 }
             }
         })

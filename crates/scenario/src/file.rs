@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    Obstacle, Scenario, ScenarioError, OBSTACLE_PATH_CONTROL_POINTS, OBSTACLE_PATH_DEGREE,
+    Growth, Obstacle, Scenario, ScenarioError, OBSTACLE_PATH_CONTROL_POINTS, OBSTACLE_PATH_DEGREE,
     OBSTACLE_PATH_HORIZON_S,
 };
 
@@ -107,6 +107,38 @@ pub struct StartJson {
 pub struct ObstacleJson {
     pub inflated_size: [f64; 3],
     pub path: SplineJson<[f64; 3]>,
+    /// How the box grows with the prediction's age (docs/formats.md#growth); absent: it does
+    /// not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub growth: Option<GrowthJson>,
+}
+
+/// An obstacle's [`Growth`] as written in files: per-axis coefficients of the half sides.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GrowthJson {
+    /// m/s per axis.
+    pub speed_m_s: [f64; 3],
+    /// m/s² per axis.
+    pub acceleration_m_s2: [f64; 3],
+}
+
+impl GrowthJson {
+    pub fn from_growth(g: &Growth) -> Self {
+        let v = |v: &Vector3<f64>| [v.x, v.y, v.z];
+        Self {
+            speed_m_s: v(&g.speed_m_s),
+            acceleration_m_s2: v(&g.acceleration_m_s2),
+        }
+    }
+
+    pub fn to_growth(&self) -> Growth {
+        let v = |a: &[f64; 3]| Vector3::new(a[0], a[1], a[2]);
+        Growth {
+            speed_m_s: v(&self.speed_m_s),
+            acceleration_m_s2: v(&self.acceleration_m_s2),
+        }
+    }
 }
 
 /// The scenario object as it appears in a file (docs/formats.md#scenario). A scene with one obstacle writes
@@ -131,6 +163,7 @@ impl ObstacleJson {
         Self {
             inflated_size: v(&o.inflated_size),
             path: SplineJson::<[f64; 3]>::from_spline(&o.path),
+            growth: (!o.growth.is_none()).then(|| GrowthJson::from_growth(&o.growth)),
         }
     }
 
@@ -171,10 +204,8 @@ impl ObstacleJson {
             path.control_points.iter().map(v).collect(),
         )
         .map_err(|e| invalid("path", e.to_string()))?;
-        Ok(Obstacle {
-            inflated_size: v(&self.inflated_size),
-            path: spline,
-        })
+        Ok(Obstacle::new(v(&self.inflated_size), spline)
+            .with_growth(self.growth.map_or(Growth::NONE, |g| g.to_growth())))
     }
 }
 
@@ -323,6 +354,17 @@ fn check_file_bounds(scenario: &Scenario, source: &str) -> Result<(), ScenarioEr
             return Err(invalid(
                 format!("{name}.path.control_points"),
                 format!("every coordinate must be within ±{MAX_COORDINATE_M} m"),
+            ));
+        }
+        let growth = [o.growth.speed_m_s, o.growth.acceleration_m_s2];
+        if growth
+            .iter()
+            .flat_map(|v| v.iter())
+            .any(|c| c.abs() > MAX_COORDINATE_M)
+        {
+            return Err(invalid(
+                format!("{name}.growth"),
+                format!("every coefficient must be at most {MAX_COORDINATE_M}"),
             ));
         }
     }

@@ -5,6 +5,7 @@
 
 pub mod distribution;
 pub mod file;
+pub mod growth;
 pub mod observation;
 
 use cgd_trajectory::{BSpline, InitialState, Limits};
@@ -12,6 +13,7 @@ use nalgebra::Vector3;
 
 pub use distribution::{Distribution, DistributionConfig, ObstacleMotion};
 pub use file::{load_scenario, parse_scenario, save_scenario, ScenarioJson};
+pub use growth::Growth;
 pub use observation::{observation, OBSERVATION_DIM};
 
 /// Degree, control-point count and horizon of an obstacle's predicted path.
@@ -20,15 +22,33 @@ pub use cgd_trajectory::layout::OBSTACLE_PATH_CONTROL_POINTS;
 pub const OBSTACLE_PATH_HORIZON_S: f64 = 10.0;
 
 /// An axis-aligned box obstacle (already inflated by the UAV radius) whose centre follows a
-/// clamped uniform cubic B-spline over `[0, 10] s` from planning time.
+/// clamped uniform cubic B-spline over `[0, 10] s` from planning time, and whose box may grow
+/// with the prediction's age ([`Growth`]; none for a known path).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Obstacle {
-    /// Side lengths of the inflated box (m).
+    /// Side lengths of the inflated box at planning time (m).
     pub inflated_size: Vector3<f64>,
     pub path: BSpline<3>,
+    /// How the half sides grow after planning time ([`Growth::NONE`]: they do not).
+    pub growth: Growth,
 }
 
 impl Obstacle {
+    /// An obstacle of a known path (its box does not grow).
+    pub fn new(inflated_size: Vector3<f64>, path: BSpline<3>) -> Self {
+        Self {
+            inflated_size,
+            path,
+            growth: Growth::NONE,
+        }
+    }
+
+    /// The same obstacle with its box growing by `growth`.
+    pub fn with_growth(mut self, growth: Growth) -> Self {
+        self.growth = growth;
+        self
+    }
+
     /// A static obstacle at `center`.
     pub fn fixed(center: Vector3<f64>, inflated_size: Vector3<f64>) -> Self {
         let path = BSpline::new(
@@ -37,10 +57,7 @@ impl Obstacle {
             vec![center; OBSTACLE_PATH_CONTROL_POINTS],
         )
         .expect("10 control points and a 10 s horizon make a valid cubic spline");
-        Self {
-            inflated_size,
-            path,
-        }
+        Self::new(inflated_size, path)
     }
 
     /// Centre at `t_s` seconds after planning time (held at the path's end beyond 10 s).
@@ -48,10 +65,22 @@ impl Obstacle {
         self.path.value(t_s)
     }
 
-    /// Whether `point` lies strictly inside the inflated box at time `t_s`.
+    /// Half sides of the box at `t_s` seconds after planning time (m): the inflated size's
+    /// halves plus the growth ([`Growth`]).
+    pub fn half_size_at(&self, t_s: f64) -> Vector3<f64> {
+        self.inflated_size * 0.5 + self.growth.extra_half_m(t_s)
+    }
+
+    /// Side lengths of the box at `t_s` seconds after planning time (m).
+    pub fn size_at(&self, t_s: f64) -> Vector3<f64> {
+        self.half_size_at(t_s) * 2.0
+    }
+
+    /// Whether `point` lies strictly inside the (grown) box at time `t_s`.
     pub fn contains(&self, point: &Vector3<f64>, t_s: f64) -> bool {
         let d = point - self.center_at(t_s);
-        (0..3).all(|i| d[i].abs() < 0.5 * self.inflated_size[i])
+        let half = self.half_size_at(t_s);
+        (0..3).all(|i| d[i].abs() < half[i])
     }
 
     /// Whether the obstacle moves at all.
@@ -262,6 +291,12 @@ impl Scenario {
                     "non-finite value".into(),
                 ));
             }
+            if let Some(field) = obstacle.growth.invalid_field() {
+                return Err(invalid(
+                    &format!("{}.growth.{field}", name(i)),
+                    "every coefficient must be finite and non-negative".into(),
+                ));
+            }
         }
         let over = |v: &Vector3<f64>, limit: f64| v.iter().any(|x| x.abs() > limit * (1.0 + 1e-9));
         if over(&self.start.velocity, self.limits.velocity) {
@@ -292,11 +327,17 @@ impl Scenario {
             if obstacle.contains(&self.start.position, 0.0) {
                 return Err(invalid(
                     "start.position",
-                    format!("the start lies inside the inflated box of {}", name(i)),
+                    format!(
+                        "the start lies inside the inflated box of {} at t = 0 s",
+                        name(i)
+                    ),
                 ));
             }
-            if obstacle.contains(&self.goal, 0.0)
-                || obstacle.contains(&self.goal, OBSTACLE_PATH_HORIZON_S)
+            // the goal rule looks at the box as planned (its growth is what the plan must
+            // keep clear of on the way, not where a goal may be)
+            let known = Obstacle::new(obstacle.inflated_size, obstacle.path.clone());
+            if known.contains(&self.goal, 0.0)
+                || known.contains(&self.goal, OBSTACLE_PATH_HORIZON_S)
             {
                 return Err(invalid(
                     "goal",
@@ -347,12 +388,14 @@ mod tests {
         s.obstacles[1] = Obstacle::fixed(Vector3::new(6.0, 0.0, 0.0), Vector3::repeat(1.0));
         assert_eq!(s.observed_obstacle_index(), 2);
         // a moving one that crosses the line inside the window wins; after it, it does not
-        let crossing = |t_cross: f64| Obstacle {
-            inflated_size: Vector3::repeat(1.0),
-            path: crate::distribution::fit_path(move |t| {
-                Vector3::new(2.0, 3.0 - 3.0 * t / t_cross, 0.0)
-            })
-            .unwrap(),
+        let crossing = |t_cross: f64| {
+            Obstacle::new(
+                Vector3::repeat(1.0),
+                crate::distribution::fit_path(move |t| {
+                    Vector3::new(2.0, 3.0 - 3.0 * t / t_cross, 0.0)
+                })
+                .unwrap(),
+            )
         };
         s.obstacles[0] = crossing(1.5);
         assert!(s.observed_window_s() > 1.5);

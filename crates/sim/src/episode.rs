@@ -677,6 +677,7 @@ fn agent_scenario(
                 AgentBox::Same => o.inflated_size,
             },
             path: frame.path_to_agent(&o.path),
+            growth: cgd_scenario::Growth::NONE,
         })
         .collect();
     let to_goal = world.goal - p;

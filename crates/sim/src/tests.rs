@@ -420,6 +420,7 @@ fn exact_prediction_judges_the_true_path_and_grows_the_planners_box_by_the_fit_e
     let truth = Obstacle {
         inflated_size: Vector3::repeat(1.0),
         path: long,
+        growth: cgd_scenario::Growth::NONE,
     };
     let t_switch = 3.0;
     let predicted = ExactPredictor

@@ -272,6 +272,7 @@ fn draw_obstacle(
     Ok(Obstacle {
         inflated_size: Vector3::repeat(side_m),
         path,
+        growth: cgd_scenario::Growth::NONE,
     })
 }
 

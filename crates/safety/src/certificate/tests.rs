@@ -223,7 +223,7 @@ proptest! {
             ay * (0.5 * w * t).cos(),
             0.3 * t,
         )).unwrap();
-        let obstacle = Obstacle { inflated_size: Vector3::new(1.0, 0.8, 0.6), path };
+        let obstacle = Obstacle { inflated_size: Vector3::new(1.0, 0.8, 0.6), path, growth: cgd_scenario::Growth::NONE };
         let track = ObstacleTrack::new(&obstacle);
         let n = Vector3::new(nx, ny, nz);
         let t1 = t0 + length;

@@ -32,6 +32,7 @@ impl Predictor for ConstantVelocityPredictor {
             obstacle: Obstacle {
                 inflated_size: truth.inflated_size,
                 path,
+                growth: cgd_scenario::Growth::NONE,
             },
             track: None,
         })

@@ -40,6 +40,7 @@ impl Predictor for ExactPredictor {
                 inflated_size: truth.inflated_size
                     + (deviation * 1.25 + Vector3::repeat(0.001)) * 2.0,
                 path,
+                growth: cgd_scenario::Growth::NONE,
             },
             track: None,
         })

@@ -186,6 +186,7 @@ impl Predictor for TrackedPredictor {
             obstacle: Obstacle {
                 inflated_size: truth.inflated_size,
                 path,
+                growth: cgd_scenario::Growth::NONE,
             },
             track: Some(TrackStep {
                 measurements,
@@ -216,6 +217,7 @@ mod tests {
         Obstacle {
             inflated_size: Vector3::repeat(1.0),
             path,
+            growth: cgd_scenario::Growth::NONE,
         }
     }
 
@@ -295,6 +297,7 @@ mod tests {
         let truth = Obstacle {
             inflated_size: Vector3::repeat(1.0),
             path: BSpline::new(3, 60.0, vec![Vector3::new(2.0, 0.0, 0.0); 8]).unwrap(),
+            growth: cgd_scenario::Growth::NONE,
         };
         let settings = tracking(20.0, 0.1, TrackingModel::ConstantVelocity);
         let run = |seed: u64, index: usize| {
