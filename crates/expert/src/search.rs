@@ -75,7 +75,7 @@ fn guesses(scenario: &Scenario, config: &ExpertConfig, t_estimate_s: f64) -> Vec
     let obstacle = scenario.observed_obstacle();
     let fraction = ((obstacle.center_at(0.0) - start).dot(&along) / distance).clamp(0.0, 1.0);
     let center = obstacle.center_at(t_estimate_s * fraction);
-    let half = obstacle.inflated_size * 0.5;
+    let half = obstacle.half_size_at(t_estimate_s * fraction);
     let named: [(&'static str, f64); 8] = [
         ("left", 0.0),
         ("right", 180.0),

@@ -5,6 +5,13 @@
 //! so a valid certificate proves the plan collision-free in continuous time, relative to the
 //! obstacles' paths it was checked against (for a planner: their predicted paths).
 //!
+//! An obstacle whose box grows with the prediction's age ([`cgd_scenario::Growth`]) is taken,
+//! over each segment's interval, at its largest: the box at the interval's end. The certificate
+//! states the growth it assumed for each such obstacle (`growth`), and [`verify`] refuses one
+//! whose stated growth does not cover the obstacle's (a certificate made for a smaller box
+//! proves nothing about a larger one); the planes are checked against the stated growth, which
+//! then holds the obstacle's box at every instant.
+//!
 //! [`verify`] checks a certificate independently of how it was made: the obstacle side is
 //! the exact maximum of `n·c(t) + Σ|n_i| h_i` over the interval (a cubic per path piece: its
 //! end points and the roots of its derivative), the trajectory side the Bézier points
@@ -19,7 +26,7 @@
 // `!(x >= y)` on floats is how these checks refuse NaN as well as the wrong side.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use cgd_scenario::Obstacle;
+use cgd_scenario::{Growth, Obstacle};
 use cgd_trajectory::{BSpline, POSITION_CONTROL_POINTS, POSITION_DEGREE};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -59,6 +66,53 @@ pub struct Certificate {
     /// Which control points of each segment the planes bound: `bezier`.
     pub hull: String,
     pub planes: Vec<SegmentPlane>,
+    /// The growth the planes assumed for each obstacle whose box grows (absent: none grows).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub growth: Vec<AssumedGrowth>,
+}
+
+/// The growth a certificate assumed for one obstacle (per-axis coefficients of its half
+/// sides, as a scenario's `growth`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AssumedGrowth {
+    /// Index into the scenario's obstacles.
+    pub obstacle: usize,
+    /// m/s per axis.
+    pub speed_m_s: [f64; 3],
+    /// m/s² per axis.
+    pub acceleration_m_s2: [f64; 3],
+}
+
+impl AssumedGrowth {
+    fn growth(&self) -> Growth {
+        Growth {
+            speed_m_s: Vector3::from(self.speed_m_s),
+            acceleration_m_s2: Vector3::from(self.acceleration_m_s2),
+        }
+    }
+}
+
+impl Certificate {
+    /// A Bézier-hull certificate of `planes` that states the growth of every obstacle of
+    /// `obstacles` whose box grows.
+    pub fn new(planes: Vec<SegmentPlane>, obstacles: &[Obstacle]) -> Self {
+        let v = |v: &Vector3<f64>| [v.x, v.y, v.z];
+        Self {
+            hull: BEZIER_HULL.into(),
+            planes,
+            growth: obstacles
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| !o.growth.is_none())
+                .map(|(obstacle, o)| AssumedGrowth {
+                    obstacle,
+                    speed_m_s: v(&o.growth.speed_m_s),
+                    acceleration_m_s2: v(&o.growth.acceleration_m_s2),
+                })
+                .collect(),
+        }
+    }
 }
 
 /// Why a certificate does not prove the plan safe; each names the plane at fault.
@@ -84,6 +138,14 @@ pub enum CertificateError {
     },
     #[error("certificate: obstacle {obstacle}, segment {segment} has two planes")]
     Duplicate { obstacle: usize, segment: usize },
+    #[error("certificate: growth entry {index} names obstacle {obstacle}, which does not exist or has another entry")]
+    GrowthOutOfRange { index: usize, obstacle: usize },
+    #[error("certificate: obstacle {obstacle}'s box grows by {required}, but the certificate assumed {assumed} (a growth entry must cover the scenario's, coefficient by coefficient, and be finite and non-negative)")]
+    GrowthNotCovered {
+        obstacle: usize,
+        required: String,
+        assumed: String,
+    },
     #[error("certificate: obstacle {obstacle}, segment {segment}: the plane's normal or offset is not finite and non-zero, or its offset is out of scale with its normal")]
     Degenerate { obstacle: usize, segment: usize },
     #[error("certificate: obstacle {obstacle}, segment {segment}: the obstacle's box reaches {reach:.6} m along the unit normal, beyond the plane at {offset:.6} m")]
@@ -126,6 +188,7 @@ pub struct ObstacleTrack {
     /// about), evaluated once.
     piece_start_derivatives: Vec<[Vector3<f64>; 3]>,
     half_size: Vector3<f64>,
+    growth: Growth,
 }
 
 impl ObstacleTrack {
@@ -148,16 +211,24 @@ impl ObstacleTrack {
             path: obstacle.path.clone(),
             piece_start_derivatives,
             half_size: obstacle.inflated_size * 0.5,
+            growth: obstacle.growth,
         }
     }
 
-    /// The exact maximum over `t ∈ [t0_s, t1_s]` of `n·x` over the inflated box at time t:
-    /// `n·c(t) + Σ|n_i| h_i` (the centre is held at the path's end beyond its horizon).
+    /// The half sides of the box at its largest over an interval ending at `t1_s` (m).
+    fn half_size_until(&self, t1_s: f64) -> Vector3<f64> {
+        self.half_size + self.growth.extra_half_m(t1_s)
+    }
+
+    /// An upper bound of the exact maximum over `t ∈ [t0_s, t1_s]` of `n·x` over the inflated
+    /// box at time t: `max_t n·c(t) + Σ|n_i| h_i(t1)` (the centre is held at the path's end
+    /// beyond its horizon; a growing box is taken at the interval's end, its largest; without
+    /// growth the bound is the exact maximum).
     ///
     /// Any non-finite intermediate value (a NaN from `inf − inf`, say) makes it `+∞`: never a
     /// reach smaller than the true one.
     pub fn support(&self, normal: &Vector3<f64>, t0_s: f64, t1_s: f64) -> f64 {
-        let box_reach = normal.abs().dot(&self.half_size);
+        let box_reach = normal.abs().dot(&self.half_size_until(t0_s.max(t1_s)));
         let horizon = self.path.t_final_s();
         let (lo, hi) = (t0_s.min(t1_s).max(0.0), t1_s.max(t0_s).min(horizon));
         if !(lo <= hi) {
@@ -213,16 +284,16 @@ impl ObstacleTrack {
         }
     }
 
-    /// The largest coordinate the box can take: the path's control points (the centre stays in
-    /// their hull) plus the largest half side.
-    fn coordinate_bound(&self) -> f64 {
+    /// The largest coordinate the box can take until `t1_s`: the path's control points (the
+    /// centre stays in their hull) plus the largest half side then.
+    fn coordinate_bound(&self, t1_s: f64) -> f64 {
         let centre = self
             .path
             .control_points()
             .iter()
             .flat_map(|p| p.iter().map(|v| v.abs()))
             .fold(0.0f64, f64::max);
-        centre + self.half_size.amax()
+        centre + self.half_size_until(t1_s).amax()
     }
 }
 
@@ -291,12 +362,13 @@ pub fn verify(
         }
         seen[slot] = true;
     }
+    let assumed = assumed_obstacles(certificate, obstacles)?;
     let hulls = segment_hulls(&q);
     let trajectory_bound = q
         .iter()
         .flat_map(|p| p.iter().map(|v| v.abs()))
         .fold(0.0f64, f64::max);
-    let tracks: Vec<ObstacleTrack> = obstacles.iter().map(ObstacleTrack::new).collect();
+    let tracks: Vec<ObstacleTrack> = assumed.iter().map(ObstacleTrack::new).collect();
     let h = position.segment_duration_s();
     for plane in &certificate.planes {
         let (o, s) = (plane.obstacle, plane.segment);
@@ -339,7 +411,8 @@ pub fn verify(
             }
             nearest = nearest.min(value);
         }
-        let scale = normal.lp_norm(1) * trajectory_bound.max(tracks[o].coordinate_bound());
+        let scale = normal.lp_norm(1)
+            * trajectory_bound.max(tracks[o].coordinate_bound((s + 1) as f64 * h));
         let allowance = ROUNDING_RELATIVE * (1.0 + scale);
         if !allowance.is_finite() {
             return Err(not_finite("rounding allowance"));
@@ -354,6 +427,45 @@ pub fn verify(
         }
     }
     Ok(())
+}
+
+/// The obstacles as the certificate assumed them: each with the growth its entry states (none
+/// without an entry), after checking that every entry names a distinct obstacle and covers that
+/// obstacle's own growth.
+fn assumed_obstacles(
+    certificate: &Certificate,
+    obstacles: &[Obstacle],
+) -> Result<Vec<Obstacle>, CertificateError> {
+    let mut assumed: Vec<Obstacle> = obstacles
+        .iter()
+        .map(|o| o.clone().with_growth(Growth::NONE))
+        .collect();
+    let mut stated = vec![false; obstacles.len()];
+    for (index, entry) in certificate.growth.iter().enumerate() {
+        let o = entry.obstacle;
+        if o >= obstacles.len() || stated[o] {
+            return Err(CertificateError::GrowthOutOfRange { index, obstacle: o });
+        }
+        stated[o] = true;
+        assumed[o].growth = entry.growth();
+    }
+    let describe = |g: &Growth| {
+        format!(
+            "speed_m_s {:?}, acceleration_m_s2 {:?}",
+            g.speed_m_s.as_slice(),
+            g.acceleration_m_s2.as_slice()
+        )
+    };
+    for (o, (original, taken)) in obstacles.iter().zip(&assumed).enumerate() {
+        if taken.growth.invalid_field().is_some() || !taken.growth.covers(&original.growth) {
+            return Err(CertificateError::GrowthNotCovered {
+                obstacle: o,
+                required: describe(&original.growth),
+                assumed: describe(&taken.growth),
+            });
+        }
+    }
+    Ok(assumed)
 }
 
 /// `plane` scaled by a power of two so that its normal's largest component lies in [1, 2):

@@ -12,7 +12,7 @@ use cgd_scenario::Obstacle;
 use nalgebra::Vector3;
 
 pub use certificate::{
-    verify, Certificate, CertificateError, ObstacleTrack, SegmentPlane, BEZIER_HULL,
+    verify, AssumedGrowth, Certificate, CertificateError, ObstacleTrack, SegmentPlane, BEZIER_HULL,
 };
 pub use hull::{bezier_matrix, segment_hull_pinned, segment_hulls};
 pub use planes::{best_direction, directions, AxisBox, ObstacleSweep, SEGMENTS};
@@ -129,14 +129,14 @@ pub fn certify(
 ) -> Option<Certificate> {
     let q = certificate::position_points(position)?;
     let finder = PlaneFinder::new(obstacles, sweep_samples_per_segment, 0.0);
-    let certificate = Certificate {
-        hull: BEZIER_HULL.into(),
-        planes: finder
+    let certificate = Certificate::new(
+        finder
             .planes(&q, position.t_final_s())
             .into_iter()
             .map(|p| p.plane)
             .collect(),
-    };
+        obstacles,
+    );
     verify(&certificate, position, obstacles).ok()?;
     Some(certificate)
 }

@@ -113,8 +113,10 @@ impl ObstacleSweep {
             lo = lo.inf(&c);
             hi = hi.sup(&c);
         }
-        // Between samples the centre moves at most speed · dt / 2 from the nearest sample.
-        let half = self.obstacle.inflated_size * 0.5 + self.speed_bound_m_s * (0.5 * dt.abs());
+        // Between samples the centre moves at most speed · dt / 2 from the nearest sample; a
+        // growing box is at its largest at the interval's end.
+        let half =
+            self.obstacle.half_size_at(t0_s.max(t1_s)) + self.speed_bound_m_s * (0.5 * dt.abs());
         AxisBox {
             center: (lo + hi) * 0.5,
             half_size: (hi - lo) * 0.5 + half,

@@ -203,8 +203,10 @@ pub fn free_point_times(t_final_s: f64) -> [f64; 5] {
 }
 
 /// Pushes each free position control point away from every obstacle's centre at that
-/// point's time: `q ← q + Σ_o α_obst / ‖q − c_o‖ · (q − c_o) / ‖q − c_o‖` (each obstacle's push
-/// capped at `max_push_m`, all computed from the point before it moves).
+/// point's time: `q ← q + Σ_o α_obst / d_o · (q − c_o) / ‖q − c_o‖` with `d_o = ‖q − c_o‖` less
+/// how far the obstacle's box has grown toward `q` by then (`Σ_i |u_i| g_i(t)`, `u` the unit
+/// direction; nothing for a box that does not grow), each obstacle's push capped at
+/// `max_push_m`, all computed from the point before it moves.
 pub fn push_from_obstacle(action: &mut Action, scenario: &Scenario, config: &CollisionGuideConfig) {
     let times = free_point_times(action.t_final_s);
     let pushed = if config.push_final_point { 5 } else { 4 };
@@ -220,6 +222,11 @@ pub fn push_from_obstacle(action: &mut Action, scenario: &Scenario, config: &Col
                 away / distance
             } else {
                 Vector3::z()
+            };
+            let distance = if obstacle.growth.is_none() {
+                distance
+            } else {
+                distance - direction.abs().dot(&obstacle.growth.extra_half_m(t))
             };
             total += direction * (config.alpha_obst / distance.max(1e-9)).min(config.max_push_m);
         }
@@ -332,6 +339,33 @@ mod tests {
             let d1 = (a.free_position[k] - c).norm();
             let expected = (1.0 / d0).min(1.0);
             assert!((d1 - d0 - expected).abs() < 1e-9, "point {k}: {d0} -> {d1}");
+        }
+    }
+
+    #[test]
+    fn a_growing_box_pushes_as_if_its_faces_were_nearer() {
+        let s = DistributionConfig::default()
+            .sample(Distribution::Id, 1)
+            .unwrap();
+        let mut grown = s.clone();
+        grown.obstacles[0].growth = cgd_scenario::Growth::uniform(0.1, 0.0);
+        let config = CollisionGuideConfig {
+            max_push_m: f64::INFINITY,
+            ..CollisionGuideConfig::default()
+        };
+        let mut plain = action(2.0, s.goal);
+        let mut pushed = plain;
+        let before = plain;
+        push_from_obstacle(&mut plain, &s, &config);
+        push_from_obstacle(&mut pushed, &grown, &config);
+        for (k, &t) in free_point_times(2.0).iter().enumerate().take(4) {
+            let c = s.obstacles[0].center_at(t);
+            let away = before.free_position[k] - c;
+            let d0 = away.norm();
+            let nearer = d0 - (away / d0).abs().sum() * 0.1 * t;
+            let d1 = (pushed.free_position[k] - c).norm();
+            assert!((d1 - d0 - 1.0 / nearer).abs() < 1e-9, "point {k}");
+            assert!(d1 > (plain.free_position[k] - c).norm());
         }
     }
 

@@ -24,6 +24,7 @@ fn planes_below(obstacle_top_y: f64) -> Certificate {
                 offset: obstacle_top_y,
             })
             .collect(),
+        growth: Vec::new(),
     }
 }
 
@@ -203,6 +204,7 @@ proptest! {
                         offset: numbers[3],
                     })
                     .collect(),
+                growth: Vec::new(),
             },
         };
         prop_assert!(verify(&certificate, &colliding, std::slice::from_ref(&obstacle)).is_err());
@@ -255,4 +257,82 @@ fn quadratic_roots_are_roots() {
     }
     assert_eq!(quadratic_roots(2.0, 0.0, 1.0).count(), 0);
     assert_eq!(quadratic_roots(1.0, -3.0, 2.0).count(), 2);
+}
+
+#[test]
+fn a_growing_box_needs_a_certificate_that_states_its_growth() {
+    // the plane y = 0.55 clears the static box (top at 0.5) but not once it has grown by
+    // 0.1 m/s for 3 s (top at 0.8); the trajectory at y = 0.9 clears both
+    let fixed = Obstacle::fixed(Vector3::new(1.5, 0.0, 0.0), Vector3::repeat(1.0));
+    let grown = fixed.clone().with_growth(Growth::uniform(0.1, 0.0));
+    let path = line(3.0, 0.9);
+    let low = planes_below(0.55);
+    assert_eq!(verify(&low, &path, std::slice::from_ref(&fixed)), Ok(()));
+    // without a growth entry the certificate assumed none: refused, naming the obstacle
+    let e = verify(&low, &path, std::slice::from_ref(&grown)).unwrap_err();
+    assert!(
+        matches!(e, CertificateError::GrowthNotCovered { obstacle: 0, .. }),
+        "{e}"
+    );
+    // stating the growth makes the low plane fail on the last segment (box top 0.8 there)
+    let mut stated = Certificate::new(low.planes.clone(), std::slice::from_ref(&grown));
+    assert_eq!(stated.growth.len(), 1);
+    assert!(matches!(
+        verify(&stated, &path, std::slice::from_ref(&grown)),
+        Err(CertificateError::ObstacleCrosses { .. })
+    ));
+    // a plane above the grown box (0.85) proves it, and the same certificate proves the
+    // static box too (a larger assumed growth covers a smaller one)
+    stated.planes = planes_below(0.85).planes;
+    assert_eq!(verify(&stated, &path, std::slice::from_ref(&grown)), Ok(()));
+    assert_eq!(verify(&stated, &path, std::slice::from_ref(&fixed)), Ok(()));
+    // an entry smaller than the scenario's, a negative one, or one naming no obstacle: refused
+    let mut smaller = stated.clone();
+    smaller.growth[0].speed_m_s = [0.05, 0.1, 0.1];
+    assert!(matches!(
+        verify(&smaller, &path, std::slice::from_ref(&grown)),
+        Err(CertificateError::GrowthNotCovered { .. })
+    ));
+    let mut negative = stated.clone();
+    negative.growth[0].acceleration_m_s2 = [-1.0, 0.0, 0.0];
+    assert!(verify(&negative, &path, std::slice::from_ref(&fixed)).is_err());
+    let mut stray = stated.clone();
+    stray.growth[0].obstacle = 3;
+    assert!(matches!(
+        verify(&stray, &path, std::slice::from_ref(&grown)),
+        Err(CertificateError::GrowthOutOfRange {
+            index: 0,
+            obstacle: 3
+        })
+    ));
+    // certify() states the growth and proves the plan clear of the grown box
+    let certificate = crate::certify(&path, std::slice::from_ref(&grown), 8).unwrap();
+    assert_eq!(certificate.growth, stated.growth);
+    assert_eq!(
+        verify(&certificate, &path, std::slice::from_ref(&grown)),
+        Ok(())
+    );
+}
+
+proptest! {
+    /// With growth the support still bounds the box at every sampled instant of the interval.
+    #[test]
+    fn support_bounds_a_growing_box(
+        ax in -1.0..1.0f64, w in 0.2..3.0f64,
+        nx in -1.0..1.0f64, ny in -1.0..1.0f64, nz in -1.0..1.0f64,
+        t0 in 0.0..11.0f64, length in 0.0..3.0f64, v in 0.0..0.5f64, a in 0.0..0.5f64,
+    ) {
+        let path = fit_path(|t| Vector3::new(2.0 + ax * (w * t).sin(), 0.1 * t, 0.0)).unwrap();
+        let obstacle = Obstacle::new(Vector3::new(1.0, 0.8, 0.6), path)
+            .with_growth(Growth::uniform(v, a));
+        let track = ObstacleTrack::new(&obstacle);
+        let n = Vector3::new(nx, ny, nz);
+        let support = track.support(&n, t0, t0 + length);
+        for k in 0..=200 {
+            let t = t0 + length * k as f64 / 200.0;
+            let x = n.dot(&obstacle.center_at(t.min(OBSTACLE_PATH_HORIZON_S)))
+                + n.abs().dot(&obstacle.half_size_at(t));
+            prop_assert!(x <= support + 1e-9, "t {t}: {x} > {support}");
+        }
+    }
 }
