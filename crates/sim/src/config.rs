@@ -34,6 +34,11 @@
 //! model = "constant-velocity"     # constant-velocity | constant-acceleration
 //! process_noise = 1.0             # m²/s³ (constant velocity), m²/s⁵ (constant acceleration)
 //!
+//! [loop.growth]                   # optional: predicted boxes grow with the prediction's age
+//! speed_m_s = 0.0                 # [0, 100] m/s per axis (a bound on straying from the path)
+//! acceleration_m_s2 = 0.0         # [0, 1000] m/s² per axis
+//! n_sigma = 0.0                   # [0, 10]; tracked only: n × the filter's forecast 1σ
+//!
 //! [world]
 //! start = [0.0, 0.0, 0.0]         # each |x| <= 10000 m
 //! start_yaw_rad = 0.0             # |ψ| <= 2π
@@ -222,6 +227,9 @@ pub struct LoopConfig {
     /// The sensor and filter of `prediction = "tracked"` (`[loop.tracking]`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tracking: Option<TrackingConfig>,
+    /// How the predicted boxes grow with the prediction's age (`[loop.growth]`; absent: not).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub growth: Option<GrowthConfig>,
     pub clock: Clock,
     pub agent_box: AgentBox,
     /// Success: within this distance of the goal ...
@@ -248,6 +256,7 @@ impl Default for LoopConfig {
             local_goal_m: 3.0,
             prediction: Prediction::Exact,
             tracking: None,
+            growth: None,
             clock: Clock::Frozen,
             agent_box: AgentBox::Bounding,
             goal_tolerance_m: 0.1,
@@ -332,7 +341,9 @@ fn default_episodes() -> usize {
     20
 }
 
+pub mod growth;
 mod ranges;
+pub use growth::GrowthConfig;
 pub use ranges::*;
 
 fn default_output() -> PathBuf {

@@ -677,7 +677,10 @@ fn agent_scenario(
                 AgentBox::Same => o.inflated_size,
             },
             path: frame.path_to_agent(&o.path),
-            growth: cgd_scenario::Growth::NONE,
+            growth: match config.agent_box {
+                AgentBox::Bounding => o.growth.bounding(frame.yaw_rad),
+                AgentBox::Same => o.growth,
+            },
         })
         .collect();
     let to_goal = world.goal - p;

@@ -158,6 +158,11 @@ impl SimConfig {
         tracking
             .check(tracked)
             .map_err(|(f, reason)| bad(f, reason))?;
+        if let Some(growth) = &l.growth {
+            growth
+                .check(tracked)
+                .map_err(|(f, reason)| bad(f, reason))?;
+        }
         let w = &self.world;
         for (field, v) in [("world.start", w.start), ("world.goal", w.goal)] {
             if !v.iter().all(|x| x.is_finite() && x.abs() <= MAX_WORLD_M) {

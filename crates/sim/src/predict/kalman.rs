@@ -16,6 +16,7 @@
 //! is fused: predict to its instant (`F(dt)`, `Q(dt)`), then the update in Joseph form
 //! (symmetrised), which keeps the covariance symmetric positive semi-definite.
 
+use cgd_scenario::Growth;
 use nalgebra::{DMatrix, Vector3};
 
 use crate::config::TrackingModel;
@@ -67,6 +68,47 @@ pub fn extrapolate(mean: &DMatrix<f64>, dt_s: f64) -> Vector3<f64> {
     out
 }
 
+/// A quadratic bound of `n_sigma` times the 1σ of the belief's centre predicted `τ` seconds
+/// ahead, valid for `τ ∈ [0, horizon_s]`: `(n σ0, g)` with `n σ(τ) ≤ n σ0 + g(τ)` per axis.
+///
+/// The predicted variance is `fᵀ P f + Q00(τ)`, `f = (1, τ, τ²/2)` (as many as the belief has
+/// rows); Cauchy–Schwarz gives `√(fᵀ P f) ≤ Σ_j |f_j| σ_j` (σ_j = √P_jj), and `√(a + b) ≤ √a +
+/// √b` splits off the process noise, `√(q/3) τ^1.5` (order 2: at most `√(q/3) (τ + τ²) / 2`,
+/// for every τ) or `√(q/20) τ^2.5` (order 3: at most `√(q/20) √horizon τ²` on the horizon).
+pub fn sigma_bound(
+    belief: &Belief,
+    order: usize,
+    process_noise: f64,
+    n_sigma: f64,
+    horizon_s: f64,
+) -> (f64, Growth) {
+    let m = belief.covariance.nrows();
+    let sigma = |j: usize| {
+        if j < m {
+            belief.covariance[(j, j)].max(0.0).sqrt()
+        } else {
+            0.0
+        }
+    };
+    let (mut linear, mut quadratic_half) = (sigma(1), 0.5 * sigma(2));
+    match order {
+        2 => {
+            let c = (process_noise.max(0.0) / 3.0).sqrt();
+            linear += 0.5 * c;
+            quadratic_half += 0.5 * c;
+        }
+        _ => {
+            let c = (process_noise.max(0.0) / 20.0).sqrt();
+            quadratic_half += c * horizon_s.max(0.0).sqrt();
+        }
+    }
+    let n = n_sigma.max(0.0);
+    (
+        n * sigma(0),
+        Growth::uniform(n * linear, 2.0 * n * quadratic_half),
+    )
+}
+
 /// The filter's belief at one instant.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Belief {
@@ -111,6 +153,11 @@ impl KalmanFilter {
     /// The belief at the latest measurement.
     pub fn belief(&self) -> Option<&Belief> {
         self.belief.as_ref()
+    }
+
+    /// The state size per axis ([`TrackingModel::order`]).
+    pub fn order(&self) -> usize {
+        self.order
     }
 
     /// The spectral density of the process noise (m²/s³ or m²/s⁵).
@@ -420,5 +467,44 @@ mod tests {
         }
         let nees = sum / count as f64;
         assert!((0.85..1.15).contains(&nees), "{nees}");
+    }
+
+    proptest! {
+        /// The quadratic σ bound holds the filter's own forecast 1σ over the horizon, for both
+        /// models, before and after the filter initialises.
+        #[test]
+        fn sigma_bound_holds_the_forecast(
+            constant_acceleration in proptest::bool::ANY,
+            measurements in 1usize..30,
+            rate_hz in 2.0..50.0f64,
+            noise_sigma_m in 0.001..0.3f64,
+            q in 0.0..5.0f64,
+            n_sigma in 0.5..4.0f64,
+            seed in 0u64..1000,
+        ) {
+            let model = if constant_acceleration {
+                TrackingModel::ConstantAcceleration
+            } else {
+                TrackingModel::ConstantVelocity
+            };
+            let mut filter = KalmanFilter::new(model, noise_sigma_m, q);
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            for k in 0..measurements {
+                let t = k as f64 / rate_hz;
+                let noise = Vector3::from_fn(|_, _| noise_sigma_m * rng.sample::<f64, _>(StandardNormal));
+                filter.measure(t, Vector3::new(0.5 * t, 1.0, -0.2 * t * t) + noise);
+            }
+            let belief = filter.belief().unwrap().clone();
+            let horizon_s = 10.0;
+            let (at_zero, growth) = sigma_bound(&belief, model.order(), q, n_sigma, horizon_s);
+            for k in 0..=400 {
+                let tau = horizon_s * k as f64 / 400.0;
+                let predicted = filter.predicted(belief.t_s + tau).unwrap();
+                let sigma = predicted.covariance[(0, 0)].max(0.0).sqrt();
+                let bound = at_zero + growth.extra_half_m(tau).x;
+                prop_assert!(n_sigma * sigma <= bound * (1.0 + 1e-9) + 1e-12,
+                    "τ {tau}: {} > {bound}", n_sigma * sigma);
+            }
+        }
     }
 }

@@ -7,13 +7,19 @@
 //! `[t_switch, t_switch + 10 s]` in world coordinates, time 0 at `t_switch`, 10 control points;
 //! the tracked one adds what it measured and estimated ([`tracked::TrackStep`]: the estimate's
 //! 1σ at the replanning instant and a forecast of it over the horizon).
+//!
+//! `[loop.growth]` makes every predicted box grow with the prediction's age
+//! ([`cgd_scenario::Growth`], counted from the replanning instant, so the box a plan sees at
+//! its time 0 — the switch, Δ later — has already grown by `g(Δ)`): its speed and acceleration
+//! bounds for every predictor ([`Grown`]), and `n_sigma` times the filter's 1σ bound for the
+//! tracked one (counted from its latest measurement).
 
 pub mod constant_velocity;
 pub mod exact;
 pub mod kalman;
 pub mod tracked;
 
-use cgd_scenario::Obstacle;
+use cgd_scenario::{Growth, Obstacle};
 
 use crate::config::{LoopConfig, Prediction};
 
@@ -50,6 +56,8 @@ pub fn predictors(
     obstacles: usize,
     seed: u64,
 ) -> Result<Vec<Box<dyn Predictor>>, String> {
+    let growth = config.growth.clone().unwrap_or_default();
+    let bounds = growth.bounds();
     (0..obstacles)
         .map(|i| {
             let predictor: Box<dyn Predictor> = match config.prediction {
@@ -57,12 +65,50 @@ pub fn predictors(
                 Prediction::ConstantVelocity => Box::new(ConstantVelocityPredictor),
                 Prediction::Tracked => {
                     let tracking = config.tracking.clone().unwrap_or_default();
-                    Box::new(TrackedPredictor::new(&tracking, seed, i)?)
+                    Box::new(TrackedPredictor::new(&tracking, growth.n_sigma, seed, i)?)
                 }
             };
-            Ok(predictor)
+            Ok(if bounds.is_none() {
+                predictor
+            } else {
+                Box::new(Grown {
+                    inner: predictor,
+                    bounds,
+                })
+            })
         })
         .collect()
+}
+
+/// `obstacle` grown by `growth` counted from `delay_s` before its time 0: the box at its time
+/// 0 is `g(delay)` larger on each half side, and it grows by `g(delay + τ) − g(delay)` after.
+pub fn grown(mut obstacle: Obstacle, growth: &Growth, delay_s: f64) -> Obstacle {
+    obstacle.inflated_size += growth.extra_half_m(delay_s) * 2.0;
+    obstacle.growth = obstacle.growth.plus(&growth.delayed(delay_s));
+    obstacle
+}
+
+/// A predictor whose boxes grow by the `[loop.growth]` bounds from the replanning instant.
+pub struct Grown {
+    pub inner: Box<dyn Predictor>,
+    pub bounds: Growth,
+}
+
+impl Predictor for Grown {
+    fn predict(
+        &mut self,
+        truth: &Obstacle,
+        t_observe_s: f64,
+        t_switch_s: f64,
+    ) -> Result<ObstaclePrediction, String> {
+        let mut prediction = self.inner.predict(truth, t_observe_s, t_switch_s)?;
+        prediction.obstacle = grown(
+            prediction.obstacle,
+            &self.bounds,
+            (t_switch_s - t_observe_s).max(0.0),
+        );
+        Ok(prediction)
+    }
 }
 
 /// The tracked predictors' record of one replanning instant, one entry per obstacle.
@@ -73,5 +119,7 @@ pub struct TrackInstant {
     pub obstacles: Vec<TrackStep>,
 }
 
+#[cfg(test)]
+mod growth_tests;
 #[cfg(test)]
 mod tests;

@@ -7,13 +7,13 @@
 //! reproduces) and the true box size. The noise of obstacle `i` in the episode of seed `s` is
 //! ChaCha8 seeded with `s XOR MEASUREMENT_SEED`, stream `i`: the same in every row.
 
-use cgd_scenario::{distribution::fit_path, Obstacle};
+use cgd_scenario::{distribution::fit_path, Obstacle, OBSTACLE_PATH_HORIZON_S};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use super::kalman::{extrapolate, Belief, KalmanFilter};
+use super::kalman::{extrapolate, sigma_bound, Belief, KalmanFilter};
 use super::{ObstaclePrediction, Predictor};
 use crate::config::TrackingConfig;
 
@@ -122,11 +122,19 @@ pub struct TrackedPredictor {
     rng: ChaCha8Rng,
     filter: KalmanFilter,
     next_measurement: u64,
+    /// `[loop.growth] n_sigma`: the box grows by this many of the forecast 1σ (0: not).
+    n_sigma: f64,
 }
 
 impl TrackedPredictor {
-    /// The predictor of obstacle `index` in the episode of `seed`; `Err` without a sensor rate.
-    pub fn new(tracking: &TrackingConfig, seed: u64, index: usize) -> Result<Self, String> {
+    /// The predictor of obstacle `index` in the episode of `seed`, its boxes grown by
+    /// `n_sigma` × the forecast 1σ; `Err` without a sensor rate.
+    pub fn new(
+        tracking: &TrackingConfig,
+        n_sigma: f64,
+        seed: u64,
+        index: usize,
+    ) -> Result<Self, String> {
         let sensor_rate_hz = tracking.sensor_rate_hz.ok_or_else(|| {
             "loop.tracking.sensor_rate_hz: prediction = \"tracked\" needs a sensor rate".to_string()
         })?;
@@ -142,6 +150,7 @@ impl TrackedPredictor {
                 tracking.process_noise,
             ),
             next_measurement: 0,
+            n_sigma,
         })
     }
 
@@ -182,12 +191,22 @@ impl Predictor for TrackedPredictor {
             .unwrap_or_else(|| latest.clone());
         let path = fit_path(|tau| extrapolate(&latest.mean, t_switch_s + tau - latest.t_s))
             .map_err(|e| format!("prediction fit: {e}"))?;
+        let mut obstacle = Obstacle::new(truth.inflated_size, path);
+        if self.n_sigma > 0.0 {
+            // the bound's horizon: from the latest measurement to the prediction's end
+            let delay_s = (t_switch_s - latest.t_s).max(0.0);
+            let (at_zero_m, growth) = sigma_bound(
+                &latest,
+                self.filter.order(),
+                self.filter.process_noise(),
+                self.n_sigma,
+                delay_s + OBSTACLE_PATH_HORIZON_S,
+            );
+            obstacle.inflated_size += Vector3::repeat(2.0 * at_zero_m);
+            obstacle = super::grown(obstacle, &growth, delay_s);
+        }
         Ok(ObstaclePrediction {
-            obstacle: Obstacle {
-                inflated_size: truth.inflated_size,
-                path,
-                growth: cgd_scenario::Growth::NONE,
-            },
+            obstacle,
             track: Some(TrackStep {
                 measurements,
                 estimate: Estimate::of(&at_instant, &self.filter),
@@ -224,9 +243,13 @@ mod tests {
     #[test]
     fn every_sensor_instant_up_to_the_replanning_instant_is_measured_once() {
         let truth = line_mover(Vector3::new(1.0, 2.0, 0.0), Vector3::new(0.3, 0.0, 0.1));
-        let mut p =
-            TrackedPredictor::new(&tracking(20.0, 0.05, TrackingModel::ConstantVelocity), 3, 0)
-                .unwrap();
+        let mut p = TrackedPredictor::new(
+            &tracking(20.0, 0.05, TrackingModel::ConstantVelocity),
+            0.0,
+            3,
+            0,
+        )
+        .unwrap();
         let mut times = Vec::new();
         for k in 0..=10 {
             let t = k as f64 * 0.1;
@@ -247,7 +270,7 @@ mod tests {
             TrackingModel::ConstantVelocity,
             TrackingModel::ConstantAcceleration,
         ] {
-            let mut p = TrackedPredictor::new(&tracking(10.0, 0.0, model), 1, 0).unwrap();
+            let mut p = TrackedPredictor::new(&tracking(10.0, 0.0, model), 0.0, 1, 0).unwrap();
             let first = p.predict(&truth, 0.0, 0.1).unwrap();
             // one measurement: the centre held at rest, no velocity, no forecast
             let e = &first.track.as_ref().unwrap().estimate;
@@ -266,9 +289,13 @@ mod tests {
             assert_eq!(out.obstacle.inflated_size, truth.inflated_size);
         }
         // with noise the forecast starts at the estimate's spread and grows with the horizon
-        let mut p =
-            TrackedPredictor::new(&tracking(20.0, 0.05, TrackingModel::ConstantVelocity), 1, 0)
-                .unwrap();
+        let mut p = TrackedPredictor::new(
+            &tracking(20.0, 0.05, TrackingModel::ConstantVelocity),
+            0.0,
+            1,
+            0,
+        )
+        .unwrap();
         let mut estimate = None;
         for k in 0..=20 {
             let t = k as f64 * 0.1;
@@ -301,7 +328,7 @@ mod tests {
         };
         let settings = tracking(20.0, 0.1, TrackingModel::ConstantVelocity);
         let run = |seed: u64, index: usize| {
-            let mut p = TrackedPredictor::new(&settings, seed, index).unwrap();
+            let mut p = TrackedPredictor::new(&settings, 0.0, seed, index).unwrap();
             let step = p.predict(&truth, 1.0, 1.1).unwrap().track.unwrap();
             step.measurements
         };
@@ -322,7 +349,7 @@ mod tests {
 
     #[test]
     fn a_tracked_predictor_needs_a_sensor_rate() {
-        let e = TrackedPredictor::new(&TrackingConfig::default(), 0, 0).unwrap_err();
+        let e = TrackedPredictor::new(&TrackingConfig::default(), 0.0, 0, 0).unwrap_err();
         assert!(e.contains("loop.tracking.sensor_rate_hz"), "{e}");
     }
 }
