@@ -1,8 +1,16 @@
 //! The agent frame of one replanning instant: the world translated to the UAV's position `p`
-//! and rotated by its yaw `ψ` about z. Points map as `R(ψ)ᵀ (x − p)`, vectors as `R(ψ)ᵀ v`;
+//! and rotated by an angle `φ` about z. Points map as `R(φ)ᵀ (x − p)`, vectors as `R(φ)ᵀ v`;
 //! both maps are affine, so a B-spline maps by mapping its control points, and a trajectory
 //! planned in the agent frame returns to the world exactly ([`AgentFrame::trajectory_to_world`],
-//! with `ψ` added to every yaw control point).
+//! with `φ` added to every yaw control point).
+//!
+//! The loop plans in the world-aligned frame ([`AgentFrame::world_aligned`]): `φ` is the
+//! multiple of 90° nearest the UAV's yaw `ψ`, with the exact cosine and sine (0, ±1). Such a
+//! rotation only permutes and negates the x and y axes, so a vector within per-axis limits in
+//! the frame is within them in the world (and back), and an axis-aligned world box is an
+//! axis-aligned box of the same (permuted) side lengths in the frame: the world's per-axis
+//! limits and boxes carry over exactly, with no rounding and no bounding-box inflation. The
+//! UAV's yaw relative to the frame, `ψ − φ`, lies within ±45°.
 
 use cgd_trajectory::{BSpline, Trajectory};
 use nalgebra::{Vector1, Vector3};
@@ -22,6 +30,27 @@ impl AgentFrame {
         Self {
             origin_m,
             yaw_rad,
+            cos,
+            sin,
+        }
+    }
+
+    /// The world-aligned frame at `origin_m` for a UAV whose yaw is `yaw_rad`: turned by the
+    /// multiple `k · 90°` nearest `yaw_rad` (`yaw_rad − k · 90°` within ±45°; `k` is not
+    /// wrapped, so a continuous yaw beyond ±180° keeps its turns), with the exact cosine and
+    /// sine of a quarter turn. A non-finite yaw gives the unturned frame.
+    pub fn world_aligned(origin_m: Vector3<f64>, yaw_rad: f64) -> Self {
+        let quarters = (yaw_rad / std::f64::consts::FRAC_PI_2).round();
+        let quarters = if quarters.is_finite() { quarters } else { 0.0 };
+        let (cos, sin) = match quarters.rem_euclid(4.0) as u8 {
+            1 => (0.0, 1.0),
+            2 => (-1.0, 0.0),
+            3 => (0.0, -1.0),
+            _ => (1.0, 0.0),
+        };
+        Self {
+            origin_m,
+            yaw_rad: quarters * std::f64::consts::FRAC_PI_2,
             cos,
             sin,
         }
@@ -95,5 +124,68 @@ mod tests {
         let b = AgentFrame::new(Vector3::zeros(), std::f64::consts::FRAC_PI_4)
             .bounding_size(&Vector3::repeat(1.0));
         assert!((b.x - std::f64::consts::SQRT_2).abs() < 1e-12 && (b.z - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_world_aligned_frame_is_the_nearest_quarter_turn() {
+        use std::f64::consts::FRAC_PI_2;
+        for (yaw, quarters) in [
+            (0.0, 0.0),
+            (0.7, 0.0),
+            (-0.7, 0.0),
+            (0.8, 1.0),
+            (3.0, 2.0),
+            (-2.0, -1.0),
+            (7.0, 4.0),
+            (f64::NAN, 0.0),
+        ] {
+            let f = AgentFrame::world_aligned(Vector3::zeros(), yaw);
+            assert_eq!(f.yaw_rad, quarters * FRAC_PI_2, "{yaw}");
+        }
+        let f = AgentFrame::world_aligned(Vector3::zeros(), FRAC_PI_2);
+        assert_eq!(f.vector_to_agent(&Vector3::y()), Vector3::x());
+        assert_eq!(f.vector_to_world(&Vector3::x()), Vector3::y());
+    }
+
+    proptest::proptest! {
+        /// In the world-aligned frame of any yaw, per-axis limits and axis-aligned boxes carry
+        /// over exactly: the components of a vector are those of its world image, permuted and
+        /// negated (bit for bit), and a box's side lengths are the world's, permuted.
+        #[test]
+        fn the_world_aligned_frame_permutes_axes_exactly(
+            yaw in -20.0f64..20.0,
+            v in proptest::array::uniform3(-10.0f64..10.0),
+            size in proptest::array::uniform3(0.0f64..5.0),
+            origin in proptest::array::uniform3(-100.0f64..100.0),
+        ) {
+            let f = AgentFrame::world_aligned(Vector3::from(origin), yaw);
+            proptest::prop_assert!((yaw - f.yaw_rad).abs() <= std::f64::consts::FRAC_PI_4 + 1e-12);
+            let v = Vector3::from(v);
+            let sorted = |x: &Vector3<f64>| {
+                let mut a = [x.x.abs(), x.y.abs()];
+                a.sort_by(f64::total_cmp);
+                (a, x.z)
+            };
+            let agent = f.vector_to_agent(&v);
+            let back = f.vector_to_world(&agent);
+            proptest::prop_assert_eq!(back, v);
+            proptest::prop_assert_eq!(sorted(&agent), sorted(&v));
+            // per-axis limited in the frame (at any limit) => per-axis limited in the world
+            let limit = agent.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+            proptest::prop_assert!(v.iter().all(|c| c.abs() <= limit));
+            let size = Vector3::from(size);
+            let boxed = f.bounding_size(&size);
+            proptest::prop_assert_eq!(sorted(&boxed), sorted(&size));
+            // the box's corners map onto the corners of the frame's box, exactly
+            let centre = Vector3::new(3.0, -2.0, 1.0);
+            let c = f.point_to_agent(&centre);
+            for sx in [-0.5, 0.5] {
+                for sy in [-0.5, 0.5] {
+                    let corner = centre + Vector3::new(sx * size.x, sy * size.y, 0.5 * size.z);
+                    let d = (f.point_to_agent(&corner) - c).abs();
+                    proptest::prop_assert!((d - 0.5 * boxed).norm() <= 1e-12 * (1.0 + size.norm()));
+                }
+            }
+        }
     }
 }

@@ -13,6 +13,7 @@ pub mod config;
 pub mod episode;
 pub mod flight;
 pub mod frame;
+pub mod limit_use;
 pub mod plot;
 pub mod predict;
 pub mod rows;
