@@ -64,7 +64,13 @@ impl Obstacle {
     }
 }
 
-/// One planning query, in the agent frame (UAV at the origin, yaw 0).
+/// Largest |start yaw| of a scenario (rad): the agent frame is turned by the multiple of 90°
+/// nearest the UAV's yaw (so that per-axis limits and axis-aligned boxes carry over from the
+/// world exactly), and the start yaw is the UAV's relative to it, within ±45°.
+pub const MAX_START_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
+
+/// One planning query, in the agent frame (UAV at the origin, yaw within ±45°:
+/// [`MAX_START_YAW_RAD`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
     pub start: InitialState,
@@ -210,11 +216,19 @@ impl Scenario {
                 return Err(invalid(field, format!("non-finite value {v}")));
             }
         }
-        if self.start.position.norm() > 1e-9 || self.start.yaw.abs() > 1e-9 {
+        if self.start.position.norm() > 1e-9 {
             return Err(invalid(
                 "start.position",
-                "the scenario must be in the agent frame: start position [0, 0, 0] and yaw 0"
-                    .into(),
+                "the scenario must be in the agent frame: start position [0, 0, 0]".into(),
+            ));
+        }
+        if self.start.yaw.abs() > MAX_START_YAW_RAD + 1e-9 {
+            return Err(invalid(
+                "start.yaw",
+                format!(
+                    "the scenario must be in the agent frame: start yaw within ±45° ({MAX_START_YAW_RAD} rad), got {}",
+                    self.start.yaw
+                ),
             ));
         }
         for (field, v) in [

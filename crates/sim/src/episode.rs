@@ -8,7 +8,10 @@
 //! `t_s = t + Δ` (clock `frozen`; `wall`: see below):
 //!
 //! 1. the committed plan's state at `t_s` (beyond its end: hovering at its end point) gives
-//!    the agent frame: translated to the position `p`, rotated by the yaw `ψ`;
+//!    the agent frame: translated to the position `p`, rotated by the multiple `φ` of 90°
+//!    nearest the yaw `ψ` ([`AgentFrame::world_aligned`]: it only permutes and negates the x
+//!    and y axes, so the world's per-axis limits and axis-aligned boxes hold unchanged in it);
+//!    the query's start yaw is the UAV's yaw relative to the frame, `ψ − φ` (within ±45°);
 //! 2. the local goal is the global goal if it lies within `local_goal_m` of `p`, else the
 //!    point `local_goal_m` along the straight line to it; a local goal inside a predicted box
 //!    (at 0 or 10 s, the scenario validator's rule) is moved back toward `p` in steps of
@@ -19,18 +22,24 @@
 //!    extrapolated with its model — is fitted with `cgd_scenario::distribution::fit_path` in
 //!    world coordinates (10 control points, the planners' format; an exact prediction's box
 //!    grows by the fit's deviation from the true path), then mapped into the agent frame
-//!    (control points, exactly); the box is the
-//!    rotated box's bounding box (or the same size, `agent_box = "same"`); the frame is turned
-//!    back toward the committed piece's own when the state exceeds a per-axis limit in it;
+//!    (control points, exactly); the box is the rotated box's bounding box, which in the
+//!    world-aligned frame is the same box with its x and y sides swapped at odd quarter turns
+//!    (`agent_box = "same"` keeps the world's side order);
 //! 4. the agent-frame scenario is validated (a state whose per-axis velocity or acceleration
-//!    exceeds a limit in every frame tried is a fallback, never a clamp, so the flown path
-//!    stays continuous), the planner plans, and its trajectory returns to the world (position
-//!    control points rotated and translated; the yaw's shifted so it starts at the UAV's yaw);
+//!    exceeds a limit is a fallback, never a clamp, so the flown path stays continuous; every
+//!    committed plan keeps the world's per-axis limits, so this only catches a planner's
+//!    rounding), the planner plans, and its trajectory returns to the world (position control
+//!    points rotated and translated, `φ` added to the yaw);
 //! 5. the plan is committed only if the planner reports it feasible *and* the exact test finds
 //!    it clear, in the world frame, of every true path (exact prediction) or predicted path
-//!    (constant velocity, tracked: what the drone knows), with the true axis-aligned box; else
-//!    the drone keeps its plan (a fallback). A planner error ends the episode as a failure
-//!    with the reason. A committed plan that ends within `goal_tolerance_m` of the goal and is
+//!    (constant velocity, tracked: what the drone knows), with the true axis-aligned box, over
+//!    `[0, 10 s]` from the switch time (the prediction horizon): the plan's flight *and* the
+//!    hover at its end point that follows it until the horizon (safe after `t_f`). Else the
+//!    drone keeps its plan (a fallback), and the fallback records whether the kept plan's
+//!    remainder, from `t_s` to `t_s + 10` (its hover included), is clear of the same judged
+//!    obstacles (`kept_plan_clear`; a blocked one is counted, `kept_plan_blocked`): nothing
+//!    safer is known then, so the loop keeps it either way. A planner error ends the episode
+//!    as a failure with the reason. A committed plan that ends within `goal_tolerance_m` of the goal and is
 //!    clear of every judged obstacle (as in 5) over the next 10 s (exact test) is kept without a
 //!    query: near the goal a fresh plan only adds detours (the students, asked for goals
 //!    closer than they were trained on, otherwise circle it).
@@ -45,8 +54,10 @@
 //! (the obstacle's clock shifted by the piece's start). A collision ends the episode at the end
 //! of the stretch in which it begins (so the deepest penetration is that stretch's);
 //! `flight_time_s` is then the first instant inside. Success is checked at the replanning
-//! instants: within `goal_tolerance_m` of the goal at under `goal_speed_m_s`. Path length, FOV
-//! and limit use are sampled every `sample_period_s`; the jerk integral is exact.
+//! instants: within `goal_tolerance_m` of the goal at under `goal_speed_m_s`. Path length and
+//! FOV are sampled every `sample_period_s`; the jerk integral and the limit use are exact, the
+//! limit use per axis of the WORLD ([`crate::limit_use`]: what the user's limits promise); a
+//! flight whose use exceeds 1 (beyond a 1e-9 rounding allowance) is a limit violation.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -61,25 +72,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{AgentBox, Clock, LoopConfig, Prediction};
 use crate::frame::AgentFrame;
+use crate::limit_use::world_limit_use;
 use crate::predict::{predictors, Predictor, TrackInstant};
 use crate::world::{World, PREDICTION_HORIZON_S};
 
 /// Half-angle of the camera cone of the FOV metric (deg), as the cost's.
 pub const FOV_HALF_ANGLE_DEG: f64 = 38.0;
-
-/// Steps in which the agent frame is turned back toward the committed piece's frame when the
-/// state exceeds a per-axis limit in the yaw frame.
-pub const FRAME_TURN_STEPS: usize = 8;
-
-/// `a` in (−π, π].
-fn wrap_angle(a: f64) -> f64 {
-    let w = a.rem_euclid(std::f64::consts::TAU);
-    if w > std::f64::consts::PI {
-        w - std::f64::consts::TAU
-    } else {
-        w
-    }
-}
 
 /// What a planner answered to one agent-frame query.
 pub enum Proposal {
@@ -151,9 +149,6 @@ pub struct Piece {
     pub t_start_s: f64,
     pub t_end_s: f64,
     pub trajectory: Trajectory,
-    /// Yaw of the agent frame the piece was planned in (rad): its per-axis limits hold in
-    /// that frame.
-    pub frame_yaw_rad: f64,
 }
 
 /// How an episode ended.
@@ -199,9 +194,8 @@ pub struct EpisodeRecord {
     pub path_length_m: f64,
     /// ∫‖jerk‖² dt over the flight (m²/s⁵), exact.
     pub jerk_integral: f64,
-    /// Largest |value| / limit per axis over the flight, sampled, each piece in the agent frame
-    /// it was planned in (per-axis limits depend on the frame; in the world frame a plan at
-    /// the limit on two axes reads up to √2).
+    /// Largest |value| / limit per WORLD axis (velocity, acceleration, jerk) and of the yaw
+    /// rate over the flight, exact ([`crate::limit_use`]).
     pub limit_use: LimitUsage,
     /// Fraction of the flight with the nearest obstacle's centre inside the camera cone.
     pub fov_fraction: f64,
@@ -212,6 +206,10 @@ pub struct EpisodeRecord {
     /// Instants whose new plan was not committed, and why (short keys).
     pub fallbacks: usize,
     pub fallback_reasons: BTreeMap<String, usize>,
+    /// Fallbacks whose kept plan was not clear of the judged obstacles from the switch time to
+    /// the prediction horizon (its hover after `t_f` included).
+    #[serde(default)]
+    pub kept_plan_blocked: usize,
     /// Queries that took longer than Δ.
     pub queries_past_period: usize,
     /// Queries whose observation left the student's training envelope, and how often each
@@ -234,6 +232,21 @@ pub struct Episode {
     /// `tracked`: what was measured and estimated at each replanning instant, in order (empty
     /// for the other predictions).
     pub tracking: Vec<TrackInstant>,
+    /// Every fallback, in order.
+    pub fallbacks: Vec<Fallback>,
+}
+
+/// One replanning instant whose plan was not committed: the drone kept its plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fallback {
+    /// The replanning instant (world time, s).
+    pub t: f64,
+    /// Why (`infeasible`, `collides_with_prediction`, `late`, …).
+    pub reason: String,
+    /// Whether the kept plan, from the switch time to the prediction horizon (its hover after
+    /// `t_f` included), is clear of the judged obstacles (the exact test).
+    pub kept_plan_clear: bool,
 }
 
 /// The UAV's state at `tau_s` on `trajectory`; beyond its end, hovering at the end point.
@@ -323,10 +336,7 @@ fn flown_collision(piece: &Piece, world: &World, from_s: f64, until_s: f64) -> C
 
 /// What one replanning instant produced.
 enum Replan {
-    Committed {
-        trajectory: Trajectory,
-        frame_yaw_rad: f64,
-    },
+    Committed(Trajectory),
     Fallback(&'static str),
     Skipped,
     Error(String),
@@ -344,6 +354,7 @@ fn failed_before_flight(world: &World, mut record: EpisodeRecord, reason: String
         record,
         queries: Vec::new(),
         tracking: Vec::new(),
+        fallbacks: Vec::new(),
     }
 }
 
@@ -380,6 +391,7 @@ pub fn run_episode(
         queries: 0,
         fallbacks: 0,
         fallback_reasons: BTreeMap::new(),
+        kept_plan_blocked: 0,
         queries_past_period: 0,
         out_of_envelope_queries: 0,
         out_of_envelope_fields: BTreeMap::new(),
@@ -390,7 +402,6 @@ pub fn run_episode(
             t_start_s: 0.0,
             t_end_s: 0.0,
             trajectory,
-            frame_yaw_rad: world.start.yaw,
         }],
         Err(e) => {
             return failed_before_flight(world, record, format!("cannot hover at the start: {e}"))
@@ -406,6 +417,7 @@ pub fn run_episode(
     let mut last_planning_s = 0.0;
     let mut safety = CollisionReport::CLEAR;
     let mut queries = Vec::new();
+    let mut fallbacks = Vec::new();
     let end_s = loop {
         let current = pieces.len() - 1;
         let state = state_at(&pieces[current].trajectory, t - pieces[current].t_start_s);
@@ -430,7 +442,7 @@ pub fn run_episode(
         };
         let query_seed = seed.wrapping_mul(1_000_003).wrapping_add(step_index);
         let started = Instant::now();
-        let outcome = replan(
+        let (outcome, predicted_world) = replan(
             world,
             config,
             &pieces[current],
@@ -456,7 +468,7 @@ pub fn run_episode(
                 }
                 if planning_s > step {
                     let late = match outcome {
-                        Replan::Committed { .. } => Replan::Fallback("late"),
+                        Replan::Committed(_) => Replan::Fallback("late"),
                         other => other,
                     };
                     (late, t + planning_s)
@@ -477,21 +489,39 @@ pub fn run_episode(
             break t_next;
         }
         match outcome {
-            Replan::Committed {
-                trajectory,
-                frame_yaw_rad,
-            } => {
+            Replan::Committed(trajectory) => {
                 pieces[current].t_end_s = t_next;
                 pieces.push(Piece {
                     t_start_s: t_next,
                     t_end_s: t_next,
                     trajectory,
-                    frame_yaw_rad,
                 });
             }
             Replan::Fallback(why) => {
                 record.fallbacks += 1;
                 *record.fallback_reasons.entry(why.to_string()).or_insert(0) += 1;
+                let piece = &pieces[current];
+                let tau_switch_s = t_switch - piece.t_start_s;
+                let kept_plan_clear = judged_clear(
+                    world,
+                    &predicted_world,
+                    config.prediction,
+                    t_switch,
+                    &JudgedStretch {
+                        position: &piece.trajectory.position,
+                        start_s: piece.t_start_s,
+                        from_s: tau_switch_s,
+                        until_s: tau_switch_s + PREDICTION_HORIZON_S,
+                    },
+                );
+                if !kept_plan_clear {
+                    record.kept_plan_blocked += 1;
+                }
+                fallbacks.push(Fallback {
+                    t,
+                    reason: why.to_string(),
+                    kept_plan_clear,
+                });
             }
             Replan::Skipped => {}
             Replan::Error(reason) => {
@@ -525,10 +555,12 @@ pub fn run_episode(
         record,
         queries,
         tracking,
+        fallbacks,
     }
 }
 
-/// One replanning instant (see the module doc).
+/// One replanning instant (see the module doc), and the predicted obstacles it planned
+/// against (world coordinates, time 0 at `t_switch_s`; empty after a predictor error).
 #[allow(clippy::too_many_arguments)]
 fn replan(
     world: &World,
@@ -542,7 +574,7 @@ fn replan(
     query_seed: u64,
     record: &mut EpisodeRecord,
     queries: Option<&mut Vec<Scenario>>,
-) -> Replan {
+) -> (Replan, Vec<Obstacle>) {
     let tau_switch_s = t_switch_s - current.t_start_s;
     let state = state_at(&current.trajectory, tau_switch_s);
     let p = state.position;
@@ -554,7 +586,7 @@ fn replan(
                 predicted_world.push(p.obstacle);
                 steps.extend(p.track);
             }
-            Err(e) => return Replan::Error(e),
+            Err(e) => return (Replan::Error(e), Vec::new()),
         }
     }
     if !steps.is_empty() {
@@ -563,112 +595,98 @@ fn replan(
             obstacles: steps,
         });
     }
-    let clear_of_judged = |position: &BSpline<3>, start_s: f64, from_s: f64, until_s: f64| {
-        judged_clear(
-            world,
-            &predicted_world,
-            config.prediction,
-            t_switch_s,
-            &JudgedStretch {
-                position,
-                start_s,
-                from_s,
-                until_s,
-            },
-        )
-    };
-    // A committed plan that ends at the goal and stays clear of every predicted obstacle over
-    // the next 10 s is kept without a query: near the goal a fresh plan only adds detours.
-    let end_m = current
-        .trajectory
-        .position
-        .value(current.trajectory.t_final_s());
-    if (end_m - world.goal).norm() <= config.goal_tolerance_m
-        && clear_of_judged(
-            &current.trajectory.position,
-            current.t_start_s,
-            tau_switch_s,
-            tau_switch_s + PREDICTION_HORIZON_S,
-        )
-    {
-        return Replan::Skipped;
-    }
-    record.replans += 1;
-    // The agent frame turns with the yaw, but the limits are per axis of the frame: a state at
-    // the limit on two axes of the committed piece's frame can exceed one in the yaw frame (a
-    // clamp would break the flown path). Then the frame is turned back toward the piece's own
-    // (in which the state is within the limits: the piece was planned there), in eighths, and
-    // the first valid one is used; the plan's yaw keeps starting at the UAV's yaw.
-    let turn = wrap_angle(state.yaw - current.frame_yaw_rad);
-    let mut chosen = Err("invalid_agent_scenario");
-    for k in (0..=FRAME_TURN_STEPS).rev() {
-        let frame_yaw = current.frame_yaw_rad + turn * k as f64 / FRAME_TURN_STEPS as f64;
-        chosen = agent_scenario(world, config, p, frame_yaw, &state, &predicted_world);
-        if !matches!(chosen, Err("invalid_agent_scenario")) {
-            break;
+    let outcome = 'plan: {
+        let clear_of_judged = |position: &BSpline<3>, start_s: f64, from_s: f64, until_s: f64| {
+            judged_clear(
+                world,
+                &predicted_world,
+                config.prediction,
+                t_switch_s,
+                &JudgedStretch {
+                    position,
+                    start_s,
+                    from_s,
+                    until_s,
+                },
+            )
+        };
+        // A committed plan that ends at the goal and stays clear of every predicted obstacle over
+        // the next 10 s is kept without a query: near the goal a fresh plan only adds detours.
+        let end_m = current
+            .trajectory
+            .position
+            .value(current.trajectory.t_final_s());
+        if (end_m - world.goal).norm() <= config.goal_tolerance_m
+            && clear_of_judged(
+                &current.trajectory.position,
+                current.t_start_s,
+                tau_switch_s,
+                tau_switch_s + PREDICTION_HORIZON_S,
+            )
+        {
+            break 'plan Replan::Skipped;
         }
-    }
-    let (frame, scenario) = match chosen {
-        Ok(found) => found,
-        Err(why) => return Replan::Fallback(why),
-    };
-    if let Some(queries) = queries {
-        queries.push(scenario.clone());
-    }
-    let started = Instant::now();
-    let answer = planner.propose(&scenario, query_seed);
-    let ms = started.elapsed().as_secs_f64() * 1e3;
-    record.queries += 1;
-    record.planning_ms.push(ms);
-    if ms > config.period_s * 1e3 {
-        record.queries_past_period += 1;
-    }
-    if let Ok((_, warnings)) = &answer {
-        if !warnings.is_empty() {
-            record.out_of_envelope_queries += 1;
+        record.replans += 1;
+        // The world-aligned frame: the world's per-axis limits hold in it unchanged, so a state
+        // the committed plan reaches (within them) is a valid start.
+        let (frame, scenario) = match agent_scenario(world, config, p, &state, &predicted_world) {
+            Ok(found) => found,
+            Err(why) => break 'plan Replan::Fallback(why),
+        };
+        if let Some(queries) = queries {
+            queries.push(scenario.clone());
         }
-        for w in warnings {
-            let field = w.split(':').next().unwrap_or("").trim();
-            let field = field.split('[').next().unwrap_or(field).to_string();
-            *record.out_of_envelope_fields.entry(field).or_insert(0) += 1;
+        let started = Instant::now();
+        let answer = planner.propose(&scenario, query_seed);
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        record.queries += 1;
+        record.planning_ms.push(ms);
+        if ms > config.period_s * 1e3 {
+            record.queries_past_period += 1;
         }
-    }
-    let trajectory = match answer.map(|(proposal, _)| proposal) {
-        Err(reason) => {
-            return Replan::Error(format!("planner error at t = {t_observe_s:.2} s: {reason}"))
-        }
-        Ok(Proposal::Infeasible(_)) => return Replan::Fallback("infeasible"),
-        Ok(Proposal::Feasible(t)) => {
-            let mut world_plan = frame.trajectory_to_world(&t);
-            let yaw_offset = state.yaw - frame.yaw_rad;
-            for y in world_plan.yaw.control_points_mut() {
-                y[0] += yaw_offset;
+        if let Ok((_, warnings)) = &answer {
+            if !warnings.is_empty() {
+                record.out_of_envelope_queries += 1;
             }
-            world_plan
+            for w in warnings {
+                let field = w.split(':').next().unwrap_or("").trim();
+                let field = field.split('[').next().unwrap_or(field).to_string();
+                *record.out_of_envelope_fields.entry(field).or_insert(0) += 1;
+            }
         }
+        let trajectory = match answer.map(|(proposal, _)| proposal) {
+            Err(reason) => {
+                break 'plan Replan::Error(format!(
+                    "planner error at t = {t_observe_s:.2} s: {reason}"
+                ))
+            }
+            Ok(Proposal::Infeasible(_)) => break 'plan Replan::Fallback("infeasible"),
+            // the query's start yaw is the UAV's relative to the frame: adding φ restores it
+            Ok(Proposal::Feasible(t)) => frame.trajectory_to_world(&t),
+        };
+        // Safe after t_f: the plan's flight and the hover at its end point that follows, until the
+        // prediction horizon (the window holds the position at the end point beyond t_f).
+        let until_s = trajectory.t_final_s().max(PREDICTION_HORIZON_S);
+        if !clear_of_judged(&trajectory.position, t_switch_s, 0.0, until_s) {
+            break 'plan Replan::Fallback("collides_with_prediction");
+        }
+        Replan::Committed(trajectory)
     };
-    let plan_end_s = trajectory.t_final_s();
-    if !clear_of_judged(&trajectory.position, t_switch_s, 0.0, plan_end_s) {
-        return Replan::Fallback("collides_with_prediction");
-    }
-    Replan::Committed {
-        trajectory,
-        frame_yaw_rad: frame.yaw_rad,
-    }
+    (outcome, predicted_world)
 }
 
-/// The agent-frame scenario of one query in the frame at `p` turned by `frame_yaw_rad`: the
-/// predicted boxes, the local goal (moved back toward the UAV while inside a predicted box)
-/// and the state; `Err` names the fallback (`no_clear_local_goal`, `invalid_agent_scenario`).
+/// The agent-frame scenario of one query in the world-aligned frame at `p` (the quarter turn
+/// nearest the UAV's yaw): the predicted boxes, the local goal (moved back toward the UAV while
+/// inside a predicted box) and the state, its yaw relative to the frame; `Err` names the
+/// fallback (`no_clear_local_goal`, `invalid_agent_scenario`).
 fn agent_scenario(
     world: &World,
     config: &LoopConfig,
     p: Vector3<f64>,
-    frame_yaw_rad: f64,
     state: &InitialState,
     predicted_world: &[Obstacle],
 ) -> Result<(AgentFrame, Scenario), &'static str> {
-    let frame = AgentFrame::new(p, frame_yaw_rad);
+    let frame = AgentFrame::world_aligned(p, state.yaw);
     let obstacles: Vec<Obstacle> = predicted_world
         .iter()
         .map(|o| Obstacle {
@@ -706,7 +724,7 @@ fn agent_scenario(
             position: Vector3::zeros(),
             velocity: frame.vector_to_agent(&state.velocity),
             acceleration: frame.vector_to_agent(&state.acceleration),
-            yaw: 0.0,
+            yaw: state.yaw - frame.yaw_rad,
             yaw_rate: state.yaw_rate,
         },
         goal,
@@ -719,7 +737,7 @@ fn agent_scenario(
     Ok((frame, scenario))
 }
 
-/// Path length, jerk integral, limit use and FOV over the flown pieces.
+/// Path length, jerk integral, limit use (world axes, exact) and FOV over the flown pieces.
 fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut EpisodeRecord) {
     let cos_half = FOV_HALF_ANGLE_DEG.to_radians().cos();
     let limits = &world.limits;
@@ -729,13 +747,14 @@ fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut E
     for piece in pieces {
         let traj = &piece.trajectory;
         let flown_s = piece.t_end_s - piece.t_start_s;
-        let t_final = traj.t_final_s();
-        let v = traj.position.derivative();
-        let a = v.derivative();
-        let j = a.derivative();
-        let yaw_rate = traj.yaw.derivative();
-        // limits are per axis of the agent frame the piece was planned in
-        let frame = AgentFrame::new(Vector3::zeros(), piece.frame_yaw_rad);
+        let j = traj.position.nth_derivative(3);
+        // the world's limits hold per axis of the world
+        let u = world_limit_use(traj, flown_s, limits);
+        let r = &mut record.limit_use;
+        r.velocity = r.velocity.max(u.velocity);
+        r.acceleration = r.acceleration.max(u.acceleration);
+        r.jerk = r.jerk.max(u.jerk);
+        r.yaw_rate = r.yaw_rate.max(u.yaw_rate);
         // exact jerk integral: jerk is constant on each segment, zero while hovering
         let h = j.segment_duration_s();
         for (k, jk) in j.control_points().iter().enumerate() {
@@ -750,20 +769,6 @@ fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut E
                 record.path_length_m += (p - q).norm();
             }
             previous = Some(p);
-            let moving = tau < t_final;
-            let axis_max = |x: Vector3<f64>| x.iter().fold(0.0f64, |m, c| m.max(c.abs()));
-            if moving {
-                let u = &mut record.limit_use;
-                let local = |x: Vector3<f64>| axis_max(frame.vector_to_agent(&x));
-                u.velocity = u.velocity.max(local(v.value(tau)) / limits.velocity);
-                u.acceleration = u
-                    .acceleration
-                    .max(local(a.value(tau)) / limits.acceleration);
-                u.jerk = u.jerk.max(local(j.value(tau)) / limits.jerk);
-                u.yaw_rate = u
-                    .yaw_rate
-                    .max(yaw_rate.value(tau)[0].abs() / limits.yaw_rate);
-            }
             let world_t = piece.t_start_s + tau;
             let nearest = world
                 .obstacles

@@ -11,7 +11,8 @@
 //!  "result": {"outcome": "success", "flight_time_s": 7.9, "collision": false},
 //!  "tracking": [{"t": 0.1, "obstacles": [{"measurements": [{"t": 0.05, "center": [..]}],
 //!                "center": [..], "velocity": [..], "position_sigma": [..],
-//!                "velocity_sigma": [..]}]}]}
+//!                "velocity_sigma": [..]}]}],
+//!  "fallbacks": [{"t": 2.3, "reason": "infeasible", "kept_plan_clear": true}]}
 //! ```
 //!
 //! Everything is in world coordinates and world time (s, m, rad). An obstacle's `path` is its
@@ -23,7 +24,11 @@
 //! one entry per replanning instant `t`: per obstacle, the noisy centres measured since the
 //! previous instant (world time, m) and the Kalman filter's estimate at `t` — centre,
 //! velocity (absent from a single measurement), acceleration (constant-acceleration model),
-//! 1σ per axis of the centre and of the velocity. Written atomically.
+//! 1σ per axis of the centre and of the velocity. `fallbacks` (absent without one) lists every
+//! replanning instant `t` whose plan was not committed, why, and whether the plan the UAV kept
+//! was, by the exact test, clear of the judged obstacles (the true paths under `exact`
+//! prediction, the predicted ones otherwise) from the switch time `t + Δ` to the prediction
+//! horizon 10 s later, its hover at the end point included. Written atomically.
 
 use std::path::Path;
 
@@ -32,7 +37,7 @@ use cgd_scenario::file::{ObstacleJson, StartJson};
 use cgd_trajectory::Limits;
 use serde::{Deserialize, Serialize};
 
-use crate::episode::{Episode, Outcome};
+use crate::episode::{Episode, Fallback, Outcome};
 use crate::predict::TrackInstant;
 use crate::SimError;
 
@@ -135,6 +140,9 @@ pub struct FlightJson {
     /// `prediction = "tracked"` only: one entry per replanning instant.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub tracking: Vec<TrackingJson>,
+    /// Every replanning instant whose plan was not committed, in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fallbacks: Vec<Fallback>,
 }
 
 impl FlightJson {
@@ -175,6 +183,7 @@ impl FlightJson {
                 reason: e.record.reason.clone(),
             },
             tracking: e.tracking.iter().map(TrackingJson::from_instant).collect(),
+            fallbacks: e.fallbacks.clone(),
         }
     }
 }

@@ -28,7 +28,8 @@ pub use config::{
     TrackingModel, WorldConfig,
 };
 pub use episode::{
-    run_episode, Episode, EpisodeRecord, ExpertPlanner, LocalPlanner, Outcome, Piece, Proposal,
+    run_episode, Episode, EpisodeRecord, ExpertPlanner, Fallback, LocalPlanner, Outcome, Piece,
+    Proposal,
 };
 pub use flight::{load_flight, FlightJson};
 pub use predict::{ObstaclePrediction, Predictor};
@@ -79,6 +80,8 @@ pub enum SimError {
     File(#[from] cgd_io::IoError),
 }
 
+#[cfg(test)]
+mod commit_tests;
 #[cfg(test)]
 mod config_tests;
 #[cfg(test)]

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Clock, SimConfig};
 use crate::episode::{EpisodeRecord, Outcome};
+use crate::limit_use::exceeds_limits;
 use crate::rows::Row;
 
 /// One row's numbers.
@@ -31,8 +32,13 @@ pub struct RowSummary {
     pub mean_flight_time_s: Option<f64>,
     pub mean_path_length_m: Option<f64>,
     pub mean_jerk_integral: Option<f64>,
-    /// Largest |value| / limit of velocity, acceleration, jerk or yaw rate over every flight.
+    /// Largest |value| / limit of velocity, acceleration, jerk (per world axis) or yaw rate
+    /// over every flight (exact).
     pub max_limit_use: f64,
+    /// Episodes whose flight broke a world limit (use above 1 beyond a 1e-9 rounding
+    /// allowance).
+    #[serde(default)]
+    pub limit_violations: usize,
     /// Smallest exact clearance over every episode (m).
     pub min_clearance_m: f64,
     pub planning_ms_mean: f64,
@@ -52,6 +58,10 @@ pub struct RowSummary {
     pub out_of_envelope_fields: std::collections::BTreeMap<String, usize>,
     /// Fallbacks by reason, over every episode.
     pub fallback_reasons: std::collections::BTreeMap<String, usize>,
+    /// Fallbacks whose kept plan was not clear of the judged obstacles until the prediction
+    /// horizon (its hover included), over every episode.
+    #[serde(default)]
+    pub kept_plan_blocked: usize,
     /// Each failure's reason, with its episode.
     pub failures: Vec<String>,
 }
@@ -119,6 +129,10 @@ pub(crate) fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
                 u.velocity.max(u.acceleration).max(u.jerk).max(u.yaw_rate)
             })
             .fold(0.0, f64::max),
+        limit_violations: records
+            .iter()
+            .filter(|r| exceeds_limits(&r.limit_use))
+            .count(),
         min_clearance_m: records
             .iter()
             .map(|r| r.min_clearance_m)
@@ -149,6 +163,7 @@ pub(crate) fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
             }
             all
         }),
+        kept_plan_blocked: records.iter().map(|r| r.kept_plan_blocked).sum(),
         failures: records
             .iter()
             .filter_map(|r| {
@@ -183,11 +198,11 @@ impl SimReport {
             l.timeout_s,
             l.local_goal_m
         ));
-        s.push_str("| row | success % | collision % | timeout % | failure % | deepest pen. (m) | flight time (s) | path (m) | jerk ∫ | limit use | min clearance (m) | plan ms mean / p50 / p99 / max | past Δ % | fallbacks % | FOV % |\n");
-        s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+        s.push_str("| row | success % | collision % | timeout % | failure % | deepest pen. (m) | flight time (s) | path (m) | jerk ∫ | limit use | over limits | min clearance (m) | plan ms mean / p50 / p99 / max | past Δ % | fallbacks % | kept blocked | FOV % |\n");
+        s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
         for r in &self.rows {
             s.push_str(&format!(
-                "| {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} | {:.2} | {:.3} | {:.1} / {:.1} / {:.1} / {:.1} | {:.1} | {:.1} | {:.0} |\n",
+                "| {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} | {:.2} | {} | {:.3} | {:.1} / {:.1} / {:.1} / {:.1} | {:.1} | {:.1} | {} | {:.0} |\n",
                 r.label,
                 r.success_pct,
                 r.collision_pct,
@@ -198,6 +213,7 @@ impl SimReport {
                 opt(r.mean_path_length_m, 2),
                 opt(r.mean_jerk_integral, 0),
                 r.max_limit_use,
+                r.limit_violations,
                 r.min_clearance_m,
                 r.planning_ms_mean,
                 r.planning_ms_p50,
@@ -205,9 +221,11 @@ impl SimReport {
                 r.planning_ms_max,
                 r.past_period_pct,
                 r.fallback_pct,
+                r.kept_plan_blocked,
                 r.fov_pct
             ));
         }
+        s.push_str("\nLimit use is the largest |value| / limit per world axis (velocity, acceleration, jerk) or of the yaw rate over every flight, exact; over limits counts the episodes above 1. Kept blocked counts the fallbacks whose kept plan was not clear of the judged obstacles until the prediction horizon (its hover included).\n");
         s.push_str("\nFlight time, path length and jerk integral are means over the successful episodes; planning times are wall times of every query");
         if l.clock == Clock::Frozen {
             s.push_str(" (episodes ran in parallel, so they include contention)");
@@ -279,11 +297,11 @@ impl SimReport {
 
     /// One line per row (CSV).
     pub fn csv(&self) -> String {
-        let mut s = String::from("label,slug,kind,checkpoint,modules,start_step,episodes,success_pct,collision_pct,timeout_pct,failure_pct,deepest_penetration_m,mean_flight_time_s,mean_path_length_m,mean_jerk_integral,max_limit_use,min_clearance_m,planning_ms_mean,planning_ms_p50,planning_ms_p99,planning_ms_max,queries,past_period_pct,fallback_pct,fov_pct\n");
+        let mut s = String::from("label,slug,kind,checkpoint,modules,start_step,episodes,success_pct,collision_pct,timeout_pct,failure_pct,deepest_penetration_m,mean_flight_time_s,mean_path_length_m,mean_jerk_integral,max_limit_use,limit_violations,min_clearance_m,planning_ms_mean,planning_ms_p50,planning_ms_p99,planning_ms_max,queries,past_period_pct,fallback_pct,kept_plan_blocked,fov_pct\n");
         let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         for r in &self.rows {
             s.push_str(&format!(
-                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 r.label.replace('"', "\"\""),
                 r.slug,
                 r.kind,
@@ -302,6 +320,7 @@ impl SimReport {
                 o(r.mean_path_length_m),
                 o(r.mean_jerk_integral),
                 r.max_limit_use,
+                r.limit_violations,
                 r.min_clearance_m,
                 r.planning_ms_mean,
                 r.planning_ms_p50,
@@ -310,6 +329,7 @@ impl SimReport {
                 r.queries,
                 r.past_period_pct,
                 r.fallback_pct,
+                r.kept_plan_blocked,
                 r.fov_pct
             ));
         }

@@ -321,6 +321,19 @@ fn a_box_that_sweeps_through_the_hovering_uav_is_an_exact_collision() {
     // the flight stops at the end of the period in which the collision began
     let end = episode.pieces.last().unwrap().t_end_s;
     assert!(end >= r.flight_time_s && end - r.flight_time_s <= l.period_s + 1e-9);
+    // every fallback kept the hover, which the box reaches within the horizon: each is
+    // recorded as blocked, in the record and in the flight file
+    assert_eq!(episode.fallbacks.len(), r.fallbacks);
+    assert!(episode
+        .fallbacks
+        .iter()
+        .all(|f| !f.kept_plan_clear && f.reason == "infeasible"));
+    assert_eq!(r.kept_plan_blocked, r.fallbacks);
+    let flight = crate::flight::FlightJson::from_episode(&episode);
+    let text = serde_json::to_string(&flight).unwrap();
+    assert!(text.contains("\"kept_plan_clear\":false"), "{text}");
+    let back: crate::flight::FlightJson = serde_json::from_str(&text).unwrap();
+    assert_eq!(back, flight);
 }
 
 #[test]
@@ -334,7 +347,9 @@ fn recorded_queries_are_valid_agent_frame_scenarios_and_resume_needs_them() {
     assert_eq!(lines.len(), report.rows[0].queries, "one line per query");
     for (n, line) in lines.iter().enumerate() {
         let s = cgd_scenario::file::parse_scenario(line, &format!("line {n}")).unwrap();
-        assert!(s.start.position.norm() < 1e-12 && s.start.yaw == 0.0);
+        // the UAV's yaw relative to the world-aligned frame
+        assert!(s.start.position.norm() < 1e-12);
+        assert!(s.start.yaw.abs() <= std::f64::consts::FRAC_PI_4 + 1e-9);
         assert!(s.goal.norm() <= config.loop_.local_goal_m + 1e-9);
     }
     // an episode finished without its queries is run again by a recording resume
@@ -373,12 +388,13 @@ impl crate::episode::LocalPlanner for Recorder {
 }
 
 #[test]
-fn a_state_beyond_the_limits_of_the_yaw_frame_is_planned_in_a_turned_back_frame() {
-    // the UAV starts at rest but facing 45° away from the flight direction, so the plan (made
-    // in the start's frame) flies at the per-axis limit on x; in the yaw frame a state at the
-    // limit on x and y is beyond it, and the loop must still query (in a frame turned back)
+fn a_diagonal_flight_keeps_the_worlds_limits_on_world_axes() {
+    // the goal at 45° and the UAV facing it: a frame turned by the yaw would let the plan use
+    // the limit on both of its axes, beyond the world's on one axis; the world-aligned frame
+    // keeps every query's state and the flown path within the world's per-axis limits
     let l = quick_loop();
     let mut w = static_world();
+    w.goal = [3.5, 3.5, 0.0];
     w.start_yaw_rad = std::f64::consts::FRAC_PI_4;
     let world = draw_world(&w, 0, 7, 31.0, l.path_segment_s, "test").unwrap();
     let mut planner = Recorder {
@@ -399,7 +415,21 @@ fn a_state_beyond_the_limits_of_the_yaw_frame_is_planned_in_a_turned_back_frame(
     for v in &planner.velocities {
         assert!(v.iter().all(|c| c.abs() <= limit * (1.0 + 1e-9)), "{v:?}");
     }
-    assert!(r.limit_use.velocity <= 1.0 + 1e-6, "{:?}", r.limit_use);
+    assert!(
+        !crate::limit_use::exceeds_limits(&r.limit_use),
+        "{:?}",
+        r.limit_use
+    );
+    // the flight did use the limits (a test that could not fail otherwise), on world axes
+    assert!(r.limit_use.velocity > 0.5, "{:?}", r.limit_use);
+    for p in &episode.pieces {
+        let u = crate::limit_use::world_limit_use(
+            &p.trajectory,
+            p.t_end_s - p.t_start_s,
+            &world.limits,
+        );
+        assert!(u.velocity <= r.limit_use.velocity && u.acceleration <= r.limit_use.acceleration);
+    }
 }
 
 #[test]

@@ -1,0 +1,116 @@
+//! Tests of the commit rule's hover ("safe after t_f"): a plan whose end point a predicted
+//! obstacle reaches after `t_f` (but not before) is refused, one whose hover stays clear until
+//! the prediction horizon is committed, and each fallback records whether the kept plan is
+//! still clear.
+
+use cgd_scenario::{Obstacle, Scenario};
+use cgd_trajectory::{BSpline, InitialState, Limits, Trajectory};
+use nalgebra::{Vector1, Vector3};
+
+use crate::config::{Family, LoopConfig, Prediction};
+use crate::episode::{run_episode, LocalPlanner, Proposal};
+use crate::world::{fit_long_path, World};
+
+/// The end point of every plan (agent frame; the UAV starts at the world's origin, yaw 0).
+const END_M: [f64; 3] = [2.0, 0.0, 0.0];
+/// Every plan's duration (s).
+const T_FINAL_S: f64 = 2.0;
+
+/// Answers every query with the same rest-to-rest straight line to [`END_M`] in `T_FINAL_S`.
+struct StraightToEnd {
+    calls: usize,
+}
+
+impl LocalPlanner for StraightToEnd {
+    fn propose(
+        &mut self,
+        scenario: &Scenario,
+        _seed: u64,
+    ) -> Result<(Proposal, Vec<String>), String> {
+        self.calls += 1;
+        let end = Vector3::from(END_M);
+        let points = (0..10)
+            .map(|k| end * ((k as f64 - 2.0) / 5.0).clamp(0.0, 1.0))
+            .collect();
+        let trajectory = Trajectory {
+            position: BSpline::new(3, T_FINAL_S, points).map_err(|e| e.to_string())?,
+            yaw: BSpline::new(2, T_FINAL_S, vec![Vector1::new(scenario.start.yaw); 9])
+                .map_err(|e| e.to_string())?,
+        };
+        Ok((Proposal::Feasible(trajectory), Vec::new()))
+    }
+}
+
+/// A world whose one box (0.6 m) comes down the y axis at 1 m/s along the line `x = x_m`,
+/// reaching `y = 0` at 6 s: at `x_m = 2` it reaches the plans' end point 3.9 s after the plan
+/// (flown from 0.1 s to 2.1 s) has ended, and is 3.9 m away while the plan flies.
+fn world_with_a_box_along(x_m: f64, timeout_s: f64) -> World {
+    let path = fit_long_path(|t| Vector3::new(x_m, 6.0 - t, 0.0), timeout_s + 11.0, 0.25).unwrap();
+    World {
+        start: InitialState {
+            position: Vector3::zeros(),
+            velocity: Vector3::zeros(),
+            acceleration: Vector3::zeros(),
+            yaw: 0.0,
+            yaw_rate: 0.0,
+        },
+        goal: Vector3::new(10.0, 0.0, 0.0),
+        limits: Limits::TRAINING,
+        obstacles: vec![Obstacle {
+            inflated_size: Vector3::repeat(0.6),
+            path,
+        }],
+        families: vec![Family::Static],
+    }
+}
+
+fn three_instants(prediction: Prediction) -> LoopConfig {
+    LoopConfig {
+        period_s: 0.1,
+        timeout_s: 0.3,
+        prediction,
+        ..LoopConfig::default()
+    }
+}
+
+#[test]
+fn a_plan_whose_hover_a_box_reaches_after_t_f_is_refused() {
+    for prediction in [Prediction::Exact, Prediction::ConstantVelocity] {
+        let l = three_instants(prediction);
+        let world = world_with_a_box_along(END_M[0], l.timeout_s);
+        // the plan itself, over [0, t_f], is clear: only its hover is reached
+        let box_at = |t: f64| world.obstacles[0].center_at(t);
+        assert!((box_at(0.1 + T_FINAL_S) - Vector3::from(END_M)).norm() > 3.0);
+        assert!(world.obstacles[0].contains(&Vector3::from(END_M), 6.0));
+        let mut planner = StraightToEnd { calls: 0 };
+        let episode = run_episode(&world, &l, &mut planner, 0, 1);
+        let r = &episode.record;
+        assert_eq!(planner.calls, 3, "{r:?}");
+        assert_eq!(
+            r.fallback_reasons.get("collides_with_prediction"),
+            Some(&3),
+            "{prediction:?}: {r:?}"
+        );
+        assert_eq!(episode.pieces.len(), 1, "only the start's hover was flown");
+        // the kept plan (the hover at the start, 2 m from the box's line) is clear
+        assert_eq!(r.kept_plan_blocked, 0);
+        assert_eq!(episode.fallbacks.len(), 3);
+        assert!(episode.fallbacks.iter().all(|f| f.kept_plan_clear));
+        assert!(!r.collision);
+    }
+}
+
+#[test]
+fn a_plan_whose_hover_stays_clear_until_the_horizon_is_committed() {
+    for prediction in [Prediction::Exact, Prediction::ConstantVelocity] {
+        let l = three_instants(prediction);
+        // the same box 1 m beyond the end point (0.3 m half-size): never reaches the hover
+        let world = world_with_a_box_along(END_M[0] + 1.0, l.timeout_s);
+        let mut planner = StraightToEnd { calls: 0 };
+        let episode = run_episode(&world, &l, &mut planner, 0, 1);
+        let r = &episode.record;
+        assert_eq!(r.fallbacks, 0, "{prediction:?}: {r:?}");
+        assert!(episode.fallbacks.is_empty());
+        assert!(episode.pieces.len() > 1, "{r:?}");
+    }
+}
