@@ -195,14 +195,16 @@ pub enum Clock {
 }
 
 /// How a world box (axis-aligned in the world) is given to the planner in the agent frame,
-/// which is rotated by the UAV's yaw ψ.
+/// which is turned by the multiple of 90° nearest the UAV's yaw (the world-aligned frame).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AgentBox {
-    /// The axis-aligned bounding box of the rotated box (conservative; up to √2 wider in x
-    /// and y, so beyond the students' trained box size when ψ is not a multiple of 90°).
+    /// The axis-aligned bounding box of the turned box: in the world-aligned frame exactly the
+    /// same box, its x and y sides swapped at an odd quarter turn (no inflation).
     Bounding,
-    /// The same side lengths, ignoring the rotation (the trained size; not conservative).
+    /// The world's side lengths in the world's order, ignoring the turn (the same as
+    /// `bounding` except at an odd quarter turn for a box whose x and y sides differ, where it
+    /// is not conservative).
     Same,
 }
 

@@ -1,6 +1,8 @@
 //! Tests of the loop on tiny worlds with the expert: a static box is flown around without a
 //! collision and the flown pieces join continuously; bad worlds and periods are refused by
-//! field; a resumed run keeps its finished episodes.
+//! field; a resumed run keeps its finished episodes; a diagonal flight keeps the world's
+//! limits on world axes; a fallback whose kept hover a box sweeps through is recorded as
+//! blocked.
 
 use std::path::Path;
 
@@ -385,6 +387,25 @@ impl crate::episode::LocalPlanner for Recorder {
         self.velocities.push(scenario.start.velocity);
         self.inner.propose(scenario, seed)
     }
+}
+
+#[test]
+fn a_query_start_yaw_within_45_degrees_is_valid_and_beyond_is_refused_by_field() {
+    // the world-aligned frame's relative yaw lies within ±45°: exactly what a scenario accepts
+    let mut s = cgd_scenario::DistributionConfig::default()
+        .sample(cgd_scenario::Distribution::Id, 3)
+        .unwrap();
+    for yaw in [
+        0.0,
+        std::f64::consts::FRAC_PI_4,
+        -std::f64::consts::FRAC_PI_4,
+    ] {
+        s.start.yaw = yaw;
+        assert!(s.validate("q").is_ok(), "{yaw}");
+    }
+    s.start.yaw = std::f64::consts::FRAC_PI_4 + 1e-6;
+    let e = s.validate("q").unwrap_err().to_string();
+    assert!(e.contains("start.yaw") && e.contains("45"), "{e}");
 }
 
 #[test]
