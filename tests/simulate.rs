@@ -1,5 +1,6 @@
 //! End-to-end test of `cgd simulate`: the expert on 2 episodes of a small world writes the
-//! summary, one flight file, figure and Foxglove scene per episode, a resumed run redoes nothing, and bad input
+//! summary (world-axis limit use, no limit violation, kept-blocked fallbacks counted), one
+//! flight file (its fallbacks listed), figure and Foxglove scene per episode, a resumed run redoes nothing, and bad input
 //! (Δ ≤ 0, an unknown key, an unknown row) exits with 2 naming the field; a shipped config
 //! flies from outside the repository with the compiled-in flight checkpoints.
 
@@ -60,6 +61,24 @@ fn simulate_the_expert_on_two_episodes() {
     assert_eq!(row["episodes"], 2);
     assert_eq!(row["collision_pct"], 0.0);
     assert_eq!(row["success_pct"], 100.0, "{row}");
+    // limit use on world axes, with no flight beyond a limit; the kept plans counted
+    let use_ = row["max_limit_use"].as_f64().unwrap();
+    assert!(use_ > 0.3 && use_ <= 1.0 + 1e-9, "{row}");
+    assert_eq!(row["limit_violations"], 0, "{row}");
+    let blocked = row["kept_plan_blocked"].as_u64().unwrap();
+    let csv = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let values: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    for (column, want) in [("limit_violations", 0), ("kept_plan_blocked", blocked)] {
+        let k = header.iter().position(|h| *h == column).unwrap();
+        assert_eq!(values[k], want.to_string(), "{column}");
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(
+        md.contains("| over limits |") && md.contains("| kept blocked |"),
+        "{md}"
+    );
+    let mut fallbacks_listed = 0;
     for i in 0..2 {
         let flight: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(out.join(format!("episodes/expert/{i:03}.json"))).unwrap(),
@@ -75,7 +94,27 @@ fn simulate_the_expert_on_two_episodes() {
             assert_eq!(pair[0]["t_end"], pair[1]["t_start"]);
         }
         assert!(pieces[1]["trajectory"]["position"]["control_points"].is_array());
+        // every fallback says why and whether the kept plan was clear until the horizon
+        for f in flight["fallbacks"]
+            .as_array()
+            .map_or(&[][..], |v| v.as_slice())
+        {
+            assert!(f["t"].is_number() && f["reason"].is_string(), "{f}");
+            assert!(f["kept_plan_clear"].is_boolean(), "{f}");
+            fallbacks_listed += 1;
+        }
     }
+    let record_fallbacks: u64 = (0..2)
+        .map(|i| {
+            let r: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(out.join(format!("episodes/expert/records/{i:03}.json")))
+                    .unwrap(),
+            )
+            .unwrap();
+            r["fallbacks"].as_u64().unwrap()
+        })
+        .sum();
+    assert_eq!(fallbacks_listed, record_fallbacks);
     // --resume redoes nothing: the flight files stay as they are
     let before = std::fs::metadata(out.join("episodes/expert/000.json"))
         .unwrap()

@@ -11,7 +11,9 @@
 //!    the agent frame: translated to the position `p`, rotated by the multiple `φ` of 90°
 //!    nearest the yaw `ψ` ([`AgentFrame::world_aligned`]: it only permutes and negates the x
 //!    and y axes, so the world's per-axis limits and axis-aligned boxes hold unchanged in it);
-//!    the query's start yaw is the UAV's yaw relative to the frame, `ψ − φ` (within ±45°);
+//!    the query's start yaw is the UAV's yaw relative to the frame, `ψ − φ` (within ±45°;
+//!    the planners' yaw tracks a bearing measured in the frame, so a plan made from yaw 0 and
+//!    shifted by `ψ − φ` afterwards would look that far off its target);
 //! 2. the local goal is the global goal if it lies within `local_goal_m` of `p`, else the
 //!    point `local_goal_m` along the straight line to it; a local goal inside a predicted box
 //!    (at 0 or 10 s, the scenario validator's rule) is moved back toward `p` in steps of
@@ -39,10 +41,10 @@
 //!    remainder, from `t_s` to `t_s + 10` (its hover included), is clear of the same judged
 //!    obstacles (`kept_plan_clear`; a blocked one is counted, `kept_plan_blocked`): nothing
 //!    safer is known then, so the loop keeps it either way. A planner error ends the episode
-//!    as a failure with the reason. A committed plan that ends within `goal_tolerance_m` of the goal and is
-//!    clear of every judged obstacle (as in 5) over the next 10 s (exact test) is kept without a
-//!    query: near the goal a fresh plan only adds detours (the students, asked for goals
-//!    closer than they were trained on, otherwise circle it).
+//!    as a failure with the reason. A committed plan that ends within `goal_tolerance_m` of
+//!    the goal and is clear of every judged obstacle (as in 5) over the next 10 s (exact test)
+//!    is kept without a query: near the goal a fresh plan only adds detours (the students,
+//!    asked for goals closer than they were trained on, otherwise circle it).
 //!
 //! Clock `wall`: the state at `t + max(Δ, planning time)` cannot be known before the query
 //! ends, so the query plans from the state at `t + max(Δ, the previous query's time)`; a query

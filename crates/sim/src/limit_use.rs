@@ -109,13 +109,16 @@ mod tests {
             t_final in 0.5f64..4.0,
             flown_fraction in 0.1f64..1.5,
         ) {
-            let position = BSpline::new(3, t_final, points.iter().map(|p| Vector3::from(*p)).collect()).unwrap();
-            let yaw = BSpline::new(2, t_final, yaws.iter().map(|&y| Vector1::new(y)).collect()).unwrap();
+            let points = points.iter().map(|p| Vector3::from(*p)).collect();
+            let position = BSpline::new(3, t_final, points).unwrap();
+            let yaws = yaws.iter().map(|&y| Vector1::new(y)).collect();
+            let yaw = BSpline::new(2, t_final, yaws).unwrap();
             let trajectory = Trajectory { position, yaw };
             let flown = t_final * flown_fraction;
             let exact = world_limit_use(&trajectory, flown, &limits());
             let v = trajectory.position.derivative();
             let a = v.derivative();
+            let j = a.derivative();
             let r = trajectory.yaw.derivative();
             let end = flown.min(t_final);
             let n = (end / 1e-3).ceil() as usize;
@@ -124,16 +127,19 @@ mod tests {
                 let t = (s as f64 * 1e-3).min(end);
                 sampled.velocity = sampled.velocity.max(axis_max(&v.value(t)) / 2.0);
                 sampled.acceleration = sampled.acceleration.max(axis_max(&a.value(t)) / 3.0);
+                sampled.jerk = sampled.jerk.max(axis_max(&j.value(t)) / 7.0);
                 sampled.yaw_rate = sampled.yaw_rate.max(r.value(t)[0].abs() / 1.5);
             }
             let tol = 1e-9;
             prop_assert!(exact.velocity >= sampled.velocity - tol);
             prop_assert!(exact.acceleration >= sampled.acceleration - tol);
+            prop_assert!(exact.jerk >= sampled.jerk - tol);
             prop_assert!(exact.yaw_rate >= sampled.yaw_rate - tol);
-            // a 1 ms grid misses at most |a| dt on velocity (and |j| dt on acceleration)
-            let jerk_max = exact.jerk * 7.0;
-            prop_assert!(exact.velocity <= sampled.velocity + exact.acceleration * 3.0 * 1e-3 / 2.0 + tol);
-            prop_assert!(exact.acceleration <= sampled.acceleration + jerk_max * 1e-3 / 3.0 + tol);
+            // a 1 ms grid misses at most max|a| dt / 2 on a velocity component (and max|j|
+            // dt / 2 on an acceleration component); here divided by the limits
+            let (a_max, j_max) = (exact.acceleration * 3.0, exact.jerk * 7.0);
+            prop_assert!(exact.velocity <= sampled.velocity + a_max * 0.5e-3 / 2.0 + tol);
+            prop_assert!(exact.acceleration <= sampled.acceleration + j_max * 0.5e-3 / 3.0 + tol);
         }
     }
 
