@@ -40,7 +40,10 @@
 //!    drone keeps its plan (a fallback), and the fallback records whether the kept plan's
 //!    remainder, from `t_s` to `t_s + 10` (its hover included), is clear of the same judged
 //!    obstacles (`kept_plan_clear`; a blocked one is counted, `kept_plan_blocked`): nothing
-//!    safer is known then, so the loop keeps it either way. A planner error ends the episode
+//!    safer is known then, so the loop keeps it either way (under `exact` prediction the
+//!    judged obstacles are the true ones, so a committed plan stays clear for 10 s after its
+//!    switch time, hover included: only 10 s without a commit can let a box reach the UAV,
+//!    and a blocked kept plan says so beforehand). A planner error ends the episode
 //!    as a failure with the reason. A committed plan that ends within `goal_tolerance_m` of
 //!    the goal and is clear of every judged obstacle (as in 5) over the next 10 s (exact test)
 //!    is kept without a query: near the goal a fresh plan only adds detours (the students,
