@@ -8,8 +8,8 @@ use cgd_trajectory::{BSpline, InitialState, Limits, Trajectory};
 use nalgebra::{Vector1, Vector3};
 
 use crate::config::{Family, LoopConfig, Prediction};
-use crate::episode::{run_episode, LocalPlanner, Proposal};
-use crate::world::{fit_long_path, World};
+use crate::episode::{judged_clear, run_episode, JudgedStretch, LocalPlanner, Proposal};
+use crate::world::{fit_long_path, World, PREDICTION_HORIZON_S};
 
 /// The end point of every plan (agent frame; the UAV starts at the world's origin, yaw 0).
 const END_M: [f64; 3] = [2.0, 0.0, 0.0];
@@ -28,17 +28,21 @@ impl LocalPlanner for StraightToEnd {
         _seed: u64,
     ) -> Result<(Proposal, Vec<String>), String> {
         self.calls += 1;
-        let end = Vector3::from(END_M);
-        let points = (0..10)
-            .map(|k| end * ((k as f64 - 2.0) / 5.0).clamp(0.0, 1.0))
-            .collect();
-        let trajectory = Trajectory {
-            position: BSpline::new(3, T_FINAL_S, points).map_err(|e| e.to_string())?,
-            yaw: BSpline::new(2, T_FINAL_S, vec![Vector1::new(scenario.start.yaw); 9])
-                .map_err(|e| e.to_string())?,
-        };
+        let trajectory = straight_to_end(scenario.start.yaw).map_err(|e| e.to_string())?;
         Ok((Proposal::Feasible(trajectory), Vec::new()))
     }
+}
+
+/// The rest-to-rest straight line from the origin to [`END_M`] in [`T_FINAL_S`], at `yaw_rad`.
+fn straight_to_end(yaw_rad: f64) -> Result<Trajectory, cgd_trajectory::TrajectoryError> {
+    let end = Vector3::from(END_M);
+    let points = (0..10)
+        .map(|k| end * ((k as f64 - 2.0) / 5.0).clamp(0.0, 1.0))
+        .collect();
+    Ok(Trajectory {
+        position: BSpline::new(3, T_FINAL_S, points)?,
+        yaw: BSpline::new(2, T_FINAL_S, vec![Vector1::new(yaw_rad); 9])?,
+    })
 }
 
 /// A world whose one box (0.6 m) comes down the y axis at 1 m/s along the line `x = x_m`,
@@ -78,10 +82,27 @@ fn a_plan_whose_hover_a_box_reaches_after_t_f_is_refused() {
     for prediction in [Prediction::Exact, Prediction::ConstantVelocity] {
         let l = three_instants(prediction);
         let world = world_with_a_box_along(END_M[0], l.timeout_s);
-        // the plan itself, over [0, t_f], is clear: only its hover is reached
+        // the plan itself, over [0, t_f], is clear (what the rule tested before): only its
+        // hover is reached, which the exact window test over the horizon finds
         let box_at = |t: f64| world.obstacles[0].center_at(t);
         assert!((box_at(0.1 + T_FINAL_S) - Vector3::from(END_M)).norm() > 3.0);
         assert!(world.obstacles[0].contains(&Vector3::from(END_M), 6.0));
+        let plan = straight_to_end(0.0).unwrap();
+        let judged = |until_s: f64| {
+            judged_clear(
+                &world,
+                &[],
+                Prediction::Exact,
+                0.1,
+                &JudgedStretch {
+                    position: &plan.position,
+                    start_s: 0.1,
+                    from_s: 0.0,
+                    until_s,
+                },
+            )
+        };
+        assert!(judged(T_FINAL_S) && !judged(PREDICTION_HORIZON_S));
         let mut planner = StraightToEnd { calls: 0 };
         let episode = run_episode(&world, &l, &mut planner, 0, 1);
         let r = &episode.record;
