@@ -78,18 +78,6 @@ impl Growth {
         })
     }
 
-    /// The growth of the axis-aligned bounding box, in a frame turned by `yaw_rad` about z, of
-    /// a box growing by `self` in world axes (the same map as a box's bounding size).
-    pub fn bounding(&self, yaw_rad: f64) -> Self {
-        let (s, c) = yaw_rad.sin_cos();
-        let (c, s) = (c.abs(), s.abs());
-        let turn = |v: &Vector3<f64>| Vector3::new(c * v.x + s * v.y, s * v.x + c * v.y, v.z);
-        Self {
-            speed_m_s: turn(&self.speed_m_s),
-            acceleration_m_s2: turn(&self.acceleration_m_s2),
-        }
-    }
-
     /// The first coefficient that is negative or not finite, by name, if any.
     pub fn invalid_field(&self) -> Option<&'static str> {
         let bad = |v: &Vector3<f64>| v.iter().any(|&c| !(c.is_finite() && c >= 0.0));
@@ -139,15 +127,5 @@ mod tests {
         assert_eq!(g.invalid_field(), Some("speed_m_s"));
         assert!(Growth::uniform(0.2, 0.2).covers(&Growth::uniform(0.1, 0.2)));
         assert!(!Growth::uniform(0.2, 0.1).covers(&Growth::uniform(0.1, 0.2)));
-    }
-
-    #[test]
-    fn bounding_growth_matches_the_bounding_box() {
-        let g = Growth {
-            speed_m_s: Vector3::new(1.0, 0.0, 0.5),
-            acceleration_m_s2: Vector3::zeros(),
-        };
-        let turned = g.bounding(std::f64::consts::FRAC_PI_2);
-        assert!((turned.speed_m_s - Vector3::new(0.0, 1.0, 0.5)).norm() < 1e-12);
     }
 }

@@ -60,10 +60,7 @@ fn world_with_a_box_along(x_m: f64, timeout_s: f64) -> World {
         },
         goal: Vector3::new(10.0, 0.0, 0.0),
         limits: Limits::TRAINING,
-        obstacles: vec![Obstacle {
-            inflated_size: Vector3::repeat(0.6),
-            path,
-        }],
+        obstacles: vec![Obstacle::new(Vector3::repeat(0.6), path)],
         families: vec![Family::Static],
     }
 }

@@ -70,7 +70,7 @@ use std::time::Instant;
 use cgd_expert::{ExpertConfig, ExpertError};
 use cgd_metrics::{exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
 use cgd_sampler::{PlanStatus, Planner};
-use cgd_scenario::{Obstacle, Scenario};
+use cgd_scenario::{Growth, Obstacle, Scenario};
 use cgd_trajectory::{BSpline, InitialState, Trajectory};
 use nalgebra::{Vector1, Vector3};
 use serde::{Deserialize, Serialize};
@@ -701,7 +701,11 @@ fn agent_scenario(
             },
             path: frame.path_to_agent(&o.path),
             growth: match config.agent_box {
-                AgentBox::Bounding => o.growth.bounding(frame.yaw_rad),
+                // a growth vector maps as a box's half sides do
+                AgentBox::Bounding => Growth {
+                    speed_m_s: frame.bounding_size(&o.growth.speed_m_s),
+                    acceleration_m_s2: frame.bounding_size(&o.growth.acceleration_m_s2),
+                },
                 AgentBox::Same => o.growth,
             },
         })
