@@ -9,7 +9,7 @@ use crate::check::{check, check_pair, scenario};
 use crate::expert::{expert, generate};
 use crate::sample::{sample, sampler_config, SampleArgs, SampleFlags, SampleOverrides};
 use crate::shared::{device, draw, load_scenario};
-use crate::simulate::{simulate, SimulateArgs};
+use crate::simulate::{simulate, GrowthFlags, SimulateArgs};
 use crate::{Command, Failure};
 
 pub fn run(command: Command) -> Result<(), Failure> {
@@ -135,6 +135,10 @@ pub fn run(command: Command) -> Result<(), Failure> {
             seed,
             period,
             prediction,
+            noise_sigma,
+            growth_speed,
+            growth_acceleration,
+            growth_sigma,
             clock,
             out,
             resume,
@@ -149,6 +153,12 @@ pub fn run(command: Command) -> Result<(), Failure> {
             seed,
             period,
             prediction,
+            noise_sigma,
+            growth: GrowthFlags {
+                speed_m_s: growth_speed,
+                acceleration_m_s2: growth_acceleration,
+                n_sigma: growth_sigma,
+            },
             clock,
             out,
             resume,

@@ -312,6 +312,22 @@ pub enum Command {
         /// from the config's `[loop.tracking]`, which must give `sensor_rate_hz`).
         #[arg(long, value_enum)]
         prediction: Option<PredictionArg>,
+        /// `tracked`: 1σ of each measured centre's noise per axis (m) instead of the config's
+        /// `[loop.tracking] noise_sigma_m`, in [0, 100].
+        #[arg(long)]
+        noise_sigma: Option<f64>,
+        /// Predicted boxes grow by this bound on how fast an obstacle may stray from its
+        /// predicted path (m/s per axis, `[loop.growth] speed_m_s`, in [0, 100]).
+        #[arg(long)]
+        growth_speed: Option<f64>,
+        /// ... and by ½ a τ² for this acceleration bound (m/s² per axis,
+        /// `[loop.growth] acceleration_m_s2`, in [0, 1000]).
+        #[arg(long)]
+        growth_acceleration: Option<f64>,
+        /// `tracked`: ... and by this many of the Kalman filter's forecast 1σ
+        /// (`[loop.growth] n_sigma`, in [0, 10]).
+        #[arg(long)]
+        growth_sigma: Option<f64>,
         /// Clock instead of the config's.
         #[arg(long, value_enum)]
         clock: Option<ClockArg>,

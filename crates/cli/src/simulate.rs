@@ -13,6 +13,8 @@ pub(crate) struct SimulateArgs<'a> {
     pub(crate) seed: Option<u64>,
     pub(crate) period: Option<f64>,
     pub(crate) prediction: Option<PredictionArg>,
+    pub(crate) noise_sigma: Option<f64>,
+    pub(crate) growth: GrowthFlags,
     pub(crate) clock: Option<ClockArg>,
     pub(crate) out: Option<std::path::PathBuf>,
     pub(crate) resume: bool,
@@ -20,6 +22,21 @@ pub(crate) struct SimulateArgs<'a> {
     pub(crate) mcap: bool,
     pub(crate) record_queries: bool,
     pub(crate) progress: bool,
+}
+
+/// `--growth-speed`, `--growth-acceleration`, `--growth-sigma`: each sets its `[loop.growth]`
+/// field (the table is added when the config has none).
+#[derive(Default)]
+pub(crate) struct GrowthFlags {
+    pub(crate) speed_m_s: Option<f64>,
+    pub(crate) acceleration_m_s2: Option<f64>,
+    pub(crate) n_sigma: Option<f64>,
+}
+
+impl GrowthFlags {
+    fn any(&self) -> bool {
+        self.speed_m_s.is_some() || self.acceleration_m_s2.is_some() || self.n_sigma.is_some()
+    }
 }
 
 /// `cgd simulate`: the config, the flags over it, the run, the table.
@@ -41,6 +58,25 @@ pub(crate) fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
             PredictionArg::ConstantVelocity => cgd_sim::Prediction::ConstantVelocity,
             PredictionArg::Tracked => cgd_sim::Prediction::Tracked,
         };
+    }
+    if let Some(sigma) = args.noise_sigma {
+        config
+            .loop_
+            .tracking
+            .get_or_insert_with(Default::default)
+            .noise_sigma_m = sigma;
+    }
+    if args.growth.any() {
+        let growth = config.loop_.growth.get_or_insert_with(Default::default);
+        if let Some(v) = args.growth.speed_m_s {
+            growth.speed_m_s = v;
+        }
+        if let Some(v) = args.growth.acceleration_m_s2 {
+            growth.acceleration_m_s2 = v;
+        }
+        if let Some(v) = args.growth.n_sigma {
+            growth.n_sigma = v;
+        }
     }
     if let Some(c) = args.clock {
         config.loop_.clock = match c {
@@ -89,6 +125,12 @@ fn blame_flag(e: cgd_sim::SimError, args: &SimulateArgs<'_>) -> anyhow::Error {
         "episodes" if args.episodes.is_some() => Some("--episodes"),
         "seed" if args.seed.is_some() => Some("--seed"),
         "seed" if args.episodes.is_some() => Some("--episodes"),
+        "loop.tracking.noise_sigma_m" if args.noise_sigma.is_some() => Some("--noise-sigma"),
+        "loop.growth.speed_m_s" if args.growth.speed_m_s.is_some() => Some("--growth-speed"),
+        "loop.growth.acceleration_m_s2" if args.growth.acceleration_m_s2.is_some() => {
+            Some("--growth-acceleration")
+        }
+        "loop.growth.n_sigma" if args.growth.n_sigma.is_some() => Some("--growth-sigma"),
         _ => None,
     };
     match flag {
