@@ -116,3 +116,68 @@ fn a_bad_growth_is_refused_by_field() {
     ]);
     assert_refused(&o, &["bad.json", "jerk"]);
 }
+
+#[test]
+fn growth_and_hover_flags_are_checked_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sim");
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "simulate",
+            "--config",
+            "configs/sim/single.toml",
+            "--episodes",
+            "1",
+            "--rows",
+            "0",
+            "--quiet",
+            "--out",
+            path(&out),
+        ];
+        args.extend_from_slice(extra);
+        cgd(&args)
+    };
+    for (flags, wanted) in [
+        (
+            &["--growth-sigma", "2"][..],
+            "--growth-sigma (loop.growth.n_sigma)",
+        ),
+        (
+            &["--growth-speed=-1"][..],
+            "--growth-speed (loop.growth.speed_m_s)",
+        ),
+        (
+            &["--growth-acceleration", "NaN"][..],
+            "--growth-acceleration (loop.growth.acceleration_m_s2)",
+        ),
+        (
+            &["--hover-horizon", "11"][..],
+            "--hover-horizon (loop.hover_horizon_s)",
+        ),
+        (
+            &["--prediction", "tracked", "--noise-sigma=-0.1"][..],
+            "--noise-sigma (loop.tracking.noise_sigma_m)",
+        ),
+    ] {
+        assert_refused(&run(flags), &[wanted]);
+        assert!(!out.exists(), "{flags:?} wrote {}", out.display());
+    }
+    // a tracked run with a σ growth and a short hover horizon flies
+    let o = run(&[
+        "--prediction",
+        "tracked",
+        "--noise-sigma",
+        "0.02",
+        "--growth-sigma",
+        "2",
+        "--growth-speed",
+        "0.1",
+        "--hover-horizon",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config: Value = read(&out.join("config.json"));
+    assert_eq!(config["loop"]["growth"]["n_sigma"], json!(2.0));
+    assert_eq!(config["loop"]["hover_horizon_s"], json!(2.0));
+    assert_eq!(config["loop"]["tracking"]["noise_sigma_m"], json!(0.02));
+}

@@ -328,6 +328,10 @@ pub enum Command {
         /// (`[loop.growth] n_sigma`, in [0, 10]).
         #[arg(long)]
         growth_sigma: Option<f64>,
+        /// A plan is committed only if it and its hover stay clear this long after its switch
+        /// time (s, `[loop] hover_horizon_s`, in (0, 10]).
+        #[arg(long)]
+        hover_horizon: Option<f64>,
         /// Clock instead of the config's.
         #[arg(long, value_enum)]
         clock: Option<ClockArg>,

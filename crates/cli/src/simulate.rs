@@ -15,6 +15,7 @@ pub(crate) struct SimulateArgs<'a> {
     pub(crate) prediction: Option<PredictionArg>,
     pub(crate) noise_sigma: Option<f64>,
     pub(crate) growth: GrowthFlags,
+    pub(crate) hover_horizon: Option<f64>,
     pub(crate) clock: Option<ClockArg>,
     pub(crate) out: Option<std::path::PathBuf>,
     pub(crate) resume: bool,
@@ -78,6 +79,9 @@ pub(crate) fn simulate(args: SimulateArgs<'_>) -> Result<(), Failure> {
             growth.n_sigma = v;
         }
     }
+    if let Some(h) = args.hover_horizon {
+        config.loop_.hover_horizon_s = h;
+    }
     if let Some(c) = args.clock {
         config.loop_.clock = match c {
             ClockArg::Frozen => cgd_sim::Clock::Frozen,
@@ -131,6 +135,7 @@ fn blame_flag(e: cgd_sim::SimError, args: &SimulateArgs<'_>) -> anyhow::Error {
             Some("--growth-acceleration")
         }
         "loop.growth.n_sigma" if args.growth.n_sigma.is_some() => Some("--growth-sigma"),
+        "loop.hover_horizon_s" if args.hover_horizon.is_some() => Some("--hover-horizon"),
         _ => None,
     };
     match flag {

@@ -21,6 +21,7 @@
 //! timeout_s = 40.0                # (0, 3600] s
 //! local_goal_m = 3.0              # (0, 1000] m
 //! prediction = "exact"            # exact | constant-velocity | tracked
+//! hover_horizon_s = 10.0          # (0, 10] s: a commit's plan and hover clear this long
 //! clock = "frozen"                # frozen | wall
 //! goal_tolerance_m = 0.1          # (0, 10000] m
 //! goal_speed_m_s = 0.1            # (0, 100] m/s
@@ -232,6 +233,11 @@ pub struct LoopConfig {
     /// How the predicted boxes grow with the prediction's age (`[loop.growth]`; absent: not).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub growth: Option<GrowthConfig>,
+    /// A plan is committed only if it and the hover at its end stay clear of every judged
+    /// obstacle until this long after its switch time (s, in (0, 10]: the prediction horizon
+    /// by default). Shorter proves less of a kept plan but lets a drone among growing boxes
+    /// commit at all.
+    pub hover_horizon_s: f64,
     pub clock: Clock,
     pub agent_box: AgentBox,
     /// Success: within this distance of the goal ...
@@ -259,6 +265,7 @@ impl Default for LoopConfig {
             prediction: Prediction::Exact,
             tracking: None,
             growth: None,
+            hover_horizon_s: PREDICTION_HORIZON_S,
             clock: Clock::Frozen,
             agent_box: AgentBox::Bounding,
             goal_tolerance_m: 0.1,

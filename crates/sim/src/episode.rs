@@ -516,7 +516,7 @@ pub fn run_episode(
                         position: &piece.trajectory.position,
                         start_s: piece.t_start_s,
                         from_s: tau_switch_s,
-                        until_s: tau_switch_s + PREDICTION_HORIZON_S,
+                        until_s: tau_switch_s + config.hover_horizon_s,
                     },
                 );
                 if !kept_plan_clear {
@@ -626,7 +626,7 @@ fn replan(
                 &current.trajectory.position,
                 current.t_start_s,
                 tau_switch_s,
-                tau_switch_s + PREDICTION_HORIZON_S,
+                tau_switch_s + config.hover_horizon_s,
             )
         {
             break 'plan Replan::Skipped;
@@ -669,9 +669,10 @@ fn replan(
             // the query's start yaw is the UAV's relative to the frame: adding φ restores it
             Ok(Proposal::Feasible(t)) => frame.trajectory_to_world(&t),
         };
-        // Safe after t_f: the plan's flight and the hover at its end point that follows, until the
-        // prediction horizon (the window holds the position at the end point beyond t_f).
-        let until_s = trajectory.t_final_s().max(PREDICTION_HORIZON_S);
+        // Safe after t_f: the plan's flight and the hover at its end point that follows, until
+        // `hover_horizon_s` (by default the prediction horizon; the window holds the position at
+        // the end point beyond t_f).
+        let until_s = trajectory.t_final_s().max(config.hover_horizon_s);
         if !clear_of_judged(&trajectory.position, t_switch_s, 0.0, until_s) {
             break 'plan Replan::Fallback("collides_with_prediction");
         }
@@ -720,10 +721,13 @@ fn agent_scenario(
     let mut goal = frame.point_to_agent(&local_world);
     let direction = goal / goal.norm().max(1e-12);
     let mut reach = goal.norm();
+    // the scenario validator's goal rule: the boxes at 0 and 10 s, without their growth (a
+    // grown box swallows any goal in time; the commit rule's hover test decides that)
     let blocked = |g: &Vector3<f64>| {
-        obstacles
-            .iter()
-            .any(|o| o.contains(g, 0.0) || o.contains(g, PREDICTION_HORIZON_S))
+        obstacles.iter().any(|o| {
+            let known = Obstacle::new(o.inflated_size, o.path.clone());
+            known.contains(g, 0.0) || known.contains(g, PREDICTION_HORIZON_S)
+        })
     };
     while blocked(&goal) {
         reach -= config.goal_backoff_step_m;

@@ -158,6 +158,18 @@ impl SimConfig {
         tracking
             .check(tracked)
             .map_err(|(f, reason)| bad(f, reason))?;
+        if !(l.hover_horizon_s.is_finite()
+            && l.hover_horizon_s > 0.0
+            && l.hover_horizon_s <= PREDICTION_HORIZON_S)
+        {
+            return Err(bad(
+                "loop.hover_horizon_s",
+                format!(
+                    "must be in (0, {PREDICTION_HORIZON_S}] s (the prediction horizon), got {}",
+                    l.hover_horizon_s
+                ),
+            ));
+        }
         if let Some(growth) = &l.growth {
             growth
                 .check(tracked)
