@@ -389,46 +389,24 @@ impl Interval {
 }
 
 /// The face functions of one interval: `upper = r − g` (inside while below `+h0`) and
-/// `lower = r + g` (inside while above `−h0`) per axis, with their monotone pieces; with no
-/// growth both are `r`.
+/// `lower = r + g` (inside while above `−h0`) per axis; with no growth both are `r`.
 struct Faces {
     upper_m: [Poly; 3],
     lower_m: [Poly; 3],
-    upper_pieces: [MonotonePieces; 3],
-    lower_pieces: [MonotonePieces; 3],
-    /// Pieces of `r` itself (its sign changes split the sub-intervals).
-    relative_pieces: [MonotonePieces; 3],
 }
 
 impl Faces {
     fn of(interval: &Interval) -> Self {
         let r = &interval.relative_m;
-        let length_s = interval.length_s;
-        let relative_pieces: [MonotonePieces; 3] =
-            std::array::from_fn(|axis| r[axis].monotone_pieces(0.0, length_s));
         match &interval.growth_m {
             None => Self {
                 upper_m: *r,
                 lower_m: *r,
-                upper_pieces: relative_pieces,
-                lower_pieces: relative_pieces,
-                relative_pieces,
             },
-            Some(g) => {
-                let upper_m: [Poly; 3] = std::array::from_fn(|axis| r[axis] - g[axis]);
-                let lower_m: [Poly; 3] = std::array::from_fn(|axis| r[axis] + g[axis]);
-                Self {
-                    upper_pieces: std::array::from_fn(|axis| {
-                        upper_m[axis].monotone_pieces(0.0, length_s)
-                    }),
-                    lower_pieces: std::array::from_fn(|axis| {
-                        lower_m[axis].monotone_pieces(0.0, length_s)
-                    }),
-                    upper_m,
-                    lower_m,
-                    relative_pieces,
-                }
-            }
+            Some(g) => Self {
+                upper_m: std::array::from_fn(|axis| r[axis] - g[axis]),
+                lower_m: std::array::from_fn(|axis| r[axis] + g[axis]),
+            },
         }
     }
 
@@ -442,14 +420,6 @@ impl Faces {
         }
     }
 
-    /// The monotone pieces of [`Faces::signed`] (the same critical points).
-    fn signed_pieces(&self, axis: usize, sign: f64) -> &MonotonePieces {
-        if sign > 0.0 {
-            &self.upper_pieces[axis]
-        } else {
-            &self.lower_pieces[axis]
-        }
-    }
 
     /// A lower bound on the squared distance to the box over the interval, from the Bernstein
     /// enclosure of each face function; 0 when the interval may be inside.
@@ -464,6 +434,45 @@ impl Faces {
                 gap_m * gap_m
             })
             .sum()
+    }
+}
+
+/// The monotone pieces of an interval's face functions, found only for the intervals solved;
+/// with no growth all three are the pieces of `r`.
+struct FacePieces {
+    upper: [MonotonePieces; 3],
+    lower: [MonotonePieces; 3],
+    /// Pieces of `r` itself (its sign changes split the sub-intervals).
+    relative: [MonotonePieces; 3],
+}
+
+impl FacePieces {
+    fn of(interval: &Interval, faces: &Faces) -> Self {
+        let length_s = interval.length_s;
+        let r = &interval.relative_m;
+        let relative: [MonotonePieces; 3] =
+            std::array::from_fn(|axis| r[axis].monotone_pieces(0.0, length_s));
+        if interval.growth_m.is_none() {
+            return Self {
+                upper: relative,
+                lower: relative,
+                relative,
+            };
+        }
+        Self {
+            upper: std::array::from_fn(|axis| faces.upper_m[axis].monotone_pieces(0.0, length_s)),
+            lower: std::array::from_fn(|axis| faces.lower_m[axis].monotone_pieces(0.0, length_s)),
+            relative,
+        }
+    }
+
+    /// The monotone pieces of [`Faces::signed`] (the same critical points).
+    fn signed(&self, axis: usize, sign: f64) -> &MonotonePieces {
+        if sign > 0.0 {
+            &self.upper[axis]
+        } else {
+            &self.lower[axis]
+        }
     }
 }
 
@@ -593,7 +602,7 @@ fn relative_intervals(
                         v[axis] + a[axis] * t0_s,
                         0.5 * a[axis],
                     ])
-                    .unwrap_or(Poly::ZERO)
+                    .expect("3 coefficients fit a Poly")
                 })
             });
             if growth_m
@@ -654,14 +663,15 @@ fn solve_interval(
 ) -> Result<(), ExactCollisionError> {
     let length_s = interval.length_s;
     let r = &interval.relative_m;
+    let pieces = FacePieces::of(interval, faces);
     breakpoints.clear();
     breakpoints.extend([0.0, length_s]);
     for axis in 0..3 {
         let h = half_size_m[axis];
         for (pieces, poly, level) in [
-            (&faces.upper_pieces[axis], &faces.upper_m[axis], h),
-            (&faces.lower_pieces[axis], &faces.lower_m[axis], -h),
-            (&faces.relative_pieces[axis], &r[axis], 0.0),
+            (&pieces.upper[axis], &faces.upper_m[axis], h),
+            (&pieces.lower[axis], &faces.lower_m[axis], -h),
+            (&pieces.relative[axis], &r[axis], 0.0),
         ] {
             let crossings = pieces.level_crossings(poly, level);
             breakpoints.extend_from_slice(crossings.as_slice());
@@ -671,7 +681,7 @@ fn solve_interval(
     breakpoints.dedup();
     // critical points of σ_i r_i − g_i strictly inside the interval
     let critical = |axis: usize, sign: f64| {
-        let points = faces.signed_pieces(axis, sign).points();
+        let points = pieces.signed(axis, sign).points();
         points[1..points.len().saturating_sub(1)].iter().copied()
     };
     for window in breakpoints.windows(2) {

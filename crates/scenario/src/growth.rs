@@ -46,6 +46,10 @@ impl Growth {
 
     /// What each half side has grown by at `tau_s` (m; 0 for `tau_s ≤ 0`).
     pub fn extra_half_m(&self, tau_s: f64) -> Vector3<f64> {
+        if self.is_none() {
+            // exactly nothing, at any instant (0 · ∞ would be NaN)
+            return Vector3::zeros();
+        }
         let tau_s = tau_s.max(0.0);
         self.speed_m_s * tau_s + self.acceleration_m_s2 * (0.5 * tau_s * tau_s)
     }

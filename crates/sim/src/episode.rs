@@ -16,7 +16,8 @@
 //!    shifted by `ψ − φ` afterwards would look that far off its target);
 //! 2. the local goal is the global goal if it lies within `local_goal_m` of `p`, else the
 //!    point `local_goal_m` along the straight line to it; a local goal inside a predicted box
-//!    (at 0 or 10 s, the scenario validator's rule) is moved back toward `p` in steps of
+//!    (at 0 or 10 s, without its growth: the scenario validator's rule; a growing box also at
+//!    about the arrival, `2 |goal| / v_max` within [1, 10] s) is moved back toward `p` in steps of
 //!    `goal_backoff_step_m` (none left: a fallback);
 //! 3. every obstacle's predicted centre path over `[t_s, t_s + 10]` ([`crate::predict`]) —
 //!    `exact`: the true path; `constant-velocity`: the centre and velocity observed at `t`, on
@@ -34,18 +35,19 @@
 //!    points rotated and translated, `φ` added to the yaw);
 //! 5. the plan is committed only if the planner reports it feasible *and* the exact test finds
 //!    it clear, in the world frame, of every true path (exact prediction) or predicted path
-//!    (constant velocity, tracked: what the drone knows), with the true axis-aligned box, over
-//!    `[0, 10 s]` from the switch time (the prediction horizon): the plan's flight *and* the
-//!    hover at its end point that follows it until the horizon (safe after `t_f`). Else the
+//!    (constant velocity, tracked: what the drone knows, its box grown by `[loop.growth]`),
+//!    with the true axis-aligned box, over `[0, H]` from the switch time, `H` =
+//!    `hover_horizon_s` (by default 10 s, the prediction horizon): the plan's flight *and* the
+//!    hover at its end point that follows it until `H` (safe after `t_f`). Else the
 //!    drone keeps its plan (a fallback), and the fallback records whether the kept plan's
-//!    remainder, from `t_s` to `t_s + 10` (its hover included), is clear of the same judged
+//!    remainder, from `t_s` to `t_s + H` (its hover included), is clear of the same judged
 //!    obstacles (`kept_plan_clear`; a blocked one is counted, `kept_plan_blocked`): nothing
 //!    safer is known then, so the loop keeps it either way (under `exact` prediction the
-//!    judged obstacles are the true ones, so a committed plan stays clear for 10 s after its
-//!    switch time, hover included: only 10 s without a commit can let a box reach the UAV,
+//!    judged obstacles are the true ones, so a committed plan stays clear for `H` after its
+//!    switch time, hover included: only `H` without a commit can let a box reach the UAV,
 //!    and a blocked kept plan says so beforehand). A planner error ends the episode
 //!    as a failure with the reason. A committed plan that ends within `goal_tolerance_m` of
-//!    the goal and is clear of every judged obstacle (as in 5) over the next 10 s (exact test)
+//!    the goal and is clear of every judged obstacle (as in 5) over the next `H` (exact test)
 //!    is kept without a query: near the goal a fresh plan only adds detours (the students,
 //!    asked for goals closer than they were trained on, otherwise circle it).
 //!
@@ -70,7 +72,7 @@ use std::time::Instant;
 use cgd_expert::{ExpertConfig, ExpertError};
 use cgd_metrics::{exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
 use cgd_sampler::{PlanStatus, Planner};
-use cgd_scenario::{Growth, Obstacle, Scenario};
+use cgd_scenario::{Growth, Obstacle, Scenario, OBSERVED_WINDOW_BOUNDS_S};
 use cgd_trajectory::{BSpline, InitialState, Trajectory};
 use nalgebra::{Vector1, Vector3};
 use serde::{Deserialize, Serialize};
@@ -722,11 +724,19 @@ fn agent_scenario(
     let direction = goal / goal.norm().max(1e-12);
     let mut reach = goal.norm();
     // the scenario validator's goal rule: the boxes at 0 and 10 s, without their growth (a
-    // grown box swallows any goal in time; the commit rule's hover test decides that)
+    // grown box swallows any goal in time; the commit rule's hover test decides that); and a
+    // growing box at about when a plan would arrive (the observed window's time for a goal
+    // that far: 2 |goal| / v_max within [1, 10] s), where no plan could end
+    let arrival_s = |g: &Vector3<f64>| {
+        (2.0 * g.norm() / world.limits.velocity)
+            .clamp(OBSERVED_WINDOW_BOUNDS_S[0], OBSERVED_WINDOW_BOUNDS_S[1])
+    };
     let blocked = |g: &Vector3<f64>| {
         obstacles.iter().any(|o| {
             let known = Obstacle::new(o.inflated_size, o.path.clone());
-            known.contains(g, 0.0) || known.contains(g, PREDICTION_HORIZON_S)
+            known.contains(g, 0.0)
+                || known.contains(g, PREDICTION_HORIZON_S)
+                || (!o.growth.is_none() && o.contains(g, arrival_s(g)))
         })
     };
     while blocked(&goal) {

@@ -225,7 +225,7 @@ impl SimReport {
                 r.fov_pct
             ));
         }
-        s.push_str("\nLimit use is the largest |value| / limit per world axis (velocity, acceleration, jerk) or of the yaw rate over every flight, exact; over limits counts the episodes above 1. Kept blocked counts the fallbacks whose kept plan was not clear of the judged obstacles until the prediction horizon (its hover included).\n");
+        s.push_str("\nLimit use is the largest |value| / limit per world axis (velocity, acceleration, jerk) or of the yaw rate over every flight, exact; over limits counts the episodes above 1. Kept blocked counts the fallbacks whose kept plan was not clear of the judged obstacles until the hover horizon (`[loop] hover_horizon_s`, by default the 10 s prediction horizon; its hover included).\n");
         s.push_str("\nFlight time, path length and jerk integral are means over the successful episodes; planning times are wall times of every query");
         if l.clock == Clock::Frozen {
             s.push_str(" (episodes ran in parallel, so they include contention)");

@@ -1,7 +1,9 @@
 //! `[loop.growth]`: how the predicted boxes grow with the prediction's age
 //! ([`cgd_scenario::Growth`]). Two sources add up: bounds on how far an obstacle may stray
-//! from its predicted path (a per-axis speed and acceleration: a box grown by them holds an
-//! obstacle that keeps them, whatever the prediction got wrong about its motion), and, for
+//! from its predicted path (a per-axis speed and acceleration, counted from the instant the
+//! prediction extrapolates: around a prediction exact at that instant — constant velocity
+//! observes the centre and its velocity — a box grown by an acceleration bound holds an
+//! obstacle that keeps it, within the 10 s prediction horizon), and, for
 //! `prediction = "tracked"`, `n_sigma` times the Kalman filter's forecast of its own 1σ (a
 //! quadratic bound of it, [`crate::predict::kalman::sigma_bound`]). Without the table no box
 //! grows.

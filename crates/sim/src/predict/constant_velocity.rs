@@ -29,6 +29,7 @@ impl Predictor for ConstantVelocityPredictor {
         let path = fit_path(|tau| c0 + v * (t_switch_s + tau - t_observe_s))
             .map_err(|e| format!("prediction fit: {e}"))?;
         Ok(ObstaclePrediction {
+            anchor_s: t_observe_s,
             obstacle: Obstacle {
                 inflated_size: truth.inflated_size,
                 path,

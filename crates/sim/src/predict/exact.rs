@@ -36,6 +36,7 @@ impl Predictor for ExactPredictor {
             deviation = deviation.sup(&d);
         }
         Ok(ObstaclePrediction {
+            anchor_s: t_switch_s,
             obstacle: Obstacle {
                 inflated_size: truth.inflated_size
                     + (deviation * 1.25 + Vector3::repeat(0.001)) * 2.0,

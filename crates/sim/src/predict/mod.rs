@@ -12,7 +12,11 @@
 //! ([`cgd_scenario::Growth`], counted from the replanning instant, so the box a plan sees at
 //! its time 0 — the switch, Δ later — has already grown by `g(Δ)`): its speed and acceleration
 //! bounds for every predictor ([`Grown`]), and `n_sigma` times the filter's 1σ bound for the
-//! tracked one (counted from its latest measurement).
+//! tracked one, both counted from the instant the prediction extrapolates (its `anchor_s`: the
+//! replanning instant, or the filter's latest measurement). The bounds hold an obstacle that
+//! keeps them around a prediction that was exact at its anchor (constant velocity: the centre
+//! and velocity observed then, so an acceleration bound covers how the obstacle turns); within
+//! the 10 s prediction horizon, after which the predicted centre is held.
 
 pub mod constant_velocity;
 pub mod exact;
@@ -32,6 +36,9 @@ pub use tracked::{Estimate, Forecast, Measurement, TrackStep, TrackedPredictor};
 pub struct ObstaclePrediction {
     /// The predicted box and centre path (world coordinates, time 0 at `t_switch`).
     pub obstacle: Obstacle,
+    /// The world time of what the prediction extrapolates (s): the replanning instant, or the
+    /// tracked filter's latest measurement. `[loop.growth]` counts the prediction's age from it.
+    pub anchor_s: f64,
     /// `tracked`: the measurements fused since the previous instant and the estimate.
     pub track: Option<TrackStep>,
 }
@@ -105,7 +112,7 @@ impl Predictor for Grown {
         prediction.obstacle = grown(
             prediction.obstacle,
             &self.bounds,
-            (t_switch_s - t_observe_s).max(0.0),
+            (t_switch_s - prediction.anchor_s.min(t_observe_s)).max(0.0),
         );
         Ok(prediction)
     }

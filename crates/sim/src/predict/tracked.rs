@@ -206,6 +206,7 @@ impl Predictor for TrackedPredictor {
             obstacle = super::grown(obstacle, &growth, delay_s);
         }
         Ok(ObstaclePrediction {
+            anchor_s: latest.t_s,
             obstacle,
             track: Some(TrackStep {
                 measurements,
