@@ -420,7 +420,6 @@ impl Faces {
         }
     }
 
-
     /// A lower bound on the squared distance to the box over the interval, from the Bernstein
     /// enclosure of each face function; 0 when the interval may be inside.
     fn clearance_lower_bound_sq_m2(&self, length_s: f64, half_size_m: &[f64; 3]) -> f64 {

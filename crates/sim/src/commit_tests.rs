@@ -132,3 +132,57 @@ fn a_plan_whose_hover_stays_clear_until_the_horizon_is_committed() {
         assert!(episode.pieces.len() > 1, "{r:?}");
     }
 }
+
+/// Answers every query with a hover at the start, and records the goals it was asked for.
+struct GoalRecorder {
+    goals: Vec<Vector3<f64>>,
+}
+
+impl LocalPlanner for GoalRecorder {
+    fn propose(
+        &mut self,
+        scenario: &Scenario,
+        _seed: u64,
+    ) -> Result<(Proposal, Vec<String>), String> {
+        self.goals.push(scenario.goal);
+        Ok((Proposal::Infeasible("recording".into()), Vec::new()))
+    }
+}
+
+#[test]
+fn a_local_goal_backs_off_from_a_growing_box_at_its_arrival() {
+    // a static box 0.6 m a side centred 0.55 m beside the 3 m local goal: the goal is clear of
+    // the box as known (half side 0.3), but not of the box grown by 0.3 m/s at the arrival
+    // (2 · 3 m / 2.5 m/s = 2.4 s: half side 1.02 m), so the grown run asks for a nearer goal
+    let path = fit_long_path(|_| Vector3::new(3.0, 0.55, 0.0), 11.3, 0.25).unwrap();
+    let mut world = world_with_a_box_along(0.0, 0.3);
+    world.obstacles = vec![Obstacle::new(Vector3::repeat(0.6), path)];
+    let goals = |growth: Option<crate::config::GrowthConfig>| {
+        let l = LoopConfig {
+            growth,
+            ..three_instants(Prediction::ConstantVelocity)
+        };
+        let mut planner = GoalRecorder { goals: Vec::new() };
+        run_episode(&world, &l, &mut planner, 0, 1);
+        planner.goals
+    };
+    let known = goals(None);
+    assert!(!known.is_empty());
+    assert!(
+        known.iter().all(|g| (g.norm() - 3.0).abs() < 1e-9),
+        "{known:?}"
+    );
+    let grown = goals(Some(crate::config::GrowthConfig {
+        speed_m_s: 0.3,
+        ..Default::default()
+    }));
+    assert!(!grown.is_empty());
+    for g in &grown {
+        assert!(g.norm() < 3.0 - 0.04, "{g:?}");
+        // clear of the grown box at its own arrival time
+        let arrival_s = (2.0 * g.norm() / 2.5).clamp(1.0, 10.0);
+        let half = 0.3 + 0.3 * (arrival_s + 0.1);
+        let d = g - Vector3::new(3.0, 0.55, 0.0);
+        assert!(d.iter().any(|x| x.abs() >= half - 1e-9), "{g:?}");
+    }
+}
