@@ -702,8 +702,8 @@ fn solve_interval(
                 )
             };
             let mut deepest_m = depth_at(from_s).max(depth_at(to_s));
-            for axis in 0..3 {
-                for tau_s in critical(axis, sign[axis]).filter(|&t| within(t)) {
+            for (axis, &axis_sign) in sign.iter().enumerate() {
+                for tau_s in critical(axis, axis_sign).filter(|&t| within(t)) {
                     deepest_m = deepest_m.max(depth_at(tau_s));
                 }
             }

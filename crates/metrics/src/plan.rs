@@ -277,9 +277,12 @@ mod tests {
         assert_eq!(TrajectoryJson::from_trajectory(&traj), p.trajectory);
     }
 
+    /// A change to a plan file's JSON, and the field its refusal must name.
+    type Corruption = (Box<dyn Fn(&mut serde_json::Value)>, &'static str);
+
     #[test]
     fn bad_trajectories_name_the_field() {
-        let cases: Vec<(Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+        let cases: Vec<Corruption> = vec![
             (
                 Box::new(|v| v["trajectory"]["t_final"] = serde_json::json!(-1.0)),
                 "trajectory.t_final",

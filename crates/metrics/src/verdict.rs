@@ -4,6 +4,9 @@
 //! never configuration: a `[cost]` table changes what a planner optimises, never what
 //! "violation", "feasible" or "passes `cgd check`" means.
 
+// `!(x <= y)` on floats is how these checks refuse NaN as well as the wrong side.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use cgd_scenario::Scenario;
 use cgd_trajectory::Trajectory;
 use nalgebra::Vector3;
