@@ -92,29 +92,22 @@ fn planners_prove_their_plans_against_growing_boxes_and_check_holds_them_to_it()
 fn a_bad_growth_is_refused_by_field() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("bad.json");
-    let mut negative = scenario(0.1);
-    negative["obstacle"]["growth"]["acceleration_m_s2"] = json!([0.0, -0.5, 0.0]);
-    std::fs::write(&file, negative.to_string()).unwrap();
-    let o = cgd(&[
-        "expert",
-        "--scenario",
-        path(&file),
-        "--out",
-        path(&dir.path().join("p.json")),
-    ]);
-    assert_refused(&o, &["bad.json", "obstacle.growth.acceleration_m_s2"]);
-    assert!(!dir.path().join("p.json").exists());
-    let mut unknown = scenario(0.1);
-    unknown["obstacle"]["growth"]["jerk"] = json!([0.0, 0.0, 0.0]);
-    std::fs::write(&file, unknown.to_string()).unwrap();
-    let o = cgd(&[
-        "expert",
-        "--scenario",
-        path(&file),
-        "--out",
-        path(&dir.path().join("p.json")),
-    ]);
-    assert_refused(&o, &["bad.json", "jerk"]);
+    let plan = dir.path().join("p.json");
+    for (field, value, wanted) in [
+        (
+            "acceleration_m_s2",
+            json!([0.0, -0.5, 0.0]),
+            "obstacle.growth.acceleration_m_s2",
+        ),
+        ("jerk", json!([0.0, 0.0, 0.0]), "jerk"),
+    ] {
+        let mut bad = scenario(0.1);
+        bad["obstacle"]["growth"][field] = value;
+        std::fs::write(&file, bad.to_string()).unwrap();
+        let o = cgd(&["expert", "--scenario", path(&file), "--out", path(&plan)]);
+        assert_refused(&o, &["bad.json", wanted]);
+        assert!(!plan.exists());
+    }
 }
 
 #[test]
