@@ -1,7 +1,8 @@
 //! One episode of closed-loop replanning ([`run_episode`]).
 //!
-//! One file, though over 600 lines: the loop, its replanning instant and the flight metrics all
-//! read and write the episode record and the private replanning types defined here.
+//! The loop and its replanning instant live here; the planners it asks (`planners`), the state
+//! and judged test on a plan (`judge`), the agent-frame query (`query`) and the flight metrics
+//! (`metrics`) in child modules.
 //!
 //! A perfect tracker flies the committed plan (at first: hovering at the start). At each
 //! replanning instant `t` the planner is asked for a plan that takes over at the switch time
@@ -69,9 +70,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use cgd_expert::{ExpertConfig, ExpertError};
 use cgd_metrics::{exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
-use cgd_sampler::{PlanStatus, Planner};
 use cgd_scenario::{Growth, Obstacle, Scenario, OBSERVED_WINDOW_BOUNDS_S};
 use cgd_trajectory::{BSpline, InitialState, Trajectory};
 use nalgebra::{Vector1, Vector3};
@@ -86,68 +85,15 @@ use crate::world::{World, PREDICTION_HORIZON_S};
 /// Half-angle of the camera cone of the FOV metric (deg), as the cost's.
 pub const FOV_HALF_ANGLE_DEG: f64 = 38.0;
 
-/// What a planner answered to one agent-frame query.
-pub enum Proposal {
-    /// A plan the planner reports feasible (agent frame).
-    Feasible(Trajectory),
-    /// No feasible plan, and why.
-    Infeasible(String),
-}
+mod judge;
+mod metrics;
+mod planners;
+mod query;
 
-/// A planner the loop can ask: the expert or a student through the guided sampler.
-pub trait LocalPlanner {
-    /// One query: the answer and the planner's warnings (a student's observation fields
-    /// outside its checkpoint's training envelope); `Err` is a planner error (the episode
-    /// ends as a failure with it).
-    fn propose(
-        &mut self,
-        scenario: &Scenario,
-        seed: u64,
-    ) -> Result<(Proposal, Vec<String>), String>;
-}
-
-/// The optimisation expert; its answer is its cheapest demonstration.
-pub struct ExpertPlanner {
-    pub config: ExpertConfig,
-}
-
-impl LocalPlanner for ExpertPlanner {
-    fn propose(
-        &mut self,
-        scenario: &Scenario,
-        _seed: u64,
-    ) -> Result<(Proposal, Vec<String>), String> {
-        let proposal = match cgd_expert::plan(scenario, &self.config) {
-            Ok(outcome) => Ok(match outcome.demonstrations.into_iter().next() {
-                Some(d) => Proposal::Feasible(d.trajectory),
-                None => Proposal::Infeasible("the expert returned no demonstration".into()),
-            }),
-            Err(ExpertError::Infeasible { reason, .. }) => Ok(Proposal::Infeasible(reason)),
-            Err(e) => Err(e.to_string()),
-        }?;
-        Ok((proposal, Vec::new()))
-    }
-}
-
-impl LocalPlanner for Planner {
-    fn propose(
-        &mut self,
-        scenario: &Scenario,
-        seed: u64,
-    ) -> Result<(Proposal, Vec<String>), String> {
-        let plan = self
-            .plan_seeded(scenario, seed)
-            .map_err(|e| e.to_string())?;
-        let proposal = match (
-            plan.status,
-            plan.best_rollout().and_then(|r| r.trajectory.clone()),
-        ) {
-            (PlanStatus::Feasible, Some(t)) => Proposal::Feasible(t),
-            (status, _) => Proposal::Infeasible(format!("sampler: {status:?}")),
-        };
-        Ok((proposal, plan.warnings))
-    }
-}
+pub use judge::{hover, judged_clear, state_at, JudgedStretch};
+use metrics::flight_metrics;
+pub use planners::{ExpertPlanner, LocalPlanner, Proposal};
+use query::agent_scenario;
 
 /// One committed plan, in world coordinates: flown from `t_start_s` to `t_end_s` (world time),
 /// the UAV at `trajectory.position(t − t_start_s)`.
@@ -254,77 +200,6 @@ pub struct Fallback {
     /// Whether the kept plan, from the switch time to the prediction horizon (its hover after
     /// `t_f` included), is clear of the judged obstacles (the exact test).
     pub kept_plan_clear: bool,
-}
-
-/// The UAV's state at `tau_s` on `trajectory`; beyond its end, hovering at the end point.
-pub fn state_at(trajectory: &Trajectory, tau_s: f64) -> InitialState {
-    let t_final = trajectory.t_final_s();
-    if tau_s >= t_final {
-        return InitialState {
-            position: trajectory.position.value(t_final),
-            velocity: Vector3::zeros(),
-            acceleration: Vector3::zeros(),
-            yaw: trajectory.yaw.value(t_final)[0],
-            yaw_rate: 0.0,
-        };
-    }
-    let velocity = trajectory.position.derivative();
-    InitialState {
-        position: trajectory.position.value(tau_s),
-        velocity: velocity.value(tau_s),
-        acceleration: velocity.derivative().value(tau_s),
-        yaw: trajectory.yaw.value(tau_s)[0],
-        yaw_rate: trajectory.yaw.derivative().value(tau_s)[0],
-    }
-}
-
-/// A trajectory of the standard shape (10 position, 9 yaw control points) that hovers at
-/// `position` with `yaw` for `duration_s` (> 0).
-pub fn hover(
-    position: Vector3<f64>,
-    yaw: f64,
-    duration_s: f64,
-) -> Result<Trajectory, cgd_trajectory::TrajectoryError> {
-    Ok(Trajectory {
-        position: BSpline::new(3, duration_s, vec![position; 10])?,
-        yaw: BSpline::new(2, duration_s, vec![Vector1::new(yaw); 9])?,
-    })
-}
-
-/// A stretch of a trajectory to judge: `position` has its time 0 at world time `start_s`; the
-/// stretch is `[from_s, until_s]` in its own time (held at its end beyond `t_final`).
-pub struct JudgedStretch<'a> {
-    pub position: &'a BSpline<3>,
-    pub start_s: f64,
-    pub from_s: f64,
-    pub until_s: f64,
-}
-
-/// Whether a stretch may be committed: clear, by the exact test, of every true path (exact
-/// prediction: the planner was given the 10-point fits, which deviate from them by up to a
-/// few cm) or of every predicted path (constant velocity, tracked: the drone knows nothing
-/// better; `predicted` has its time 0 at `t_switch_s`). Never sampled.
-pub fn judged_clear(
-    world: &World,
-    predicted: &[Obstacle],
-    prediction: Prediction,
-    t_switch_s: f64,
-    stretch: &JudgedStretch<'_>,
-) -> bool {
-    let (judged, clock_s) = match prediction {
-        Prediction::Exact => (&world.obstacles[..], stretch.start_s),
-        Prediction::ConstantVelocity | Prediction::Tracked => {
-            (predicted, stretch.start_s - t_switch_s)
-        }
-    };
-    let window = CollisionWindow {
-        obstacle_time_offset_s: clock_s,
-        from_s: stretch.from_s,
-        until_s: stretch.until_s,
-    };
-    judged
-        .iter()
-        .all(|o| !exact_collision_window(stretch.position, o, &window).collision)
 }
 
 /// The exact test of `piece` over world time `[from_s, until_s]` against the true paths.
@@ -681,141 +556,4 @@ fn replan(
         Replan::Committed(trajectory)
     };
     (outcome, predicted_world)
-}
-
-/// The agent-frame scenario of one query in the world-aligned frame at `p` (the quarter turn
-/// nearest the UAV's yaw): the predicted boxes, the local goal (moved back toward the UAV while
-/// inside a predicted box) and the state, its yaw relative to the frame; `Err` names the
-/// fallback (`no_clear_local_goal`, `invalid_agent_scenario`).
-fn agent_scenario(
-    world: &World,
-    config: &LoopConfig,
-    p: Vector3<f64>,
-    state: &InitialState,
-    predicted_world: &[Obstacle],
-) -> Result<(AgentFrame, Scenario), &'static str> {
-    let frame = AgentFrame::world_aligned(p, state.yaw);
-    let obstacles: Vec<Obstacle> = predicted_world
-        .iter()
-        .map(|o| Obstacle {
-            inflated_size: match config.agent_box {
-                AgentBox::Bounding => frame.bounding_size(&o.inflated_size),
-                AgentBox::Same => o.inflated_size,
-            },
-            path: frame.path_to_agent(&o.path),
-            growth: match config.agent_box {
-                // a growth vector maps as a box's half sides do
-                AgentBox::Bounding => Growth {
-                    speed_m_s: frame.bounding_size(&o.growth.speed_m_s),
-                    acceleration_m_s2: frame.bounding_size(&o.growth.acceleration_m_s2),
-                },
-                AgentBox::Same => o.growth,
-            },
-        })
-        .collect();
-    let to_goal = world.goal - p;
-    let distance = to_goal.norm();
-    let local_world = if distance <= config.local_goal_m {
-        world.goal
-    } else {
-        p + to_goal * (config.local_goal_m / distance)
-    };
-    let mut goal = frame.point_to_agent(&local_world);
-    let direction = goal / goal.norm().max(1e-12);
-    let mut reach = goal.norm();
-    // the scenario validator's goal rule: the boxes at 0 and 10 s, without their growth (a
-    // grown box swallows any goal in time; the commit rule's hover test decides that); and a
-    // growing box at about when a plan would arrive (the observed window's time for a goal
-    // that far: 2 |goal| / v_max within [1, 10] s), where no plan could end
-    let arrival_s = |g: &Vector3<f64>| {
-        (2.0 * g.norm() / world.limits.velocity)
-            .clamp(OBSERVED_WINDOW_BOUNDS_S[0], OBSERVED_WINDOW_BOUNDS_S[1])
-    };
-    let blocked = |g: &Vector3<f64>| {
-        obstacles.iter().any(|o| {
-            let known = Obstacle::new(o.inflated_size, o.path.clone());
-            known.contains(g, 0.0)
-                || known.contains(g, PREDICTION_HORIZON_S)
-                || (!o.growth.is_none() && o.contains(g, arrival_s(g)))
-        })
-    };
-    while blocked(&goal) {
-        reach -= config.goal_backoff_step_m;
-        if reach < config.goal_backoff_step_m {
-            return Err("no_clear_local_goal");
-        }
-        goal = direction * reach;
-    }
-    let scenario = Scenario {
-        start: InitialState {
-            position: Vector3::zeros(),
-            velocity: frame.vector_to_agent(&state.velocity),
-            acceleration: frame.vector_to_agent(&state.acceleration),
-            yaw: state.yaw - frame.yaw_rad,
-            yaw_rate: state.yaw_rate,
-        },
-        goal,
-        obstacles,
-        limits: world.limits,
-    };
-    if scenario.validate("agent frame").is_err() {
-        return Err("invalid_agent_scenario");
-    }
-    Ok((frame, scenario))
-}
-
-/// Path length, jerk integral, limit use (world axes, exact) and FOV over the flown pieces.
-fn flight_metrics(world: &World, pieces: &[Piece], sample_s: f64, record: &mut EpisodeRecord) {
-    let cos_half = FOV_HALF_ANGLE_DEG.to_radians().cos();
-    let limits = &world.limits;
-    let mut in_view = 0usize;
-    let mut samples = 0usize;
-    let mut previous: Option<Vector3<f64>> = None;
-    for piece in pieces {
-        let traj = &piece.trajectory;
-        let flown_s = piece.t_end_s - piece.t_start_s;
-        let j = traj.position.nth_derivative(3);
-        // the world's limits hold per axis of the world
-        let u = world_limit_use(traj, flown_s, limits);
-        let r = &mut record.limit_use;
-        r.velocity = r.velocity.max(u.velocity);
-        r.acceleration = r.acceleration.max(u.acceleration);
-        r.jerk = r.jerk.max(u.jerk);
-        r.yaw_rate = r.yaw_rate.max(u.yaw_rate);
-        // exact jerk integral: jerk is constant on each segment, zero while hovering
-        let h = j.segment_duration_s();
-        for (k, jk) in j.control_points().iter().enumerate() {
-            let overlap = (flown_s.min((k + 1) as f64 * h) - k as f64 * h).max(0.0);
-            record.jerk_integral += jk.norm_squared() * overlap;
-        }
-        let steps = (flown_s / sample_s).ceil().max(1.0) as usize;
-        for s in 0..=steps {
-            let tau = (s as f64 * sample_s).min(flown_s);
-            let p = traj.position.value(tau);
-            if let Some(q) = previous {
-                record.path_length_m += (p - q).norm();
-            }
-            previous = Some(p);
-            let world_t = piece.t_start_s + tau;
-            let nearest = world
-                .obstacles
-                .iter()
-                .map(|o| o.center_at(world_t) - p)
-                .min_by(|x, y| x.norm().total_cmp(&y.norm()));
-            if let Some(d) = nearest {
-                let psi = traj.yaw.value(tau)[0];
-                let n = d.norm();
-                let cos = if n > 1e-9 {
-                    (d.x * psi.cos() + d.y * psi.sin()) / n
-                } else {
-                    1.0
-                };
-                if cos >= cos_half {
-                    in_view += 1;
-                }
-            }
-            samples += 1;
-        }
-    }
-    record.fov_fraction = in_view as f64 / samples.max(1) as f64;
 }
