@@ -160,13 +160,14 @@ fn several_obstacles_from_scenario_to_certified_plans() {
         assert_eq!(metrics["certificate"], "valid", "{planner}: {metrics}");
         let plan_value: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
-        assert_eq!(
-            plan_value["certificate"]["planes"]
+        // every obstacle covered: seven segment planes, or one far plane where the plan
+        // cannot reach it (the broad phase)
+        let count = |key: &str| {
+            plan_value["certificate"][key]
                 .as_array()
-                .unwrap()
-                .len(),
-            5 * 7
-        );
+                .map_or(0, |a| a.len())
+        };
+        assert_eq!(count("planes") + 7 * count("far"), 5 * 7, "{planner}");
     }
     // an empty list is refused by name
     let mut empty = value.clone();

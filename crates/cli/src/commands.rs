@@ -15,6 +15,19 @@ use crate::{Command, Failure};
 pub fn run(command: Command) -> Result<(), Failure> {
     match command {
         Command::Scenario { dist, seed, out } => scenario(&dist, seed, out.as_deref()),
+        Command::Bench {
+            what: crate::BenchKind::FarObstacles,
+            planners,
+            counts,
+            queries,
+            out,
+        } => crate::bench::far_obstacles(
+            &planners,
+            &counts,
+            queries,
+            &out,
+            &device(crate::Backend::Flex)?,
+        ),
         Command::Check {
             plan,
             scenario,

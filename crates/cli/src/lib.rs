@@ -4,6 +4,7 @@
 //! scenario's, a collision, a violation, a missed goal, a certificate that does not hold) exits
 //! with 1.
 
+mod bench;
 mod check;
 mod commands;
 mod expert;
@@ -360,6 +361,34 @@ pub enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Measure a claim: `far-obstacles` plans `id` queries again with N − 1 static boxes
+    /// 15-60 m off the path (the broad phase: such boxes must change no plan and cost little)
+    /// and reports, per planner and N, the median and p90 query time, the ratio to N = 1, the
+    /// plans equal to N = 1's bit for bit and those certified against every obstacle.
+    Bench {
+        /// What to measure.
+        #[arg(value_enum)]
+        what: BenchKind,
+        /// Planners, comma-separated: `expert` and checkpoints (directories or shipped names).
+        #[arg(long, value_delimiter = ',', default_value = "expert,mlp,ddpm")]
+        planners: Vec<String>,
+        /// Obstacle counts N, comma-separated (1 is added first when absent: the reference).
+        #[arg(long, value_delimiter = ',', default_value = "1,10,50,200,1000")]
+        counts: Vec<usize>,
+        /// Queries (id seeds 0..Q) per planner and count, 1 to 10000.
+        #[arg(long, default_value_t = 20)]
+        queries: usize,
+        /// The rows as JSON.
+        #[arg(long, default_value = "results/bench/far-obstacles.json")]
+        out: PathBuf,
+    },
+}
+
+/// What `cgd bench` measures.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchKind {
+    /// Far obstacles: their cost and that they change no plan.
+    FarObstacles,
 }
 
 /// Where `cgd simulate` takes the obstacles' predicted paths from.

@@ -5,6 +5,7 @@
 //! yaw so that the obstacle stays in the camera cone within the yaw-rate limit. Every returned
 //! demonstration is verified collision-free and feasible by `cgd-metrics`.
 
+mod broad;
 pub mod plan_file;
 pub mod planes;
 pub mod position;
@@ -17,8 +18,8 @@ use cgd_metrics::{CostConfig, Evaluation};
 use cgd_trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 
+pub use broad::{plan, MAX_WIDENINGS};
 pub use plan_file::plan_file;
-pub use search::plan;
 
 /// One demonstration: a verified local optimum of the expert's problem.
 #[derive(Clone, Debug)]

@@ -299,10 +299,14 @@ fn curve_distance(a: &BSpline<3>, b: &BSpline<3>) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Plans every mode of `scenario` (docs/problem.md#the-expert): up to `config.max_modes` distinct, verified
-/// demonstrations, cheapest first. `Err(Infeasible)` when no mode survives; solver failures
-/// are counted in the stats, never turned into a plan.
-pub fn plan(scenario: &Scenario, config: &ExpertConfig) -> Result<ExpertOutcome, ExpertError> {
+/// Plans every mode of `scenario` against all of its obstacles (the broad phase's scene comes
+/// from [`crate::plan`]): up to `config.max_modes` distinct, verified demonstrations, cheapest
+/// first. `Err(Infeasible)` when no mode survives; solver failures are counted in the stats,
+/// never turned into a plan.
+pub(crate) fn plan_scene(
+    scenario: &Scenario,
+    config: &ExpertConfig,
+) -> Result<ExpertOutcome, ExpertError> {
     config.validate()?;
     let clock = Instant::now();
     let mut stats = SolveStats::default();

@@ -8,6 +8,7 @@ pub mod check;
 pub mod collision;
 pub mod cost_config;
 pub mod plan;
+pub mod scene;
 pub mod verdict;
 
 use cgd_scenario::Scenario;
@@ -19,6 +20,7 @@ pub use check::{check_plan, describe_failure, CheckReport};
 pub use collision::{exact_collision, exact_collision_window, CollisionReport, CollisionWindow};
 pub use cost_config::{CostConfig, CostConfigError};
 pub use plan::{load_plan, parse_plan, save_plan, MetricsJson, PlanJson, TrajectoryJson};
+pub use scene::{scene_clear_window, scene_collision_from, scene_collision_window};
 pub use verdict::{
     CONTROL_POINT_TOLERANCE, DENSE_SAMPLE_PERIOD_S, DENSE_TOLERANCE, GOAL_TOLERANCE_M,
     START_STATE_TOLERANCE,
@@ -81,16 +83,34 @@ impl Evaluation {
     }
 }
 
-/// The exact test against every obstacle of the scene, merged.
+/// The exact test against every obstacle of the scene, merged (with the broad phase of
+/// [`scene`]: the same report).
 pub fn scene_collision(
     position: &cgd_trajectory::BSpline<3>,
     scenario: &Scenario,
 ) -> CollisionReport {
-    scenario
-        .obstacles
-        .iter()
-        .map(|o| exact_collision(position, o))
-        .fold(CollisionReport::none(), CollisionReport::merge)
+    scene_collision_window(
+        position,
+        &scenario.obstacles,
+        &CollisionWindow::whole(position.t_final_s()),
+    )
+}
+
+impl Evaluation {
+    /// The same evaluation with `obstacles` added to the scene it was made against: the exact
+    /// test's report merged with theirs (the broad phase skips those the plan cannot reach),
+    /// and the collision verdict from it. The cost does not depend on them.
+    pub fn with_obstacles(
+        mut self,
+        position: &cgd_trajectory::BSpline<3>,
+        obstacles: &[&cgd_scenario::Obstacle],
+    ) -> Self {
+        let window = CollisionWindow::whole(position.t_final_s());
+        self.safety = scene_collision_from(self.safety, position, obstacles, &window);
+        self.collision = self.safety.collision;
+        self.first_collision_s = self.safety.first_inside_s;
+        self
+    }
 }
 
 /// Evaluates one trajectory against its scenario.

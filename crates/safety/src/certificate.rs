@@ -34,6 +34,9 @@ use serde::{Deserialize, Serialize};
 use crate::hull::segment_hulls;
 use crate::planes::SEGMENTS;
 
+pub mod far;
+pub use far::{far_plane, FarPlane, FAR_GAP_M};
+
 /// The hull a certificate's planes bound (the only one written today).
 pub const BEZIER_HULL: &str = "bezier";
 
@@ -66,6 +69,10 @@ pub struct Certificate {
     /// Which control points of each segment the planes bound: `bezier`.
     pub hull: String,
     pub planes: Vec<SegmentPlane>,
+    /// One plane for the whole plan for each obstacle it cannot reach (the broad phase:
+    /// [`far`]); such an obstacle has no segment planes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub far: Vec<FarPlane>,
     /// The growth the planes assumed for each obstacle whose box grows (absent: none grows).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub growth: Vec<AssumedGrowth>,
@@ -97,10 +104,16 @@ impl Certificate {
     /// A Bézier-hull certificate of `planes` that states the growth of every obstacle of
     /// `obstacles` whose box grows.
     pub fn new(planes: Vec<SegmentPlane>, obstacles: &[Obstacle]) -> Self {
+        Self::with_far(planes, Vec::new(), obstacles)
+    }
+
+    /// [`Certificate::new`] with far planes for the obstacles `planes` leaves out.
+    pub fn with_far(planes: Vec<SegmentPlane>, far: Vec<FarPlane>, obstacles: &[Obstacle]) -> Self {
         let v = |v: &Vector3<f64>| [v.x, v.y, v.z];
         Self {
             hull: BEZIER_HULL.into(),
             planes,
+            far,
             growth: obstacles
                 .iter()
                 .enumerate()
@@ -337,14 +350,34 @@ pub fn verify(
     }
     let q = position_points(position).ok_or(CertificateError::Trajectory)?;
     let expected = obstacles.len() * SEGMENTS;
-    if certificate.planes.len() != expected {
+    let found = certificate.planes.len() + certificate.far.len() * SEGMENTS;
+    if found != expected {
         return Err(CertificateError::WrongCount {
-            found: certificate.planes.len(),
+            found,
             obstacles: obstacles.len(),
             expected,
         });
     }
     let mut seen = vec![false; expected];
+    for plane in &certificate.far {
+        if plane.obstacle >= obstacles.len() {
+            return Err(CertificateError::OutOfRange {
+                index: certificate.planes.len(),
+                obstacle: plane.obstacle,
+                segment: SEGMENTS,
+            });
+        }
+        for segment in 0..SEGMENTS {
+            let slot = plane.obstacle * SEGMENTS + segment;
+            if seen[slot] {
+                return Err(CertificateError::Duplicate {
+                    obstacle: plane.obstacle,
+                    segment,
+                });
+            }
+            seen[slot] = true;
+        }
+    }
     for (index, plane) in certificate.planes.iter().enumerate() {
         if plane.obstacle >= obstacles.len() || plane.segment >= SEGMENTS {
             return Err(CertificateError::OutOfRange {
@@ -362,13 +395,33 @@ pub fn verify(
         }
         seen[slot] = true;
     }
-    let assumed = assumed_obstacles(certificate, obstacles)?;
+    let assumed = assumed_growth(certificate, obstacles)?;
     let hulls = segment_hulls(&q);
     let trajectory_bound = q
         .iter()
         .flat_map(|p| p.iter().map(|v| v.abs()))
         .fold(0.0f64, f64::max);
-    let tracks: Vec<ObstacleTrack> = assumed.iter().map(ObstacleTrack::new).collect();
+    for plane in &certificate.far {
+        let o = plane.obstacle;
+        far::verify_far(
+            plane,
+            &obstacles[o],
+            assumed[o],
+            &hulls,
+            trajectory_bound,
+            position.t_final_s(),
+        )?;
+    }
+    // the exact tracks of the obstacles with segment planes only
+    let mut tracks: Vec<Option<ObstacleTrack>> = vec![None; obstacles.len()];
+    for plane in &certificate.planes {
+        let o = plane.obstacle;
+        if tracks[o].is_none() {
+            tracks[o] = Some(ObstacleTrack::new(
+                &obstacles[o].clone().with_growth(assumed[o]),
+            ));
+        }
+    }
     let h = position.segment_duration_s();
     for plane in &certificate.planes {
         let (o, s) = (plane.obstacle, plane.segment);
@@ -383,7 +436,14 @@ pub fn verify(
         })?;
         // |n| is in [1, 2√3]: metres along the unit normal for the messages
         let length = normal.norm();
-        let reach = tracks[o].support(&normal, s as f64 * h, (s + 1) as f64 * h);
+        let Some(track) = tracks[o].as_ref() else {
+            return Err(CertificateError::OutOfRange {
+                index: 0,
+                obstacle: o,
+                segment: s,
+            });
+        };
+        let reach = track.support(&normal, s as f64 * h, (s + 1) as f64 * h);
         if !reach.is_finite() {
             return Err(not_finite("obstacle's reach along the normal"));
         }
@@ -411,8 +471,8 @@ pub fn verify(
             }
             nearest = nearest.min(value);
         }
-        let scale = normal.lp_norm(1)
-            * trajectory_bound.max(tracks[o].coordinate_bound((s + 1) as f64 * h));
+        let scale =
+            normal.lp_norm(1) * trajectory_bound.max(track.coordinate_bound((s + 1) as f64 * h));
         let allowance = ROUNDING_RELATIVE * (1.0 + scale);
         if !allowance.is_finite() {
             return Err(not_finite("rounding allowance"));
@@ -429,17 +489,13 @@ pub fn verify(
     Ok(())
 }
 
-/// The obstacles as the certificate assumed them: each with the growth its entry states (none
-/// without an entry), after checking that every entry names a distinct obstacle and covers that
+/// The growth the certificate assumed for each obstacle: its entry's (none without an entry), after checking that every entry names a distinct obstacle and covers that
 /// obstacle's own growth.
-fn assumed_obstacles(
+fn assumed_growth(
     certificate: &Certificate,
     obstacles: &[Obstacle],
-) -> Result<Vec<Obstacle>, CertificateError> {
-    let mut assumed: Vec<Obstacle> = obstacles
-        .iter()
-        .map(|o| o.clone().with_growth(Growth::NONE))
-        .collect();
+) -> Result<Vec<Growth>, CertificateError> {
+    let mut assumed: Vec<Growth> = vec![Growth::NONE; obstacles.len()];
     let mut stated = vec![false; obstacles.len()];
     for (index, entry) in certificate.growth.iter().enumerate() {
         let o = entry.obstacle;
@@ -447,7 +503,7 @@ fn assumed_obstacles(
             return Err(CertificateError::GrowthOutOfRange { index, obstacle: o });
         }
         stated[o] = true;
-        assumed[o].growth = entry.growth();
+        assumed[o] = entry.growth();
     }
     let describe = |g: &Growth| {
         format!(
@@ -457,11 +513,11 @@ fn assumed_obstacles(
         )
     };
     for (o, (original, taken)) in obstacles.iter().zip(&assumed).enumerate() {
-        if taken.growth.invalid_field().is_some() || !taken.growth.covers(&original.growth) {
+        if taken.invalid_field().is_some() || !taken.covers(&original.growth) {
             return Err(CertificateError::GrowthNotCovered {
                 obstacle: o,
                 required: describe(&original.growth),
-                assumed: describe(&taken.growth),
+                assumed: describe(taken),
             });
         }
     }

@@ -12,7 +12,8 @@ use cgd_scenario::Obstacle;
 use nalgebra::Vector3;
 
 pub use certificate::{
-    verify, AssumedGrowth, Certificate, CertificateError, ObstacleTrack, SegmentPlane, BEZIER_HULL,
+    far_plane, verify, AssumedGrowth, Certificate, CertificateError, FarPlane, ObstacleTrack,
+    SegmentPlane, BEZIER_HULL, FAR_GAP_M,
 };
 pub use hull::{bezier_matrix, segment_hull_pinned, segment_hulls};
 pub use planes::{best_direction, directions, AxisBox, ObstacleSweep, SEGMENTS};
@@ -121,22 +122,85 @@ impl PlaneFinder {
 
 /// A certificate for an existing trajectory, when one of [`PlaneFinder`]'s planes separates
 /// every segment from every obstacle (verified by [`verify`] before it is returned); `None`
-/// when some segment has no such plane among the candidate normals.
+/// when some segment has no such plane among the candidate normals. An obstacle the plan
+/// cannot reach (its bound apart from the plan's control points: the broad phase) gets one
+/// far plane instead of seven.
 pub fn certify(
     position: &cgd_trajectory::BSpline<3>,
     obstacles: &[Obstacle],
     sweep_samples_per_segment: usize,
 ) -> Option<Certificate> {
-    let q = certificate::position_points(position)?;
-    let finder = PlaneFinder::new(obstacles, sweep_samples_per_segment, 0.0);
-    let certificate = Certificate::new(
-        finder
-            .planes(&q, position.t_final_s())
-            .into_iter()
-            .map(|p| p.plane)
-            .collect(),
+    let t_final_s = position.t_final_s();
+    let all: Vec<(usize, cgd_scenario::Aabb)> = obstacles
+        .iter()
+        .enumerate()
+        .map(|(o, obstacle)| (o, obstacle.bound_until(t_final_s)))
+        .collect();
+    let empty = Certificate::new(Vec::new(), &[]);
+    extend_certificate(
+        &empty,
+        &[],
+        &all,
+        position,
         obstacles,
-    );
+        sweep_samples_per_segment,
+    )
+}
+
+/// The certificate of `position` against every obstacle of `obstacles`, from `local`, a
+/// certificate against some of them (`local_indices[k]`: the index in `obstacles` of its
+/// obstacle `k`): its planes renumbered, and for each obstacle of `others` (its index and a
+/// box that holds it over `[0, t_f]`, such as [`Obstacle::bound_until`]) a far plane where the
+/// plan cannot reach that box, [`PlaneFinder`]'s planes where it can. Verified against every
+/// obstacle before it is returned; `None` when some segment has no plane.
+pub fn extend_certificate(
+    local: &Certificate,
+    local_indices: &[usize],
+    others: &[(usize, cgd_scenario::Aabb)],
+    position: &cgd_trajectory::BSpline<3>,
+    obstacles: &[Obstacle],
+    sweep_samples_per_segment: usize,
+) -> Option<Certificate> {
+    let q = certificate::position_points(position)?;
+    let t_final_s = position.t_final_s();
+    let renumber = |k: usize| local_indices.get(k).copied();
+    let mut planes: Vec<SegmentPlane> = Vec::with_capacity(local.planes.len());
+    for plane in &local.planes {
+        planes.push(SegmentPlane {
+            obstacle: renumber(plane.obstacle)?,
+            ..*plane
+        });
+    }
+    let mut far: Vec<FarPlane> = Vec::with_capacity(local.far.len() + others.len());
+    for plane in &local.far {
+        far.push(FarPlane {
+            obstacle: renumber(plane.obstacle)?,
+            ..*plane
+        });
+    }
+    let plan = cgd_scenario::Aabb::of_points(q.iter());
+    let mut reachable: Vec<usize> = Vec::new();
+    for &(o, bound) in others {
+        obstacles.get(o)?;
+        match far_plane(o, &plan, &bound) {
+            Some(plane) => far.push(plane),
+            None => reachable.push(o),
+        }
+    }
+    if !reachable.is_empty() {
+        let near: Vec<Obstacle> = reachable.iter().map(|&o| obstacles[o].clone()).collect();
+        let finder = PlaneFinder::new(&near, sweep_samples_per_segment, 0.0);
+        planes.extend(
+            finder
+                .planes(&q, t_final_s)
+                .into_iter()
+                .map(|p| SegmentPlane {
+                    obstacle: reachable[p.plane.obstacle],
+                    ..p.plane
+                }),
+        );
+    }
+    let certificate = Certificate::with_far(planes, far, obstacles);
     verify(&certificate, position, obstacles).ok()?;
     Some(certificate)
 }

@@ -7,9 +7,10 @@
 //! denoising loop.
 //!
 //! Data flow: scenario → observation → student → guided sampler → trajectories → metrics.
-//! Files: `config` (what the sampler does, defaults in one place), `planner` (the planner and
-//! its one query), `results` (what a query returns), `guides`, `qp` (the training envelope lives with the checkpoint, in cgd-models).
+//! Files: `config` (what the sampler does, defaults in one place), `broad` (the broad phase:
+//! which obstacles a query plans against), `planner` (the planner and its one query), `results` (what a query returns), `guides`, `qp` (the training envelope lives with the checkpoint, in cgd-models).
 
+mod broad;
 pub mod config;
 pub mod guides;
 mod plan_file;
@@ -17,6 +18,7 @@ pub mod planner;
 pub mod qp;
 pub mod results;
 
+pub use broad::MAX_WIDENINGS;
 pub use cgd_models::ObservationEnvelope;
 pub use config::{
     start_step_for, ModuleSet, ModuleSwitch, SafeConfig, SamplerConfig, MAX_INFERENCE_STEPS,

@@ -228,8 +228,9 @@ impl Planner {
         self.plan(scenario)
     }
 
-    /// One whole query: every rollout, every module, metrics and selection.
-    pub fn plan(&mut self, scenario: &Scenario) -> Result<Plan, SamplerError> {
+    /// One whole query against every obstacle of `scenario` (the broad phase's scene comes
+    /// from [`Planner::plan`]): every rollout, every module, metrics and selection.
+    pub(crate) fn plan_scene(&mut self, scenario: &Scenario) -> Result<Plan, SamplerError> {
         let started = Instant::now();
         let mut timing = ModuleTiming::default();
         let observation = observation(scenario);

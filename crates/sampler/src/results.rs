@@ -41,6 +41,10 @@ pub struct Rollout {
 /// metrics' times are summed over the rollouts, so they may exceed `total_ms`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ModuleTiming {
+    /// The broad phase: choosing the obstacles the query plans against, and checking the
+    /// plans against the others.
+    #[serde(default)]
+    pub broad_phase_ms: f64,
     pub network_ms: f64,
     pub goal_ms: f64,
     pub tf_guide_ms: f64,

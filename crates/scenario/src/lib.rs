@@ -7,6 +7,7 @@ pub mod distribution;
 pub mod file;
 pub mod growth;
 pub mod observation;
+pub mod reach;
 
 use cgd_trajectory::{BSpline, InitialState, Limits};
 use nalgebra::Vector3;
@@ -15,6 +16,7 @@ pub use distribution::{Distribution, DistributionConfig, ObstacleMotion};
 pub use file::{load_scenario, parse_scenario, save_scenario, ScenarioJson};
 pub use growth::Growth;
 pub use observation::{observation, OBSERVATION_DIM};
+pub use reach::{reach_t_final_s, uav_reach, Aabb, LocalScene};
 
 /// Degree, control-point count and horizon of an obstacle's predicted path.
 pub const OBSTACLE_PATH_DEGREE: usize = 3;
@@ -173,8 +175,17 @@ impl Scenario {
                 })
                 .fold(f64::INFINITY, f64::min)
         };
+        // The broad phase: the centre stays in its path's control-point box, so that box's
+        // distance to the segment's box bounds the rule's distance from below; an obstacle
+        // whose bound is already beyond the best cannot win (`d < best` is strict).
+        let segment = reach::Aabb::of_points([&self.start.position, &self.goal]);
         let mut best = (0, f64::INFINITY);
         for (i, o) in self.obstacles.iter().enumerate() {
+            let lower_bound_m =
+                reach::Aabb::of_points(o.path.control_points()).distance_m(&segment);
+            if lower_bound_m > best.1 * (1.0 + 1e-12) + 1e-12 {
+                continue;
+            }
             let d = closest(o);
             if d < best.1 {
                 best = (i, d);

@@ -70,7 +70,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use cgd_metrics::{exact_collision_window, CollisionReport, CollisionWindow, LimitUsage};
+use cgd_metrics::{scene_collision_window, CollisionReport, CollisionWindow, LimitUsage};
 use cgd_scenario::{Growth, Obstacle, Scenario, OBSERVED_WINDOW_BOUNDS_S};
 use cgd_trajectory::{BSpline, InitialState, Trajectory};
 use nalgebra::{Vector1, Vector3};
@@ -209,11 +209,7 @@ fn flown_collision(piece: &Piece, world: &World, from_s: f64, until_s: f64) -> C
         from_s: (from_s - piece.t_start_s).max(0.0),
         until_s: until_s - piece.t_start_s,
     };
-    world
-        .obstacles
-        .iter()
-        .map(|o| exact_collision_window(&piece.trajectory.position, o, &window))
-        .fold(CollisionReport::CLEAR, CollisionReport::merge)
+    scene_collision_window(&piece.trajectory.position, &world.obstacles, &window)
 }
 
 /// What one replanning instant produced.

@@ -16,6 +16,7 @@ fn line(t_final_s: f64, y_m: f64) -> BSpline<3> {
 fn planes_below(obstacle_top_y: f64) -> Certificate {
     Certificate {
         hull: BEZIER_HULL.into(),
+        far: Vec::new(),
         planes: (0..SEGMENTS)
             .map(|segment| SegmentPlane {
                 obstacle: 0,
@@ -196,6 +197,7 @@ proptest! {
             }
             _ => Certificate {
                 hull: BEZIER_HULL.into(),
+                far: Vec::new(),
                 planes: (0..SEGMENTS)
                     .map(|segment| SegmentPlane {
                         obstacle: 0,
@@ -333,6 +335,114 @@ proptest! {
             let x = n.dot(&obstacle.center_at(t.min(OBSTACLE_PATH_HORIZON_S)))
                 + n.abs().dot(&obstacle.half_size_at(t));
             prop_assert!(x <= support + 1e-9, "t {t}: {x} > {support}");
+        }
+    }
+}
+
+fn far_below(obstacle_top_y: f64) -> Certificate {
+    Certificate {
+        far: vec![FarPlane {
+            obstacle: 0,
+            normal: [0.0, 1.0, 0.0],
+            offset: obstacle_top_y,
+        }],
+        planes: Vec::new(),
+        ..planes_below(0.0)
+    }
+}
+
+#[test]
+fn a_far_plane_proves_the_whole_plan_and_each_fault_is_named() {
+    let obstacle = Obstacle::fixed(Vector3::new(1.5, 0.0, 0.0), Vector3::repeat(1.0));
+    let obstacles = std::slice::from_ref(&obstacle);
+    let path = line(3.0, 0.6);
+    assert_eq!(verify(&far_below(0.55), &path, obstacles), Ok(()));
+    // the plane cuts the box: the bound does not prove it, nor the exact support
+    assert!(matches!(
+        verify(&far_below(0.45), &path, obstacles),
+        Err(CertificateError::ObstacleCrosses { .. })
+    ));
+    // a point of the plan on the obstacle's side
+    let mut bent = path.clone();
+    bent.control_points_mut()[5].y = 0.4;
+    assert!(matches!(
+        verify(&far_below(0.55), &bent, obstacles),
+        Err(CertificateError::TrajectoryCrosses { .. })
+    ));
+    // a far plane beside segment planes of the same obstacle
+    let mut both = far_below(0.55);
+    both.planes = planes_below(0.55).planes;
+    assert!(matches!(
+        verify(&both, &path, obstacles),
+        Err(CertificateError::WrongCount { .. })
+    ));
+    let mut twice = planes_below(0.55);
+    twice.planes.pop();
+    twice.far = far_below(0.55).far;
+    assert!(matches!(
+        verify(&twice, &path, obstacles),
+        Err(CertificateError::WrongCount { .. } | CertificateError::Duplicate { .. })
+    ));
+    // an obstacle that does not exist
+    let mut stray = far_below(0.55);
+    stray.far[0].obstacle = 3;
+    assert!(matches!(
+        verify(&stray, &path, obstacles),
+        Err(CertificateError::OutOfRange { obstacle: 3, .. })
+    ));
+}
+
+#[test]
+fn a_far_plane_of_a_growing_box_is_checked_against_the_assumed_growth() {
+    // a box 2 m below the plan whose half sides grow 0.5 m/s: at t_f = 3 s it reaches 1.5 m
+    // higher, beyond a plane 1 m above its start
+    let grown = Obstacle::fixed(Vector3::new(1.5, -2.0, 0.0), Vector3::repeat(1.0))
+        .with_growth(Growth::uniform(0.5, 0.0));
+    let path = line(3.0, 0.6);
+    let plane_at = |offset: f64| {
+        let mut c = far_below(offset);
+        c.growth = Certificate::new(Vec::new(), std::slice::from_ref(&grown)).growth;
+        c
+    };
+    assert!(matches!(
+        verify(&plane_at(-1.0), &path, std::slice::from_ref(&grown)),
+        Err(CertificateError::ObstacleCrosses { .. })
+    ));
+    assert_eq!(
+        verify(&plane_at(0.2), &path, std::slice::from_ref(&grown)),
+        Ok(())
+    );
+    // certify writes the same kind of plane for it
+    let certificate = crate::certify(&path, std::slice::from_ref(&grown), 4).unwrap();
+    assert_eq!(certificate.far.len(), 1);
+    assert!(certificate.planes.is_empty());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    /// Boxes anywhere around a plan: `certify` gives far planes only to boxes the plan cannot
+    /// reach, and whatever it returns verifies; a plan through a box is never certified.
+    #[test]
+    fn certify_with_far_planes_is_sound(
+        centres in prop::collection::vec(prop::array::uniform3(-6.0f64..9.0), 1..8),
+        y_m in -2.0f64..2.0,
+    ) {
+        let path = line(3.0, y_m);
+        let obstacles: Vec<Obstacle> = centres
+            .iter()
+            .map(|c| Obstacle::fixed(Vector3::from(*c), Vector3::repeat(1.0)))
+            .collect();
+        let hits = obstacles.iter().any(|o| {
+            (0..=300).any(|k| o.contains(&path.value(3.0 * k as f64 / 300.0), 0.0))
+        });
+        if let Some(c) = crate::certify(&path, &obstacles, 4) {
+            prop_assert!(!hits);
+            prop_assert_eq!(verify(&c, &path, &obstacles), Ok(()));
+            for plane in &c.far {
+                let bound = obstacles[plane.obstacle].bound_until(3.0);
+                let plan = cgd_scenario::Aabb::of_points(path.control_points());
+                prop_assert!(bound.apart_from(&plan, 0.0));
+            }
         }
     }
 }

@@ -2,6 +2,7 @@
 //! whether a stretch of it is clear of the judged obstacles ([`judged_clear`]).
 
 use super::*;
+use cgd_metrics::scene_clear_window;
 
 /// The UAV's state at `tau_s` on `trajectory`; beyond its end, hovering at the end point.
 pub fn state_at(trajectory: &Trajectory, tau_s: f64) -> InitialState {
@@ -69,7 +70,5 @@ pub fn judged_clear(
         from_s: stretch.from_s,
         until_s: stretch.until_s,
     };
-    judged
-        .iter()
-        .all(|o| !exact_collision_window(stretch.position, o, &window).collision)
+    scene_clear_window(stretch.position, judged, &window)
 }
