@@ -1,7 +1,8 @@
 //! End-to-end test of `cgd simulate`: the expert on 2 episodes of a small world writes the
 //! summary (world-axis limit use, no limit violation, kept-blocked fallbacks counted), one
 //! flight file (its fallbacks listed), figure and Foxglove scene per episode, a resumed run redoes nothing, and bad input
-//! (Δ ≤ 0, an unknown key, an unknown row) exits with 2 naming the field; a shipped config
+//! (Δ ≤ 0, an unknown key, an unknown row, a bad `[world.forest]`) exits with 2 naming the field;
+//! a forest world flies and its summary counts `stuck`; a shipped config
 //! flies from outside the repository with the compiled-in flight checkpoints.
 
 mod common;
@@ -220,4 +221,110 @@ fn a_shipped_config_flies_from_outside_the_repository() {
         "{summary}"
     );
     assert_eq!(summary["rows"][0]["episodes"], 1);
+}
+
+/// A small forest world (no listed obstacles): 6 boxes over a 6 m flight.
+const FOREST: &str = r#"
+title = "forest e2e"
+episodes = 1
+output = "unused"
+[loop]
+period_s = 0.2
+timeout_s = 20.0
+[world]
+goal = [6.0, 0.0, 0.0]
+obstacles = []
+[world.forest]
+count = 6
+moving_share = 0.5
+lateral_half_width_m = 2.0
+vertical_half_width_m = 0.5
+[expert]
+max_modes = 2
+[[rows]]
+kind = "expert"
+"#;
+
+#[test]
+fn simulate_a_forest_and_refuse_bad_forests_by_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("forest.toml");
+    std::fs::write(&config, FOREST).unwrap();
+    let out = dir.path().join("out");
+    let o = cgd(&[
+        "simulate",
+        "--config",
+        path(&config),
+        "--out",
+        path(&out),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let row = &summary["rows"][0];
+    let total: f64 = [
+        "success_pct",
+        "collision_pct",
+        "timeout_pct",
+        "stuck_pct",
+        "failure_pct",
+    ]
+    .iter()
+    .map(|k| row[k].as_f64().unwrap())
+    .sum();
+    assert!((total - 100.0).abs() < 1e-9, "{row}");
+    let flight: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("episodes/expert/000.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(flight["world"]["obstacles"].as_array().unwrap().len(), 6);
+    assert!(std::fs::read_to_string(out.join("summary.csv"))
+        .unwrap()
+        .contains(",stuck_pct,"));
+
+    // bad forests: exit 2, one line naming the file and the field, nothing written
+    let impossible = FOREST.replace(
+        "moving_share = 0.5\nlateral_half_width_m = 2.0\nvertical_half_width_m = 0.5",
+        "moving_share = 0.0\nlateral_half_width_m = 0.01\nvertical_half_width_m = 0.0\n\
+         along_before_m = 0.0\nalong_after_m = 0.0\npillar_size_m = [20.0, 20.0, 20.0]",
+    );
+    assert_ne!(impossible, FOREST);
+    for (text, field) in [
+        (
+            FOREST.replace("moving_share = 0.5", "moving_share = 1.5"),
+            "world.forest.moving_share",
+        ),
+        (
+            FOREST.replace("count = 6", "count = 2001"),
+            "world.forest.count",
+        ),
+        (
+            FOREST.replace("lateral_half_width_m = 2.0", "lateral_half_width_m = 0.0"),
+            "world.forest.lateral_half_width_m",
+        ),
+        (
+            FOREST.replace("goal = [6.0, 0.0, 0.0]", "goal = [0.0, 0.0, 0.0]"),
+            "world.goal",
+        ),
+        // every box covers the start: refused when the worlds are drawn, before any file
+        (impossible, "world.forest"),
+    ] {
+        let bad = dir.path().join("bad.toml");
+        std::fs::write(&bad, text).unwrap();
+        let fresh = dir.path().join("fresh");
+        let o = cgd(&[
+            "simulate",
+            "--config",
+            path(&bad),
+            "--out",
+            path(&fresh),
+            "--quiet",
+        ]);
+        common::assert_refused(&o, &["bad.toml", &format!("field `{field}`")]);
+        assert!(
+            !fresh.join("summary.json").exists() && !fresh.join("episodes").exists(),
+            "{field}"
+        );
+    }
 }

@@ -198,7 +198,8 @@ def test_simulate_flies_one_episode_and_returns_the_summary(tmp_path):
     (row,) = summary["rows"]
     assert row["checkpoint"] == "embedded:mlp-flight"
     assert row["episodes"] == 1
-    assert row["success_pct"] + row["collision_pct"] + row["timeout_pct"] + row["failure_pct"] == 100
+    assert (row["success_pct"] + row["collision_pct"] + row["timeout_pct"] + row["stuck_pct"]
+            + row["failure_pct"]) == 100
     assert (tmp_path / "flights" / "summary.json").is_file()
     with pytest.raises(ValueError, match="--rows: "):
         cgd.simulate(config, rows=["no-such-row"], episodes=1, out=tmp_path / "other")

@@ -28,6 +28,8 @@
 //! goal_backoff_step_m = 0.05      # (0, 10000] m; local_goal_m / it <= 10000
 //! path_segment_s = 0.25           # (0, timeout_s + 11] s; (timeout_s + 11) / it <= 2000
 //! sample_period_s = 0.01          # (0, timeout_s]; timeout_s / it <= 1000000
+//! stuck_after_s = 10.0            # (0, 3600] s within stuck_radius_m of one point: `stuck`
+//! stuck_radius_m = 0.2            # [0, 10000] m
 //!
 //! [loop.tracking]                 # prediction = "tracked"
 //! sensor_rate_hz = 20.0           # no default: tracked needs it
@@ -45,7 +47,7 @@
 //! start_yaw_rad = 0.0             # |ψ| <= 2π
 //! goal = [10.0, 0.0, 0.0]         # each |x| <= 10000 m
 //! # limits: positive, at most 100 m/s, 1000 m/s², 100000 m/s³, 100 rad/s (as a scenario's)
-//! [[world.obstacles]]             # 1 to 100 obstacles
+//! [[world.obstacles]]             # 0 to 100 obstacles (at least one box in all)
 //! families = ["trefoil", "figure-eight", "square", "epitrochoid", "static"]
 //! side_m = [0.8, 0.8]             # ranges [lo, hi], lo <= hi: (0, 10000] m
 //! uav_radius_m = 0.1              # [0, 10000] m
@@ -54,6 +56,19 @@
 //! crossing_time_s = [2.0, 4.0]    # [0, 3600] s
 //! amplitude_m = [0.6, 1.2]        # [0, 10000] m
 //! period_s = [6.0, 10.0]          # (0, 1000000] s
+//!
+//! [world.forest]                  # optional: boxes drawn per episode, after the listed ones
+//! count = 100                     # 0..=2000
+//! moving_share = 0.65             # [0, 1]: that share on trefoils, the rest static pillars
+//! lateral_half_width_m = 5.0      # (0, 10000] m across the start→goal line
+//! vertical_half_width_m = 1.5     # [0, 10000] m (0: every centre at the line's height)
+//! along_before_m = 2.0            # [0, 10000] m before the start along the line
+//! along_after_m = 2.0             # [0, 10000] m past the goal
+//! cube_side_m = 0.8               # (0, 10000] m, the moving cubes
+//! pillar_size_m = [0.8, 0.8, 4.0] # (0, 10000] m each, world x, y, z
+//! uav_radius_m = 0.1              # [0, 10000] m
+//! amplitude_m = [0.5, 1.0]        # [0, 10000] m, trefoil scale
+//! period_s = [8.0, 12.0]          # (0, 1000000] s, one trefoil loop
 //!
 //! [[rows]]
 //! kind = "expert"
@@ -250,6 +265,11 @@ pub struct LoopConfig {
     pub path_segment_s: f64,
     /// Sampling period of the non-safety metrics (path length, FOV, limit use) (s).
     pub sample_period_s: f64,
+    /// An episode whose UAV, away from the goal, stays within `stuck_radius_m` of one point
+    /// for this long ends as `stuck` (s; at least `timeout_s`: never).
+    pub stuck_after_s: f64,
+    /// How far the UAV must move to count as moving (m).
+    pub stuck_radius_m: f64,
     /// Keep every agent-frame query of every episode (`cgd simulate --record-queries`): the
     /// states the planner visits, for the expert to label (DAgger, `cgd generate` with
     /// `distribution = "flight"`).
@@ -273,6 +293,8 @@ impl Default for LoopConfig {
             goal_backoff_step_m: 0.05,
             path_segment_s: 0.25,
             sample_period_s: 0.01,
+            stuck_after_s: 10.0,
+            stuck_radius_m: 0.2,
             record_queries: false,
         }
     }
@@ -331,7 +353,12 @@ pub struct WorldConfig {
     pub start_yaw_rad: f64,
     pub goal: [f64; 3],
     pub limits: Limits,
+    /// The listed obstacles (none allowed with a forest).
     pub obstacles: Vec<ObstacleConfig>,
+    /// `[world.forest]`: boxes drawn per episode over a region around the flight, after the
+    /// listed obstacles (both apply).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub forest: Option<ForestConfig>,
 }
 
 impl Default for WorldConfig {
@@ -342,6 +369,7 @@ impl Default for WorldConfig {
             goal: [10.0, 0.0, 0.0],
             limits: Limits::TRAINING,
             obstacles: vec![ObstacleConfig::default()],
+            forest: None,
         }
     }
 }
@@ -350,8 +378,10 @@ fn default_episodes() -> usize {
     20
 }
 
+pub mod forest;
 pub mod growth;
 mod ranges;
+pub use forest::{ForestConfig, MAX_FOREST_OBSTACLES};
 pub use growth::GrowthConfig;
 pub use ranges::*;
 

@@ -176,6 +176,11 @@ fn the_issues_configs_are_refused_by_field() {
     for shipped in [
         include_str!("../../../configs/sim/single.toml"),
         include_str!("../../../configs/sim/corridor.toml"),
+        include_str!("../../../configs/sim/crowd-20.toml"),
+        include_str!("../../../configs/sim/forest-10.toml"),
+        include_str!("../../../configs/sim/forest-50.toml"),
+        include_str!("../../../configs/sim/forest-100.toml"),
+        include_str!("../../../configs/sim/forest-200.toml"),
     ] {
         let config: SimConfig = cgd_io::parse_toml(shipped, "shipped").unwrap();
         // checkpoints are resolved from the repository root; the numbers alone here
@@ -185,5 +190,133 @@ fn the_issues_configs_are_refused_by_field() {
             expert: None,
         }];
         rowless.validate(Path::new("shipped")).unwrap();
+    }
+}
+
+/// A forest world with no listed obstacles.
+const FOREST: &str = r#"
+episodes = 2
+[loop]
+timeout_s = 30.0
+[world]
+goal = [20.0, 0.0, 0.0]
+obstacles = []
+[world.forest]
+count = 30
+moving_share = 0.65
+lateral_half_width_m = 3.0
+vertical_half_width_m = 1.0
+[[rows]]
+kind = "expert"
+"#;
+
+/// Every bad forest setting, a start on the goal and a world with no box at all are refused
+/// at load on one line naming the file and the field; the documented bound passes.
+#[test]
+fn bad_forests_are_refused_by_field() {
+    let parsed = SimConfig::parse(FOREST, Path::new("f.toml")).unwrap();
+    assert_eq!(parsed.world.forest.as_ref().map(|f| f.count), Some(30));
+    let bound = crate::config::MAX_FOREST_OBSTACLES;
+    let ok = with(FOREST, "count", &bound.to_string());
+    assert!(SimConfig::parse(&ok, Path::new("f.toml")).is_ok());
+    for (key, value, field) in [
+        ("count", &*(bound + 1).to_string(), "world.forest.count"),
+        ("count", "0", "world.obstacles"),
+        ("moving_share", "1.5", "world.forest.moving_share"),
+        ("moving_share", "-0.1", "world.forest.moving_share"),
+        ("moving_share", "nan", "world.forest.moving_share"),
+        (
+            "lateral_half_width_m",
+            "0.0",
+            "world.forest.lateral_half_width_m",
+        ),
+        (
+            "lateral_half_width_m",
+            "-2.0",
+            "world.forest.lateral_half_width_m",
+        ),
+        (
+            "vertical_half_width_m",
+            "-1.0",
+            "world.forest.vertical_half_width_m",
+        ),
+        (
+            "vertical_half_width_m",
+            "inf",
+            "world.forest.vertical_half_width_m",
+        ),
+        ("goal", "[0.0, 0.0, 0.0]", "world.goal"),
+        ("goal", "[0.05, 0.0, 0.0]", "world.goal"),
+    ] {
+        let text = with(FOREST, key, value);
+        let e = SimConfig::parse(&text, Path::new("f.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with(&format!("f.toml: field `{field}`: ")),
+            "{key} = {value}: {e}"
+        );
+        assert_eq!(e.lines().count(), 1, "{e}");
+    }
+    for (line, field) in [
+        ("along_before_m = -1.0", "world.forest.along_before_m"),
+        (
+            "pillar_size_m = [0.8, 0.8, 0.0]",
+            "world.forest.pillar_size_m",
+        ),
+        ("period_s = [0.0, 8.0]", "world.forest.period_s"),
+        ("amplitude_m = [1.0, 0.5]", "world.forest.amplitude_m"),
+    ] {
+        let text = FOREST.replace("[world.forest]", &format!("[world.forest]\n{line}"));
+        let e = SimConfig::parse(&text, Path::new("f.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with(&format!("f.toml: field `{field}`: ")), "{e}");
+    }
+    // an unknown forest key is refused naming it
+    let text = FOREST.replace("[world.forest]", "[world.forest]\ntrees = 3");
+    let e = SimConfig::parse(&text, Path::new("f.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("f.toml") && e.contains("trees"), "{e}");
+    assert_eq!(e.lines().count(), 1, "{e}");
+}
+
+/// Every shipped forest tier draws its first episodes' worlds: the tier's count of boxes, the
+/// documented share of them moving, none on the start or the goal.
+#[test]
+fn the_forest_tiers_draw_their_worlds() {
+    for (text, count) in [
+        (include_str!("../../../configs/sim/forest-10.toml"), 10),
+        (include_str!("../../../configs/sim/forest-50.toml"), 50),
+        (include_str!("../../../configs/sim/forest-100.toml"), 100),
+        (include_str!("../../../configs/sim/forest-200.toml"), 200),
+    ] {
+        let config: SimConfig = cgd_io::parse_toml(text, "shipped").unwrap();
+        assert_eq!(config.episodes, 10);
+        let l = &config.loop_;
+        let episode_s = l.timeout_s + crate::world::PREDICTION_HORIZON_S + 1.0;
+        for i in 0..2 {
+            let world = crate::world::draw_world(
+                &config.world,
+                i,
+                config.seed + i as u64,
+                episode_s,
+                l.path_segment_s,
+                "shipped",
+            )
+            .unwrap();
+            assert_eq!(world.obstacles.len(), count);
+            let moving = world
+                .families
+                .iter()
+                .filter(|f| **f == crate::config::Family::Trefoil)
+                .count();
+            assert_eq!(moving, (count as f64 * 0.65).round() as usize);
+            assert!(world
+                .obstacles
+                .iter()
+                .all(|o| !o.contains(&world.start.position, 0.0) && !o.contains(&world.goal, 0.0)));
+        }
     }
 }

@@ -62,7 +62,10 @@
 //! (the obstacle's clock shifted by the piece's start). A collision ends the episode at the end
 //! of the stretch in which it begins (so the deepest penetration is that stretch's);
 //! `flight_time_s` is then the first instant inside. Success is checked at the replanning
-//! instants: within `goal_tolerance_m` of the goal at under `goal_speed_m_s`. Path length and
+//! instants: within `goal_tolerance_m` of the goal at under `goal_speed_m_s`; so is `stuck`:
+//! a UAV not at the goal whose position at every instant of the last `stuck_after_s` lies
+//! within `stuck_radius_m` of where it was at their start (a timeout due at the same instant
+//! wins). Path length and
 //! FOV are sampled every `sample_period_s`; the jerk integral and the limit use are exact, the
 //! limit use per axis of the WORLD ([`crate::limit_use`]: what the user's limits promise); a
 //! flight whose use exceeds 1 (beyond a 1e-9 rounding allowance) is a limit violation.
@@ -112,6 +115,9 @@ pub enum Outcome {
     Collision,
     Timeout,
     Failure,
+    /// Away from the goal, the UAV stayed within `[loop] stuck_radius_m` of one point for
+    /// `stuck_after_s`.
+    Stuck,
 }
 
 impl Outcome {
@@ -121,6 +127,7 @@ impl Outcome {
             Outcome::Collision => "collision",
             Outcome::Timeout => "timeout",
             Outcome::Failure => "failure",
+            Outcome::Stuck => "stuck",
         }
     }
 }
@@ -300,6 +307,9 @@ pub fn run_episode(
     let mut safety = CollisionReport::CLEAR;
     let mut queries = Vec::new();
     let mut fallbacks = Vec::new();
+    // where the UAV has stayed (within `stuck_radius_m`) since when: `stuck` after
+    // `stuck_after_s`
+    let (mut still_at_m, mut still_since_s) = (world.start.position, 0.0);
     let end_s = loop {
         let current = pieces.len() - 1;
         let state = state_at(&pieces[current].trajectory, t - pieces[current].t_start_s);
@@ -311,6 +321,12 @@ pub fn run_episode(
         }
         if t >= config.timeout_s - 1e-9 {
             record.outcome = Outcome::Timeout;
+            break t;
+        }
+        if (state.position - still_at_m).norm() > config.stuck_radius_m {
+            (still_at_m, still_since_s) = (state.position, t);
+        } else if t - still_since_s >= config.stuck_after_s - 1e-9 {
+            record.outcome = Outcome::Stuck;
             break t;
         }
         // frozen: the k-th instant is exactly k Δ (no drift), and each stretch starts where

@@ -19,8 +19,9 @@
 //! centre over the whole episode (clamped uniform cubic, knots over `[0, T]`; held at its end
 //! beyond `T`). Piece `k` is flown from `t_start` to `t_end` (= the next piece's `t_start`):
 //! the UAV is at `trajectory.position(t − t_start)`, held at the trajectory's end point when
-//! `t − t_start` exceeds `t_final` (hovering). `outcome` is `success`, `collision`, `timeout` or
-//! `failure`; a failure adds `reason`. `tracking` (only with `prediction = "tracked"`) holds
+//! `t − t_start` exceeds `t_final` (hovering). `outcome` is `success`, `collision`, `timeout`,
+//! `failure` or `stuck` (away from the goal, within `[loop] stuck_radius_m` of one point for
+//! `stuck_after_s`); a failure adds `reason`. `tracking` (only with `prediction = "tracked"`) holds
 //! one entry per replanning instant `t`: per obstacle, the noisy centres measured since the
 //! previous instant (world time, m) and the Kalman filter's estimate at `t` — centre,
 //! velocity (absent from a single measurement), acceleration (constant-acceleration model),

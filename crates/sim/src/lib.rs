@@ -5,8 +5,9 @@
 //! local goal with each obstacle's predicted path ([`episode`]; exact, constant velocity or a
 //! Kalman filter's over noisy measurements: [`predict`]); a new plan is committed only if
 //! it is reported feasible and the exact test finds it clear of every predicted obstacle. Each
-//! episode ends in success, collision (decided exactly against the true paths), timeout or
-//! failure (a planner error). [`run`] runs every row of a config over the same worlds, writes
+//! episode ends in success, collision (decided exactly against the true paths), timeout,
+//! stuck (the UAV stayed put, away from the goal, for `[loop] stuck_after_s`) or failure (a
+//! planner error). [`run`] runs every row of a config over the same worlds, writes
 //! `episodes/ROW/NNN.json` ([`flight`]) and `summary.md/.csv/.json`, and resumes a killed run.
 
 pub mod config;
@@ -24,8 +25,8 @@ pub mod world;
 use std::path::PathBuf;
 
 pub use config::{
-    AgentBox, Clock, Family, LoopConfig, ObstacleConfig, Prediction, SimConfig, TrackingConfig,
-    TrackingModel, WorldConfig,
+    AgentBox, Clock, Family, ForestConfig, LoopConfig, ObstacleConfig, Prediction, SimConfig,
+    TrackingConfig, TrackingModel, WorldConfig,
 };
 pub use episode::{
     run_episode, Episode, EpisodeRecord, ExpertPlanner, Fallback, LocalPlanner, Outcome, Piece,
@@ -84,5 +85,7 @@ pub enum SimError {
 mod commit_tests;
 #[cfg(test)]
 mod config_tests;
+#[cfg(test)]
+mod stuck_tests;
 #[cfg(test)]
 mod tests;

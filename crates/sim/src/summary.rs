@@ -26,6 +26,9 @@ pub struct RowSummary {
     pub collision_pct: f64,
     pub timeout_pct: f64,
     pub failure_pct: f64,
+    /// Episodes that ended `stuck` (%).
+    #[serde(default)]
+    pub stuck_pct: f64,
     /// Deepest penetration over every episode (m).
     pub deepest_penetration_m: f64,
     /// Means over the successful episodes (None without one).
@@ -115,6 +118,7 @@ pub(crate) fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
         collision_pct: pct(Outcome::Collision),
         timeout_pct: pct(Outcome::Timeout),
         failure_pct: pct(Outcome::Failure),
+        stuck_pct: pct(Outcome::Stuck),
         deepest_penetration_m: records
             .iter()
             .map(|r| r.max_penetration_m)
@@ -198,15 +202,16 @@ impl SimReport {
             l.timeout_s,
             l.local_goal_m
         ));
-        s.push_str("| row | success % | collision % | timeout % | failure % | deepest pen. (m) | flight time (s) | path (m) | jerk ∫ | limit use | over limits | min clearance (m) | plan ms mean / p50 / p99 / max | past Δ % | fallbacks % | kept blocked | FOV % |\n");
-        s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+        s.push_str("| row | success % | collision % | timeout % | stuck % | failure % | deepest pen. (m) | flight time (s) | path (m) | jerk ∫ | limit use | over limits | min clearance (m) | plan ms mean / p50 / p99 / max | past Δ % | fallbacks % | kept blocked | FOV % |\n");
+        s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
         for r in &self.rows {
             s.push_str(&format!(
-                "| {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} | {:.2} | {} | {:.3} | {:.1} / {:.1} / {:.1} / {:.1} | {:.1} | {:.1} | {} | {:.0} |\n",
+                "| {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} | {:.2} | {} | {:.3} | {:.1} / {:.1} / {:.1} / {:.1} | {:.1} | {:.1} | {} | {:.0} |\n",
                 r.label,
                 r.success_pct,
                 r.collision_pct,
                 r.timeout_pct,
+                r.stuck_pct,
                 r.failure_pct,
                 r.deepest_penetration_m,
                 opt(r.mean_flight_time_s, 2),
@@ -225,6 +230,10 @@ impl SimReport {
                 r.fov_pct
             ));
         }
+        s.push_str(&format!(
+            "\nStuck: the UAV stayed within {} m of one point for {} s away from the goal (`[loop] stuck_radius_m`, `stuck_after_s`).\n",
+            l.stuck_radius_m, l.stuck_after_s
+        ));
         s.push_str("\nLimit use is the largest |value| / limit per world axis (velocity, acceleration, jerk) or of the yaw rate over every flight, exact; over limits counts the episodes above 1. Kept blocked counts the fallbacks whose kept plan was not clear of the judged obstacles until the hover horizon (`[loop] hover_horizon_s`, by default the 10 s prediction horizon; its hover included).\n");
         s.push_str("\nFlight time, path length and jerk integral are means over the successful episodes; planning times are wall times of every query");
         if l.clock == Clock::Frozen {
@@ -297,11 +306,11 @@ impl SimReport {
 
     /// One line per row (CSV).
     pub fn csv(&self) -> String {
-        let mut s = String::from("label,slug,kind,checkpoint,modules,start_step,episodes,success_pct,collision_pct,timeout_pct,failure_pct,deepest_penetration_m,mean_flight_time_s,mean_path_length_m,mean_jerk_integral,max_limit_use,limit_violations,min_clearance_m,planning_ms_mean,planning_ms_p50,planning_ms_p99,planning_ms_max,queries,past_period_pct,fallback_pct,kept_plan_blocked,fov_pct\n");
+        let mut s = String::from("label,slug,kind,checkpoint,modules,start_step,episodes,success_pct,collision_pct,timeout_pct,failure_pct,stuck_pct,deepest_penetration_m,mean_flight_time_s,mean_path_length_m,mean_jerk_integral,max_limit_use,limit_violations,min_clearance_m,planning_ms_mean,planning_ms_p50,planning_ms_p99,planning_ms_max,queries,past_period_pct,fallback_pct,kept_plan_blocked,fov_pct\n");
         let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         for r in &self.rows {
             s.push_str(&format!(
-                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 r.label.replace('"', "\"\""),
                 r.slug,
                 r.kind,
@@ -315,6 +324,7 @@ impl SimReport {
                 r.collision_pct,
                 r.timeout_pct,
                 r.failure_pct,
+                r.stuck_pct,
                 r.deepest_penetration_m,
                 o(r.mean_flight_time_s),
                 o(r.mean_path_length_m),

@@ -4,6 +4,8 @@
 
 use std::path::Path;
 
+use nalgebra::Vector3;
+
 use super::*;
 
 /// Most episodes per row a run may be asked for (`episodes`, `--episodes`, Python's
@@ -35,7 +37,8 @@ pub const MAX_WORLD_M: f64 = cgd_scenario::file::MAX_COORDINATE_M;
 /// Longest obstacle period (s).
 pub const MAX_OBSTACLE_PERIOD_S: f64 = 1e6;
 
-/// Most obstacles in a world.
+/// Most `[[world.obstacles]]` entries in a world (a `[world.forest]` adds up to
+/// [`MAX_FOREST_OBSTACLES`]).
 pub const MAX_OBSTACLES: usize = 100;
 
 /// `episodes` when it is in `1..=MAX_EPISODES`, else why not.
@@ -153,6 +156,20 @@ impl SimConfig {
             l.timeout_s / l.sample_period_s,
             MAX_SAMPLES,
         )?;
+        within(
+            "loop.stuck_after_s",
+            l.stuck_after_s,
+            true,
+            0.0,
+            MAX_TIMEOUT_S,
+        )?;
+        within(
+            "loop.stuck_radius_m",
+            l.stuck_radius_m,
+            false,
+            0.0,
+            MAX_WORLD_M,
+        )?;
         let tracking = l.tracking.clone().unwrap_or_default();
         let tracked = l.prediction == Prediction::Tracked;
         tracking
@@ -215,12 +232,28 @@ impl SimConfig {
             0.0,
             m.yaw_rate,
         )?;
-        if w.obstacles.is_empty() || w.obstacles.len() > MAX_OBSTACLES {
+        let forest_count = w.forest.as_ref().map_or(0, |f| f.count);
+        if w.obstacles.len() > MAX_OBSTACLES || w.obstacles.len() + forest_count == 0 {
             return Err(bad(
                 "world.obstacles",
                 format!(
-                    "give 1 to {MAX_OBSTACLES} [[world.obstacles]] entries, got {}",
+                    "give 1 to {MAX_OBSTACLES} [[world.obstacles]] entries (or a [world.forest] with count >= 1), got {}",
                     w.obstacles.len()
+                ),
+            ));
+        }
+        if let Some(forest) = &w.forest {
+            forest
+                .check(MAX_WORLD_M, MAX_OBSTACLE_PERIOD_S)
+                .map_err(|(f, reason)| bad(&f, reason))?;
+        }
+        let apart = (Vector3::from(w.goal) - Vector3::from(w.start)).norm();
+        if apart <= l.goal_tolerance_m {
+            return Err(bad(
+                "world.goal",
+                format!(
+                    "{apart} m from the start, within loop.goal_tolerance_m = {} m: nothing to fly",
+                    l.goal_tolerance_m
                 ),
             ));
         }
