@@ -60,7 +60,8 @@ impl From<InferenceScheduler> for cgd_models::SchedulerKind {
 pub enum Command {
     /// Write one scenario (a planning query) drawn from a distribution, as JSON.
     Scenario {
-        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
+        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3, id-multi-5 (3 or 5 obstacles)
+        /// or id-forest (the id scene and a forest of 20 more boxes).
         #[arg(long, default_value = "id")]
         dist: String,
         /// Seed of the draw (the same seed always gives the same scenario).
@@ -180,7 +181,8 @@ pub enum Command {
         /// Scenario file; otherwise one is drawn with --dist and --seed.
         #[arg(long)]
         scenario: Option<PathBuf>,
-        /// Distribution of the drawn scenario: id, ood-goal, ood-tight, id-multi-3 or id-multi-5.
+        /// Distribution of the drawn scenario: id, ood-goal, ood-tight, id-multi-3, id-multi-5 or
+        /// id-forest.
         #[arg(long, default_value = "id")]
         dist: String,
         /// Seed of the drawn scenario and of the sampler's noise (default 0; without it, the
@@ -265,7 +267,8 @@ pub enum Command {
         /// `cgd sample --checkpoint` finds one.
         #[arg(required = true, num_args = 1..)]
         checkpoints: Vec<PathBuf>,
-        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
+        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3, id-multi-5 (3 or 5 obstacles)
+        /// or id-forest (the id scene and a forest of 20 more boxes).
         #[arg(long, default_value = "id")]
         dist: String,
         /// Modules, comma-separated: goal,tf,collision,qp,safe (or all, none); `safe` needs `qp`.

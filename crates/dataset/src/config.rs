@@ -24,7 +24,8 @@ pub struct DatasetConfig {
     pub name: String,
     /// Output file; `datasets/<name>.mcap` when absent.
     pub output: Option<PathBuf>,
-    /// Scenario distribution: `id`, `ood-goal`, `ood-tight`, `id-multi-3`, `id-multi-5`, or
+    /// Scenario distribution: `id`, `ood-goal`, `ood-tight`, `id-multi-3`, `id-multi-5`,
+    /// `id-forest`, or
     /// `flight` (the scenarios are read from `queries`).
     pub distribution: Distribution,
     /// `flight` only: a JSON-lines file of agent-frame scenarios, one scenario file per line

@@ -322,7 +322,7 @@ pub fn message_schema() -> Value {
             "schema_version": {"type": "integer", "const": SCHEMA_VERSION},
             "index": count,
             "scenario_seed": count,
-            "distribution": {"type": "string", "enum": ["id", "ood-goal", "ood-tight", "id-multi-3", "id-multi-5", "flight"]},
+            "distribution": {"type": "string", "enum": ["id", "ood-goal", "ood-tight", "id-multi-3", "id-multi-5", "id-forest", "flight"]},
             "observation": {"type": "array", "items": number,
                             "minItems": OBSERVATION_DIM, "maxItems": OBSERVATION_DIM,
                             "description": "v0 (3), a0 (3), yaw_dot0 (1), goal (3), obstacle path control points (30), inflated box size (3); SI units, not normalised"},

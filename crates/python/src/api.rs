@@ -37,7 +37,14 @@ fn named(argument: &str) -> impl Fn(String) -> ApiError + '_ {
 }
 
 /// The distributions `cgd scenario`, `generate` and `eval` draw from by seed.
-pub const DISTRIBUTIONS: [&str; 5] = ["id", "ood-goal", "ood-tight", "id-multi-3", "id-multi-5"];
+pub const DISTRIBUTIONS: [&str; 6] = [
+    "id",
+    "ood-goal",
+    "ood-tight",
+    "id-multi-3",
+    "id-multi-5",
+    "id-forest",
+];
 
 /// Scenario `seed` of `distribution`, as `cgd scenario --dist D --seed S` writes it.
 pub fn scenario(distribution: &str, seed: u64) -> Result<Value, ApiError> {

@@ -148,7 +148,8 @@ fn numpy_array<'py>(py: Python<'py>, value: &Value) -> PyResult<Option<Bound<'py
     }
 }
 
-/// Scenario `seed` of `distribution` (id, ood-goal, ood-tight, id-multi-3, id-multi-5), as
+/// Scenario `seed` of `distribution` (id, ood-goal, ood-tight, id-multi-3, id-multi-5,
+/// id-forest), as
 /// `cgd scenario --dist DISTRIBUTION --seed SEED` writes it (docs/formats.md).
 #[pyfunction]
 #[pyo3(signature = (distribution = "id", seed = 0))]

@@ -33,7 +33,8 @@ def test_a_scenario_is_the_json_of_formats_md_and_the_same_for_the_same_seed():
     assert s == cgd.scenario("id", 3) != cgd.scenario("id", 4)
     assert set(s) >= {"start", "goal", "limits"}
     assert json.loads(json.dumps(s)) == s  # plain lists, no numpy inside a scenario
-    assert set(cgd.DISTRIBUTIONS) == {"id", "ood-goal", "ood-tight", "id-multi-3", "id-multi-5"}
+    assert set(cgd.DISTRIBUTIONS) == {"id", "ood-goal", "ood-tight", "id-multi-3", "id-multi-5",
+                                  "id-forest"}
     for d in cgd.DISTRIBUTIONS:
         cgd.scenario(d, 0)
 

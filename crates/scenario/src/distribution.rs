@@ -1,6 +1,9 @@
 //! Seeded scenario samplers for the distributions of docs/scenarios.md (`id`, `ood-goal`,
-//! `ood-tight`, `id-multi-3`, `id-multi-5`), with every number in one config struct whose
-//! defaults that page lists.
+//! `ood-tight`, `id-multi-3`, `id-multi-5`, `id-forest`), with every number in one config
+//! struct whose defaults that page lists. The forest of `id-forest` is drawn in [`forest`].
+
+mod forest;
+pub use forest::MAX_FOREST_OBSTACLES;
 
 use cgd_trajectory::{BSpline, InitialState, Limits};
 use nalgebra::{DMatrix, DVector, Vector3};
@@ -29,6 +32,10 @@ pub enum Distribution {
     /// An `id` scene with 4 more obstacles (5 in all).
     #[serde(rename = "id-multi-5")]
     IdMulti5,
+    /// An `id` scene with a seeded forest of static pillars and moving cubes around it
+    /// (`forest_*` of [`DistributionConfig`]: by default 20 more boxes, 65 % on trefoils).
+    #[serde(rename = "id-forest")]
+    IdForest,
     /// The agent-frame queries of closed-loop flights (`cgd simulate --record-queries`): read
     /// from a file, never drawn ([`DistributionConfig::sample`] refuses it).
     Flight,
@@ -46,10 +53,12 @@ impl Distribution {
             Self::OodTight => "ood-tight",
             Self::IdMulti3 => "id-multi-3",
             Self::IdMulti5 => "id-multi-5",
+            Self::IdForest => "id-forest",
             Self::Flight => "flight",
         }
     }
-    /// How many obstacles a scene of this distribution has.
+    /// How many obstacles a scene of this distribution has before a forest (`id-forest` adds
+    /// [`DistributionConfig::forest_obstacles`] to its one).
     pub fn obstacle_count(&self) -> usize {
         match self {
             Self::IdMulti3 => 3,
@@ -68,9 +77,10 @@ impl std::str::FromStr for Distribution {
             "ood-tight" => Ok(Self::OodTight),
             "id-multi-3" => Ok(Self::IdMulti3),
             "id-multi-5" => Ok(Self::IdMulti5),
+            "id-forest" => Ok(Self::IdForest),
             "flight" => Ok(Self::Flight),
             other => Err(format!(
-                "unknown distribution `{other}` (expected id, ood-goal, ood-tight, id-multi-3, id-multi-5 or flight)"
+                "unknown distribution `{other}` (expected id, ood-goal, ood-tight, id-multi-3, id-multi-5, id-forest or flight)"
             )),
         }
     }
@@ -125,6 +135,22 @@ pub struct DistributionConfig {
     /// ... and the least gap between two boxes at planning time, per axis (m): no two boxes
     /// of a scene overlap, so a passage between them stays possible.
     pub extra_obstacle_gap_m: f64,
+    /// `id-forest`: boxes added around the `id` scene (at most [`MAX_FOREST_OBSTACLES`]) ...
+    pub forest_obstacles: usize,
+    /// ... the share of them (rounded) that are cubes of `obstacle_side_m` on trefoils, the
+    /// rest static pillars ([0, 1]) ...
+    pub forest_moving_share: f64,
+    /// ... spread uniformly over the region from `forest_along_margin_m` before the start to
+    /// as far past the goal along the start→goal line, within `forest_lateral_half_width_m`
+    /// of it sideways and `forest_vertical_half_width_m` up or down (m) ...
+    pub forest_along_margin_m: f64,
+    pub forest_lateral_half_width_m: f64,
+    pub forest_vertical_half_width_m: f64,
+    /// ... a pillar's world x, y, z sizes before inflation (m) ...
+    pub forest_pillar_size_m: [f64; 3],
+    /// ... and a cube's trefoil scale (m) and period (s), drawn per cube.
+    pub forest_trefoil_amplitude_m: [f64; 2],
+    pub forest_trefoil_period_s: [f64; 2],
     /// |v0| <= this × v_max; |a0| <= this × a_max; |yaw_dot0| <= this × yaw-rate max.
     pub initial_velocity_fraction: f64,
     pub initial_acceleration_fraction: f64,
@@ -152,6 +178,14 @@ impl Default for DistributionConfig {
             extra_obstacle_fraction: [0.15, 0.95],
             extra_obstacle_lateral_offset_m: [0.7, 1.6],
             extra_obstacle_gap_m: 0.3,
+            forest_obstacles: 20,
+            forest_moving_share: 0.65,
+            forest_along_margin_m: 3.0,
+            forest_lateral_half_width_m: 6.0,
+            forest_vertical_half_width_m: 1.0,
+            forest_pillar_size_m: [0.8, 0.8, 4.0],
+            forest_trefoil_amplitude_m: [0.5, 1.0],
+            forest_trefoil_period_s: [8.0, 12.0],
             initial_velocity_fraction: 0.5,
             initial_acceleration_fraction: 0.3,
             initial_yaw_rate_fraction: 0.2,
@@ -172,6 +206,10 @@ impl DistributionConfig {
     /// from the line by `extra_obstacle_lateral_offset_m` in a uniformly drawn direction, and
     /// kept `extra_obstacle_gap_m` clear of every other box at planning time (redrawn up to
     /// 100 times each). The first obstacle stays the `id` one.
+    ///
+    /// `id-forest`: the `id` scene, then `forest_obstacles` boxes over the `forest_*` region
+    /// (see [`forest`]), each kept clear of the start and the goal as the `id` obstacle
+    /// (redrawn up to 100 times each; they may overlap each other).
     pub fn sample(&self, dist: Distribution, seed: u64) -> Result<Scenario, ScenarioError> {
         if dist == Distribution::Flight {
             return Err(ScenarioError::Sampler(
@@ -215,6 +253,9 @@ impl DistributionConfig {
                     complete = false;
                     break;
                 }
+            }
+            if complete && dist == Distribution::IdForest {
+                complete = self.add_forest(&mut scenario, &mut rng, &clear_of)?;
             }
             if complete && scenario.validate("sampler").is_ok() {
                 return Ok(scenario);
@@ -369,6 +410,7 @@ fn dist_salt(dist: Distribution) -> u64 {
         Distribution::OodTight => 0x7167_7167,
         Distribution::IdMulti3 => 0x3333_1d1d,
         Distribution::IdMulti5 => 0x5555_1d1d,
+        Distribution::IdForest => 0xf0e5_1d1d,
         Distribution::Flight => 0xf119_4700,
     }
 }
@@ -495,7 +537,11 @@ mod tests {
 
     #[test]
     fn distribution_names_parse() {
-        for d in Distribution::ALL.into_iter().chain(Distribution::MULTI) {
+        for d in Distribution::ALL
+            .into_iter()
+            .chain(Distribution::MULTI)
+            .chain([Distribution::IdForest])
+        {
             assert_eq!(d.name().parse::<Distribution>().unwrap(), d);
             let toml_name = serde_json::to_string(&d).unwrap();
             assert_eq!(toml_name, format!("\"{}\"", d.name()));
