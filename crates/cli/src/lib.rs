@@ -292,10 +292,14 @@ pub enum Command {
     /// Fly it: closed-loop replanning around moving obstacles, one episode per drawn world,
     /// for every row of a simulation config (resumable).
     ///
+    /// Each episode ends success, collision, timeout, stuck (the UAV stayed within
+    /// `[loop] stuck_radius_m` of one point for `stuck_after_s`, away from the goal) or
+    /// failure. The forest tiers: configs/sim/forest-{10,50,100,200}.toml (`[world.forest]`).
+    ///
     /// Paths in the config are taken from the current directory, and a row's shipped
     /// checkpoint that is not there is the copy compiled into cgd, as for `cgd eval`.
     Simulate {
-        /// Simulation config, e.g. configs/sim/single.toml.
+        /// Simulation config, e.g. configs/sim/single.toml or configs/sim/forest-50.toml.
         #[arg(long)]
         config: PathBuf,
         /// Run only these rows: indices, slugs or labels, comma-separated.
