@@ -1,6 +1,7 @@
 //! The sim config's ranges: extreme time values, tiny periods and huge sizes are refused at
 //! load, at once, naming the file and the field; what is accepted is bounded in the work one
-//! episode does.
+//! episode does. A `[world.forest]` is held to its ranges the same way, and every shipped
+//! config (the forest tiers too) is within them.
 
 use std::path::Path;
 use std::time::Instant;
@@ -317,6 +318,52 @@ fn the_forest_tiers_draw_their_worlds() {
                 .obstacles
                 .iter()
                 .all(|o| !o.contains(&world.start.position, 0.0) && !o.contains(&world.goal, 0.0)));
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(128))]
+    /// Any forest share and region is accepted exactly when the share is in [0, 1], the
+    /// lateral half width in (0, 10000] m and the vertical one in [0, 10000] m; otherwise it is
+    /// refused on one line naming the file and that field.
+    #[test]
+    fn forest_shares_and_regions_are_accepted_only_within_their_ranges(
+        share in prop_oneof![Just(f64::NAN), Just(-0.0), Just(1.0), Just(1.0 + 1e-12), -2.0f64..3.0],
+        lateral in extreme(),
+        vertical in prop_oneof![extreme(), Just(-1e-9)],
+    ) {
+        let mut text = FOREST.to_string();
+        for (key, v) in [
+            ("moving_share", share),
+            ("lateral_half_width_m", lateral),
+            ("vertical_half_width_m", vertical),
+        ] {
+            let v = if v.is_nan() { "nan".to_string() } else { format!("{v:?}") };
+            text = with(&text, key, &v);
+        }
+        let share_ok = (0.0..=1.0).contains(&share);
+        let lateral_ok = lateral > 0.0 && lateral <= 1e4;
+        let vertical_ok = (0.0..=1e4).contains(&vertical);
+        match SimConfig::parse(&text, Path::new("f.toml")) {
+            Ok(_) => prop_assert!(share_ok && lateral_ok && vertical_ok),
+            Err(e) => {
+                let e = e.to_string();
+                let field = if !share_ok {
+                    "moving_share"
+                } else if !lateral_ok {
+                    "lateral_half_width_m"
+                } else {
+                    "vertical_half_width_m"
+                };
+                prop_assert!(!(share_ok && lateral_ok && vertical_ok), "{}", e);
+                prop_assert!(
+                    e.starts_with(&format!("f.toml: field `world.forest.{field}`: ")),
+                    "{}",
+                    e
+                );
+                prop_assert_eq!(e.lines().count(), 1);
+            }
         }
     }
 }
