@@ -61,7 +61,8 @@ impl From<InferenceScheduler> for cgd_models::SchedulerKind {
 pub enum Command {
     /// Write one scenario (a planning query) drawn from a distribution, as JSON.
     Scenario {
-        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
+        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3, id-multi-5 (3 or 5 obstacles)
+        /// or id-forest (the id scene and a forest of 20 more boxes).
         #[arg(long, default_value = "id")]
         dist: String,
         /// Seed of the draw (the same seed always gives the same scenario).
@@ -181,7 +182,8 @@ pub enum Command {
         /// Scenario file; otherwise one is drawn with --dist and --seed.
         #[arg(long)]
         scenario: Option<PathBuf>,
-        /// Distribution of the drawn scenario: id, ood-goal, ood-tight, id-multi-3 or id-multi-5.
+        /// Distribution of the drawn scenario: id, ood-goal, ood-tight, id-multi-3, id-multi-5 or
+        /// id-forest.
         #[arg(long, default_value = "id")]
         dist: String,
         /// Seed of the drawn scenario and of the sampler's noise (default 0; without it, the
@@ -266,7 +268,8 @@ pub enum Command {
         /// `cgd sample --checkpoint` finds one.
         #[arg(required = true, num_args = 1..)]
         checkpoints: Vec<PathBuf>,
-        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3 or id-multi-5 (3 or 5 obstacles).
+        /// Scenario distribution: id, ood-goal, ood-tight, id-multi-3, id-multi-5 (3 or 5 obstacles)
+        /// or id-forest (the id scene and a forest of 20 more boxes).
         #[arg(long, default_value = "id")]
         dist: String,
         /// Modules, comma-separated: goal,tf,collision,qp,safe (or all, none); `safe` needs `qp`.
@@ -290,10 +293,14 @@ pub enum Command {
     /// Fly it: closed-loop replanning around moving obstacles, one episode per drawn world,
     /// for every row of a simulation config (resumable).
     ///
+    /// Each episode ends success, collision, timeout, stuck (the UAV stayed within
+    /// `[loop] stuck_radius_m` of one point for `stuck_after_s`, away from the goal) or
+    /// failure. The forest tiers: configs/sim/forest-{10,50,100,200}.toml (`[world.forest]`).
+    ///
     /// Paths in the config are taken from the current directory, and a row's shipped
     /// checkpoint that is not there is the copy compiled into cgd, as for `cgd eval`.
     Simulate {
-        /// Simulation config, e.g. configs/sim/single.toml.
+        /// Simulation config, e.g. configs/sim/single.toml or configs/sim/forest-50.toml.
         #[arg(long)]
         config: PathBuf,
         /// Run only these rows: indices, slugs or labels, comma-separated.

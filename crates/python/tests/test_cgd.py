@@ -33,7 +33,8 @@ def test_a_scenario_is_the_json_of_formats_md_and_the_same_for_the_same_seed():
     assert s == cgd.scenario("id", 3) != cgd.scenario("id", 4)
     assert set(s) >= {"start", "goal", "limits"}
     assert json.loads(json.dumps(s)) == s  # plain lists, no numpy inside a scenario
-    assert set(cgd.DISTRIBUTIONS) == {"id", "ood-goal", "ood-tight", "id-multi-3", "id-multi-5"}
+    assert set(cgd.DISTRIBUTIONS) == {"id", "ood-goal", "ood-tight", "id-multi-3", "id-multi-5",
+                                  "id-forest"}
     for d in cgd.DISTRIBUTIONS:
         cgd.scenario(d, 0)
 
@@ -198,7 +199,8 @@ def test_simulate_flies_one_episode_and_returns_the_summary(tmp_path):
     (row,) = summary["rows"]
     assert row["checkpoint"] == "embedded:mlp-flight"
     assert row["episodes"] == 1
-    assert row["success_pct"] + row["collision_pct"] + row["timeout_pct"] + row["failure_pct"] == 100
+    assert (row["success_pct"] + row["collision_pct"] + row["timeout_pct"] + row["stuck_pct"]
+            + row["failure_pct"]) == 100
     assert (tmp_path / "flights" / "summary.json").is_file()
     with pytest.raises(ValueError, match="--rows: "):
         cgd.simulate(config, rows=["no-such-row"], episodes=1, out=tmp_path / "other")
