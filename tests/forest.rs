@@ -45,16 +45,16 @@ fn a_forest_scene_is_seeded_and_its_expert_plan_is_proved() {
     let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(metrics["collision"], false);
     assert_eq!(metrics["certificate"], "valid", "{metrics}");
-    // the certificate holds a plane set for every one of the 21 boxes
+    // the certificate covers every one of the 21 boxes: seven segment planes, or one far
+    // plane for a box the plan cannot reach
     let plan_value: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
-    assert_eq!(
-        plan_value["certificate"]["planes"]
+    let count = |key: &str| {
+        plan_value["certificate"][key]
             .as_array()
-            .unwrap()
-            .len(),
-        21 * 7
-    );
+            .map_or(0, |a| a.len())
+    };
+    assert_eq!(count("planes") + 7 * count("far"), 21 * 7);
     let o = cgd(&["scenario", "--dist", "forest", "--seed", "1"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("id-forest"), "{}", stderr(&o));

@@ -140,6 +140,7 @@ pub fn certify(
     extend_certificate(
         &empty,
         &[],
+        &[],
         &all,
         position,
         obstacles,
@@ -149,13 +150,15 @@ pub fn certify(
 
 /// The certificate of `position` against every obstacle of `obstacles`, from `local`, a
 /// certificate against some of them (`local_indices[k]`: the index in `obstacles` of its
-/// obstacle `k`): its planes renumbered, and for each obstacle of `others` (its index and a
+/// obstacle `k`): its planes renumbered, the far planes `given` (made for a box that holds the
+/// plan's control points, as [`far_plane`] makes them), and for each obstacle of `others` (its index and a
 /// box that holds it over `[0, t_f]`, such as [`Obstacle::bound_until`]) a far plane where the
 /// plan cannot reach that box, [`PlaneFinder`]'s planes where it can. Verified against every
 /// obstacle before it is returned; `None` when some segment has no plane.
 pub fn extend_certificate(
     local: &Certificate,
     local_indices: &[usize],
+    given: &[FarPlane],
     others: &[(usize, cgd_scenario::Aabb)],
     position: &cgd_trajectory::BSpline<3>,
     obstacles: &[Obstacle],
@@ -163,21 +166,8 @@ pub fn extend_certificate(
 ) -> Option<Certificate> {
     let q = certificate::position_points(position)?;
     let t_final_s = position.t_final_s();
-    let renumber = |k: usize| local_indices.get(k).copied();
-    let mut planes: Vec<SegmentPlane> = Vec::with_capacity(local.planes.len());
-    for plane in &local.planes {
-        planes.push(SegmentPlane {
-            obstacle: renumber(plane.obstacle)?,
-            ..*plane
-        });
-    }
-    let mut far: Vec<FarPlane> = Vec::with_capacity(local.far.len() + others.len());
-    for plane in &local.far {
-        far.push(FarPlane {
-            obstacle: renumber(plane.obstacle)?,
-            ..*plane
-        });
-    }
+    let (mut planes, mut far) = renumbered(local, local_indices, given.len() + others.len())?;
+    far.extend_from_slice(given);
     let plan = cgd_scenario::Aabb::of_points(q.iter());
     let mut reachable: Vec<usize> = Vec::new();
     for &(o, bound) in others {
@@ -203,4 +193,56 @@ pub fn extend_certificate(
     let certificate = Certificate::with_far(planes, far, obstacles);
     verify(&certificate, position, obstacles).ok()?;
     Some(certificate)
+}
+
+/// [`extend_certificate`] when every obstacle of `others` gets a far plane, without the
+/// check: each such plane lies in the gap between the plan's control-point box and a box that
+/// holds the obstacle over `[0, t_f]`, so it separates them by construction (and `local` was
+/// checked when it was made). `None` when the plan may reach one of them: then
+/// [`extend_certificate`] is the way. [`verify`] checks the result like any other.
+pub fn extend_with_far_planes(
+    local: &Certificate,
+    local_indices: &[usize],
+    given: &[FarPlane],
+    others: &[(usize, cgd_scenario::Aabb)],
+    position: &cgd_trajectory::BSpline<3>,
+    obstacles: &[Obstacle],
+) -> Option<Certificate> {
+    let q = certificate::position_points(position)?;
+    let (planes, mut far) = renumbered(local, local_indices, given.len() + others.len())?;
+    far.extend_from_slice(given);
+    let plan = cgd_scenario::Aabb::of_points(q.iter());
+    for &(o, bound) in others {
+        obstacles.get(o)?;
+        far.push(far_plane(o, &plan, &bound)?);
+    }
+    Some(Certificate::with_far(planes, far, obstacles))
+}
+
+/// The planes of `local` with their obstacles renumbered by `local_indices` (`None` when one
+/// names an obstacle beyond them), room left for `more` far planes.
+fn renumbered(
+    local: &Certificate,
+    local_indices: &[usize],
+    more: usize,
+) -> Option<(Vec<SegmentPlane>, Vec<FarPlane>)> {
+    let renumber = |k: usize| local_indices.get(k).copied();
+    let planes = local
+        .planes
+        .iter()
+        .map(|plane| {
+            Some(SegmentPlane {
+                obstacle: renumber(plane.obstacle)?,
+                ..*plane
+            })
+        })
+        .collect::<Option<Vec<_>>>()?;
+    let mut far: Vec<FarPlane> = Vec::with_capacity(local.far.len() + more);
+    for plane in &local.far {
+        far.push(FarPlane {
+            obstacle: renumber(plane.obstacle)?,
+            ..*plane
+        });
+    }
+    Some((planes, far))
 }

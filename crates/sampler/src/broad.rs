@@ -7,6 +7,7 @@
 //! planned again with those obstacles added, at most [`MAX_WIDENINGS`] times, and then against
 //! the whole scene. Obstacles a plan cannot reach change nothing about it.
 
+use std::cmp::Ordering;
 use std::time::Instant;
 
 use cgd_scenario::{Aabb, LocalScene, Obstacle, Scenario};
@@ -90,42 +91,79 @@ fn widen(
         .iter()
         .map(|&o| (o, whole.obstacles[o].bound_until(longest_s)))
         .collect();
+    // The box of every rollout's control points: a far obstacle apart from it is apart from
+    // each rollout, and one plane serves them all; the others are taken rollout by rollout.
+    let plans: Vec<Option<Aabb>> = plan
+        .rollouts
+        .iter()
+        .map(|r| {
+            r.trajectory
+                .as_ref()
+                .map(|t| Aabb::of_points(t.position.control_points()))
+        })
+        .collect();
+    let all_plans = Aabb::of_points(plans.iter().flatten().flat_map(|b| [&b.lo, &b.hi]));
+    let mut shared: Vec<cgd_safety::FarPlane> = Vec::with_capacity(bounds.len());
+    let mut each: Vec<(usize, Aabb)> = Vec::new();
+    // each far obstacle's distance to every plan (a lower bound on its clearance)
+    let mut distances_m: Vec<(usize, f64)> = Vec::with_capacity(bounds.len());
+    for &(o, bound) in &bounds {
+        match cgd_safety::far_plane(o, &all_plans, &bound) {
+            Some(plane) => shared.push(plane),
+            None => each.push((o, bound)),
+        }
+        distances_m.push((o, bound.distance_m(&all_plans)));
+    }
     let before = plan.best_rollout().map(|r| {
         (
             r.evaluation.is_some_and(|e| e.is_feasible()),
             r.certificate.is_some(),
         )
     });
-    for rollout in &mut plan.rollouts {
+    let best_index = plan.best;
+    for (index, rollout) in plan.rollouts.iter_mut().enumerate() {
         let Some(trajectory) = rollout.trajectory.as_ref() else {
             continue;
         };
         let position = &trajectory.position;
-        let reach = Aabb::of_points(position.control_points());
         rollout.evaluation = rollout.evaluation.map(|e| {
-            // only those that may collide or come closer than the nearest so far
-            let nearer: Vec<&Obstacle> = bounds
+            // only those that may collide or come closer than the nearest so far (NaN keeps
+            // the obstacle)
+            let nearer: Vec<&Obstacle> = distances_m
                 .iter()
-                .filter(|(_, bound)| {
-                    // NaN keeps the obstacle
-                    bound
-                        .distance_m(&reach)
-                        .partial_cmp(&e.safety.min_clearance_m)
-                        != Some(std::cmp::Ordering::Greater)
+                .filter(|(_, d)| {
+                    d.partial_cmp(&e.safety.min_clearance_m) != Some(Ordering::Greater)
                 })
                 .map(|&(o, _)| &whole.obstacles[o])
                 .collect();
             e.with_obstacles(position, &nearer)
         });
         if let Some(certificate) = rollout.certificate.take() {
-            rollout.certificate = cgd_safety::extend_certificate(
-                &certificate,
-                &local.indices,
-                &bounds,
-                position,
-                &whole.obstacles,
-                sweep_samples,
-            );
+            // far planes alone are sound by construction; the chosen rollout's certificate,
+            // the one a plan file carries, is checked whatever it holds
+            let by_construction = (Some(index) != best_index)
+                .then(|| {
+                    cgd_safety::extend_with_far_planes(
+                        &certificate,
+                        &local.indices,
+                        &shared,
+                        &each,
+                        position,
+                        &whole.obstacles,
+                    )
+                })
+                .flatten();
+            rollout.certificate = by_construction.or_else(|| {
+                cgd_safety::extend_certificate(
+                    &certificate,
+                    &local.indices,
+                    &shared,
+                    &each,
+                    position,
+                    &whole.obstacles,
+                    sweep_samples,
+                )
+            });
             if rollout.certificate.is_none() && rollout.status == RolloutStatus::Ok {
                 rollout.status = RolloutStatus::Uncertified(
                     "it reaches an obstacle it was not planned against".into(),

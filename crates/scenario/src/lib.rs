@@ -107,7 +107,9 @@ pub struct Scenario {
     pub start: InitialState,
     pub goal: Vector3<f64>,
     /// Every obstacle of the scene (at least one). Metrics, the expert, the collision guide
-    /// and the safe QP act on all of them; the students observe [`Scenario::observed_obstacle`].
+    /// and the safe QP act on all of them (the planners through the broad phase,
+    /// [`Scenario::local`], which leaves out only obstacles the plan cannot reach); the
+    /// students observe [`Scenario::observed_obstacle`].
     pub obstacles: Vec<Obstacle>,
     pub limits: Limits,
 }

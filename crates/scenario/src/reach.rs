@@ -178,8 +178,10 @@ impl Scenario {
             })
             .collect();
         let scenario = Scenario {
+            start: self.start,
+            goal: self.goal,
             obstacles: indices.iter().map(|&i| self.obstacles[i].clone()).collect(),
-            ..self.clone()
+            limits: self.limits,
         };
         LocalScene { scenario, indices }
     }

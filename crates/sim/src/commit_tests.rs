@@ -65,11 +65,13 @@ fn world_with_a_box_along(x_m: f64, timeout_s: f64) -> World {
     }
 }
 
+/// Three replanning instants, no detours (each instant asks for the straight local goal only).
 fn three_instants(prediction: Prediction) -> LoopConfig {
     LoopConfig {
         period_s: 0.1,
         timeout_s: 0.3,
         prediction,
+        detour_angles_deg: Vec::new(),
         ..LoopConfig::default()
     }
 }
@@ -185,4 +187,87 @@ fn a_local_goal_backs_off_from_a_growing_box_at_its_arrival() {
         let d = g - Vector3::new(3.0, 0.55, 0.0);
         assert!(d.iter().any(|x| x.abs() >= half - 1e-9), "{g:?}");
     }
+}
+
+/// Plans a straight line to any local goal off the straight one (y or z away from 0), and
+/// finds the straight one infeasible.
+struct OnlyDetours {
+    goals: Vec<Vector3<f64>>,
+}
+
+impl LocalPlanner for OnlyDetours {
+    fn propose(
+        &mut self,
+        scenario: &Scenario,
+        _seed: u64,
+    ) -> Result<(Proposal, Vec<String>), String> {
+        let goal = scenario.goal;
+        self.goals.push(goal);
+        if goal.y.abs() < 1e-9 && goal.z.abs() < 1e-9 {
+            return Ok((Proposal::Infeasible("straight".into()), Vec::new()));
+        }
+        let points = (0..10)
+            .map(|k| goal * ((k as f64 - 2.0) / 5.0).clamp(0.0, 1.0))
+            .collect();
+        let trajectory = Trajectory {
+            position: BSpline::new(3, 4.0, points).map_err(|e| e.to_string())?,
+            yaw: BSpline::new(2, 4.0, vec![Vector1::new(0.0); 9]).map_err(|e| e.to_string())?,
+        };
+        Ok((Proposal::Feasible(trajectory), Vec::new()))
+    }
+}
+
+#[test]
+fn a_blocked_straight_local_goal_routes_around_on_the_detour_cone() {
+    // the box far off the path: only the planner's refusal blocks the straight goal
+    let world = world_with_a_box_along(40.0, 0.3);
+    let l = LoopConfig {
+        detour_angles_deg: vec![35.0, 70.0],
+        ..three_instants(Prediction::Exact)
+    };
+    let mut planner = OnlyDetours { goals: Vec::new() };
+    let episode = run_episode(&world, &l, &mut planner, 0, 1);
+    let r = &episode.record;
+    assert!(r.detours >= 1, "{r:?}");
+    assert_eq!(r.fallback_reasons.get("infeasible"), None, "{r:?}");
+    // the first detour tried: 35° to the left of +x, 3 m away, level
+    let first_detour = planner.goals[1];
+    let expected = Vector3::new(35f64.to_radians().cos(), 35f64.to_radians().sin(), 0.0) * 3.0;
+    assert!((first_detour - expected).norm() < 1e-9, "{first_detour:?}");
+    // without detours every instant falls back
+    let mut planner = OnlyDetours { goals: Vec::new() };
+    let hovering = run_episode(
+        &world,
+        &three_instants(Prediction::Exact),
+        &mut planner,
+        0,
+        1,
+    );
+    assert_eq!(hovering.record.detours, 0);
+    assert_eq!(
+        hovering.record.fallback_reasons.get("infeasible"),
+        Some(&hovering.record.replans)
+    );
+}
+
+#[test]
+fn the_detour_directions_are_unit_and_turned_by_their_angles() {
+    let world = world_with_a_box_along(40.0, 0.3);
+    let l = LoopConfig {
+        detour_angles_deg: vec![70.0, 35.0],
+        ..LoopConfig::default()
+    };
+    let p = Vector3::new(1.0, 0.5, 0.0);
+    let directions = crate::episode::detour_directions_for_tests(&world, &l, &p);
+    assert_eq!(directions.len(), 8);
+    let toward = (world.goal - p).normalize();
+    for (k, d) in directions.iter().enumerate() {
+        assert!((d.norm() - 1.0).abs() < 1e-12);
+        let angle = toward.dot(d).clamp(-1.0, 1.0).acos().to_degrees();
+        let expected = if k < 4 { 35.0 } else { 70.0 };
+        assert!((angle - expected).abs() < 1e-9, "{k}: {angle}");
+    }
+    // left, right, up, down
+    assert!(directions[0].y > 0.5 && directions[1].y < -0.3);
+    assert!(directions[2].z > 0.5 && directions[3].z < -0.5);
 }

@@ -26,6 +26,7 @@
 //! goal_tolerance_m = 0.1          # (0, 10000] m
 //! goal_speed_m_s = 0.1            # (0, 100] m/s
 //! goal_backoff_step_m = 0.05      # (0, 10000] m; local_goal_m / it <= 10000
+//! detour_angles_deg = [35.0, 70.0] # each (0, 180], at most 8; [] hovers when blocked
 //! path_segment_s = 0.25           # (0, timeout_s + 11] s; (timeout_s + 11) / it <= 2000
 //! sample_period_s = 0.01          # (0, timeout_s]; timeout_s / it <= 1000000
 //! stuck_after_s = 10.0            # (0, 3600] s within stuck_radius_m of one point: `stuck`
@@ -261,6 +262,12 @@ pub struct LoopConfig {
     pub goal_speed_m_s: f64,
     /// A local goal inside a predicted box is moved back toward the UAV by this step (m).
     pub goal_backoff_step_m: f64,
+    /// Routing around: when the straight local goal is blocked, or no plan to it can be
+    /// committed, local goals turned by each of these angles from the goal's direction are
+    /// tried in turn (deg, in (0, 180], at most 8; each to the left, the right, up and down,
+    /// smallest angle first), as PANTHER and MADER pick among goals on a cone. Empty: hover
+    /// on the kept plan instead.
+    pub detour_angles_deg: Vec<f64>,
     /// Knot spacing of the obstacles' whole-episode paths (s).
     pub path_segment_s: f64,
     /// Sampling period of the non-safety metrics (path length, FOV, limit use) (s).
@@ -291,6 +298,7 @@ impl Default for LoopConfig {
             goal_tolerance_m: 0.1,
             goal_speed_m_s: 0.1,
             goal_backoff_step_m: 0.05,
+            detour_angles_deg: vec![35.0, 70.0],
             path_segment_s: 0.25,
             sample_period_s: 0.01,
             stuck_after_s: 10.0,

@@ -98,6 +98,16 @@ use metrics::flight_metrics;
 pub use planners::{ExpertPlanner, LocalPlanner, Proposal};
 use query::agent_scenario;
 
+/// [`query::detour_directions`], for the tests of other modules.
+#[cfg(test)]
+pub(crate) fn detour_directions_for_tests(
+    world: &World,
+    config: &LoopConfig,
+    p: &Vector3<f64>,
+) -> Vec<Vector3<f64>> {
+    query::detour_directions(world, config, p)
+}
+
 /// One committed plan, in world coordinates: flown from `t_start_s` to `t_end_s` (world time),
 /// the UAV at `trajectory.position(t − t_start_s)`.
 #[derive(Clone, Debug, PartialEq)]
@@ -166,6 +176,9 @@ pub struct EpisodeRecord {
     /// Instants whose new plan was not committed, and why (short keys).
     pub fallbacks: usize,
     pub fallback_reasons: BTreeMap<String, usize>,
+    /// Replans committed to a detour local goal (routing around a blocked straight one).
+    #[serde(default)]
+    pub detours: usize,
     /// Fallbacks whose kept plan was not clear of the judged obstacles from the switch time to
     /// the prediction horizon (its hover after `t_f` included).
     #[serde(default)]
@@ -276,6 +289,7 @@ pub fn run_episode(
         queries: 0,
         fallbacks: 0,
         fallback_reasons: BTreeMap::new(),
+        detours: 0,
         kept_plan_blocked: 0,
         queries_past_period: 0,
         out_of_envelope_queries: 0,
@@ -467,7 +481,7 @@ fn replan(
     tracking: &mut Vec<TrackInstant>,
     query_seed: u64,
     record: &mut EpisodeRecord,
-    queries: Option<&mut Vec<Scenario>>,
+    mut queries: Option<&mut Vec<Scenario>>,
 ) -> (Replan, Vec<Obstacle>) {
     let tau_switch_s = t_switch_s - current.t_start_s;
     let state = state_at(&current.trajectory, tau_switch_s);
@@ -521,51 +535,69 @@ fn replan(
             break 'plan Replan::Skipped;
         }
         record.replans += 1;
-        // The world-aligned frame: the world's per-axis limits hold in it unchanged, so a state
-        // the committed plan reaches (within them) is a valid start.
-        let (frame, scenario) = match agent_scenario(world, config, p, &state, &predicted_world) {
-            Ok(found) => found,
-            Err(why) => break 'plan Replan::Fallback(why),
-        };
-        if let Some(queries) = queries {
-            queries.push(scenario.clone());
-        }
-        let started = Instant::now();
-        let answer = planner.propose(&scenario, query_seed);
-        let ms = started.elapsed().as_secs_f64() * 1e3;
-        record.queries += 1;
-        record.planning_ms.push(ms);
-        if ms > config.period_s * 1e3 {
-            record.queries_past_period += 1;
-        }
-        if let Ok((_, warnings)) = &answer {
-            if !warnings.is_empty() {
-                record.out_of_envelope_queries += 1;
+        // The straight local goal first, then the detours (routing around), each until a plan
+        // can be committed; the last reason is the fallback's.
+        let detours = query::detour_directions(world, config, &p);
+        let mut fallback = "infeasible";
+        for detour in std::iter::once(None).chain(detours.iter().map(Some)) {
+            // The world-aligned frame: the world's per-axis limits hold in it unchanged, so a
+            // state the committed plan reaches (within them) is a valid start.
+            let (frame, scenario) =
+                match agent_scenario(world, config, p, &state, &predicted_world, detour) {
+                    Ok(found) => found,
+                    Err(why) => {
+                        fallback = why;
+                        continue;
+                    }
+                };
+            if let Some(queries) = queries.as_deref_mut() {
+                queries.push(scenario.clone());
             }
-            for w in warnings {
-                let field = w.split(':').next().unwrap_or("").trim();
-                let field = field.split('[').next().unwrap_or(field).to_string();
-                *record.out_of_envelope_fields.entry(field).or_insert(0) += 1;
+            let started = Instant::now();
+            let answer = planner.propose(&scenario, query_seed);
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            record.queries += 1;
+            record.planning_ms.push(ms);
+            if ms > config.period_s * 1e3 {
+                record.queries_past_period += 1;
             }
-        }
-        let trajectory = match answer.map(|(proposal, _)| proposal) {
-            Err(reason) => {
-                break 'plan Replan::Error(format!(
-                    "planner error at t = {t_observe_s:.2} s: {reason}"
-                ))
+            if let Ok((_, warnings)) = &answer {
+                if !warnings.is_empty() {
+                    record.out_of_envelope_queries += 1;
+                }
+                for w in warnings {
+                    let field = w.split(':').next().unwrap_or("").trim();
+                    let field = field.split('[').next().unwrap_or(field).to_string();
+                    *record.out_of_envelope_fields.entry(field).or_insert(0) += 1;
+                }
             }
-            Ok(Proposal::Infeasible(_)) => break 'plan Replan::Fallback("infeasible"),
-            // the query's start yaw is the UAV's relative to the frame: adding φ restores it
-            Ok(Proposal::Feasible(t)) => frame.trajectory_to_world(&t),
-        };
-        // Safe after t_f: the plan's flight and the hover at its end point that follows, until
-        // `hover_horizon_s` (by default the prediction horizon; the window holds the position at
-        // the end point beyond t_f).
-        let until_s = trajectory.t_final_s().max(config.hover_horizon_s);
-        if !clear_of_judged(&trajectory.position, t_switch_s, 0.0, until_s) {
-            break 'plan Replan::Fallback("collides_with_prediction");
+            let trajectory = match answer.map(|(proposal, _)| proposal) {
+                Err(reason) => {
+                    break 'plan Replan::Error(format!(
+                        "planner error at t = {t_observe_s:.2} s: {reason}"
+                    ))
+                }
+                Ok(Proposal::Infeasible(_)) => {
+                    fallback = "infeasible";
+                    continue;
+                }
+                // the query's start yaw is the UAV's relative to the frame: adding φ restores it
+                Ok(Proposal::Feasible(t)) => frame.trajectory_to_world(&t),
+            };
+            // Safe after t_f: the plan's flight and the hover at its end point that follows,
+            // until `hover_horizon_s` (by default the prediction horizon; the window holds the
+            // position at the end point beyond t_f).
+            let until_s = trajectory.t_final_s().max(config.hover_horizon_s);
+            if !clear_of_judged(&trajectory.position, t_switch_s, 0.0, until_s) {
+                fallback = "collides_with_prediction";
+                continue;
+            }
+            if detour.is_some() {
+                record.detours += 1;
+            }
+            break 'plan Replan::Committed(trajectory);
         }
-        Replan::Committed(trajectory)
+        Replan::Fallback(fallback)
     };
     (outcome, predicted_world)
 }

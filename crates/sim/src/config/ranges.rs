@@ -187,6 +187,19 @@ impl SimConfig {
                 ),
             ));
         }
+        if l.detour_angles_deg.len() > 8
+            || l.detour_angles_deg
+                .iter()
+                .any(|a| !(a.is_finite() && *a > 0.0 && *a <= 180.0))
+        {
+            return Err(bad(
+                "loop.detour_angles_deg",
+                format!(
+                    "give at most 8 angles, each in (0, 180] deg, got {:?}",
+                    l.detour_angles_deg
+                ),
+            ));
+        }
         if let Some(growth) = &l.growth {
             growth
                 .check(tracked)

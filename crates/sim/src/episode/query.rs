@@ -6,13 +6,15 @@ use super::*;
 /// The agent-frame scenario of one query in the world-aligned frame at `p` (the quarter turn
 /// nearest the UAV's yaw): the predicted boxes, the local goal (moved back toward the UAV while
 /// inside a predicted box) and the state, its yaw relative to the frame; `Err` names the
-/// fallback (`no_clear_local_goal`, `invalid_agent_scenario`).
+/// fallback (`no_clear_local_goal`, `invalid_agent_scenario`). The local goal lies toward the
+/// goal, or along `detour_world` (a unit direction: routing around) as far as the goal would.
 pub(super) fn agent_scenario(
     world: &World,
     config: &LoopConfig,
     p: Vector3<f64>,
     state: &InitialState,
     predicted_world: &[Obstacle],
+    detour_world: Option<&Vector3<f64>>,
 ) -> Result<(AgentFrame, Scenario), &'static str> {
     let frame = AgentFrame::world_aligned(p, state.yaw);
     let obstacles: Vec<Obstacle> = predicted_world
@@ -35,10 +37,10 @@ pub(super) fn agent_scenario(
         .collect();
     let to_goal = world.goal - p;
     let distance = to_goal.norm();
-    let local_world = if distance <= config.local_goal_m {
-        world.goal
-    } else {
-        p + to_goal * (config.local_goal_m / distance)
+    let local_world = match detour_world {
+        Some(direction) => p + direction * distance.min(config.local_goal_m),
+        None if distance <= config.local_goal_m => world.goal,
+        None => p + to_goal * (config.local_goal_m / distance),
     };
     let mut goal = frame.point_to_agent(&local_world);
     let direction = goal / goal.norm().max(1e-12);
@@ -82,4 +84,43 @@ pub(super) fn agent_scenario(
         return Err("invalid_agent_scenario");
     }
     Ok((frame, scenario))
+}
+
+/// The directions of the detour local goals at `p` (world frame, unit), in the order they are
+/// tried: for each of `config.detour_angles_deg` (smallest first), the goal's direction turned
+/// by it to the left, to the right (about the world's z), up and down.
+pub(super) fn detour_directions(
+    world: &World,
+    config: &LoopConfig,
+    p: &Vector3<f64>,
+) -> Vec<Vector3<f64>> {
+    let Some(toward) = (world.goal - p).try_normalize(1e-9) else {
+        return Vec::new();
+    };
+    let mut angles = config.detour_angles_deg.clone();
+    angles.sort_by(f64::total_cmp);
+    let up = Vector3::z();
+    // the vertical plane holding the goal's direction (none when it is vertical)
+    let side = toward.cross(&up).try_normalize(1e-9);
+    let mut out = Vec::with_capacity(4 * angles.len());
+    for angle_deg in angles {
+        let (sin, cos) = angle_deg.to_radians().sin_cos();
+        let horizontal = Vector3::new(toward.x, toward.y, 0.0);
+        for sign in [1.0, -1.0] {
+            // about z: x' = x cos − y sin, y' = x sin + y cos (sign: left, right)
+            let turned = Vector3::new(
+                horizontal.x * cos - sign * horizontal.y * sin,
+                sign * horizontal.x * sin + horizontal.y * cos,
+                toward.z,
+            );
+            out.extend(turned.try_normalize(1e-9));
+        }
+        if let Some(side) = side {
+            let lift = side.cross(&toward);
+            for sign in [1.0, -1.0] {
+                out.push((toward * cos + lift * (sign * sin)).normalize());
+            }
+        }
+    }
+    out
 }
