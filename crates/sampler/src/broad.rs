@@ -106,13 +106,13 @@ fn widen(
     let mut shared: Vec<cgd_safety::FarPlane> = Vec::with_capacity(bounds.len());
     let mut each: Vec<(usize, Aabb)> = Vec::new();
     // each far obstacle's distance to every plan (a lower bound on its clearance)
-    let mut distances_m: Vec<(usize, f64)> = Vec::with_capacity(bounds.len());
-    for &(o, bound) in &bounds {
-        match cgd_safety::far_plane(o, &all_plans, &bound) {
+    let mut distances_m: Vec<(usize, &Aabb, f64)> = Vec::with_capacity(bounds.len());
+    for (o, bound) in &bounds {
+        match cgd_safety::far_plane(*o, &all_plans, bound) {
             Some(plane) => shared.push(plane),
-            None => each.push((o, bound)),
+            None => each.push((*o, *bound)),
         }
-        distances_m.push((o, bound.distance_m(&all_plans)));
+        distances_m.push((*o, bound, bound.distance_m(&all_plans)));
     }
     let before = plan.best_rollout().map(|r| {
         (
@@ -120,39 +120,36 @@ fn widen(
             r.certificate.is_some(),
         )
     });
-    let best_index = plan.best;
     for (index, rollout) in plan.rollouts.iter_mut().enumerate() {
         let Some(trajectory) = rollout.trajectory.as_ref() else {
             continue;
         };
         let position = &trajectory.position;
+        let this_plan = plans[index].unwrap_or(all_plans);
         rollout.evaluation = rollout.evaluation.map(|e| {
-            // only those that may collide or come closer than the nearest so far (NaN keeps
-            // the obstacle)
+            // only those that may collide or come closer than the nearest so far, to every
+            // plan and then to this one (NaN keeps the obstacle)
+            let within =
+                |d: f64| d.partial_cmp(&e.safety.min_clearance_m) != Some(Ordering::Greater);
             let nearer: Vec<&Obstacle> = distances_m
                 .iter()
-                .filter(|(_, d)| {
-                    d.partial_cmp(&e.safety.min_clearance_m) != Some(Ordering::Greater)
-                })
-                .map(|&(o, _)| &whole.obstacles[o])
+                .filter(|(_, bound, d)| within(*d) && within(bound.distance_m(&this_plan)))
+                .map(|&(o, _, _)| &whole.obstacles[o])
                 .collect();
             e.with_obstacles(position, &nearer)
         });
         if let Some(certificate) = rollout.certificate.take() {
-            // far planes alone are sound by construction; the chosen rollout's certificate,
-            // the one a plan file carries, is checked whatever it holds
-            let by_construction = (Some(index) != best_index)
-                .then(|| {
-                    cgd_safety::extend_with_far_planes(
-                        &certificate,
-                        &local.indices,
-                        &shared,
-                        &each,
-                        position,
-                        &whole.obstacles,
-                    )
-                })
-                .flatten();
+            // far planes alone are sound by construction (each lies in a gap between the
+            // rollouts' box and a box that holds the obstacle; the local certificate was
+            // checked by the safe QP); `cgd check` verifies them as any other
+            let by_construction = cgd_safety::extend_with_far_planes(
+                &certificate,
+                &local.indices,
+                &shared,
+                &each,
+                position,
+                &whole.obstacles,
+            );
             rollout.certificate = by_construction.or_else(|| {
                 cgd_safety::extend_certificate(
                     &certificate,
