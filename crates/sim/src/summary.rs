@@ -65,6 +65,9 @@ pub struct RowSummary {
     /// horizon (its hover included), over every episode.
     #[serde(default)]
     pub kept_plan_blocked: usize,
+    /// Replans committed to a detour local goal (routing around), over every episode.
+    #[serde(default)]
+    pub detours: usize,
     /// Each failure's reason, with its episode.
     pub failures: Vec<String>,
 }
@@ -168,6 +171,7 @@ pub(crate) fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
             all
         }),
         kept_plan_blocked: records.iter().map(|r| r.kept_plan_blocked).sum(),
+        detours: records.iter().map(|r| r.detours).sum(),
         failures: records
             .iter()
             .filter_map(|r| {
@@ -202,11 +206,13 @@ impl SimReport {
             l.timeout_s,
             l.local_goal_m
         ));
-        s.push_str("| row | success % | collision % | timeout % | stuck % | failure % | deepest pen. (m) | flight time (s) | path (m) | jerk ∫ | limit use | over limits | min clearance (m) | plan ms mean / p50 / p99 / max | past Δ % | fallbacks % | kept blocked | FOV % |\n");
-        s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+        s.push_str("| row | success % | collision % | timeout % | stuck % | failure % | deepest pen. (m) | flight time (s) | path (m) | jerk ∫ | limit use | over limits | min clearance (m) | plan ms mean / p50 / p99 / max | past Δ % | fallbacks % | kept blocked | detours | FOV % |\n");
+        s.push_str(
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        );
         for r in &self.rows {
             s.push_str(&format!(
-                "| {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} | {:.2} | {} | {:.3} | {:.1} / {:.1} / {:.1} / {:.1} | {:.1} | {:.1} | {} | {:.0} |\n",
+                "| {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} | {:.2} | {} | {:.3} | {:.1} / {:.1} / {:.1} / {:.1} | {:.1} | {:.1} | {} | {} | {:.0} |\n",
                 r.label,
                 r.success_pct,
                 r.collision_pct,
@@ -227,6 +233,7 @@ impl SimReport {
                 r.past_period_pct,
                 r.fallback_pct,
                 r.kept_plan_blocked,
+                r.detours,
                 r.fov_pct
             ));
         }
@@ -234,7 +241,7 @@ impl SimReport {
             "\nStuck: the UAV stayed within {} m of one point for {} s away from the goal (`[loop] stuck_radius_m`, `stuck_after_s`).\n",
             l.stuck_radius_m, l.stuck_after_s
         ));
-        s.push_str("\nLimit use is the largest |value| / limit per world axis (velocity, acceleration, jerk) or of the yaw rate over every flight, exact; over limits counts the episodes above 1. Kept blocked counts the fallbacks whose kept plan was not clear of the judged obstacles until the hover horizon (`[loop] hover_horizon_s`, by default the 10 s prediction horizon; its hover included).\n");
+        s.push_str("\nLimit use is the largest |value| / limit per world axis (velocity, acceleration, jerk) or of the yaw rate over every flight, exact; over limits counts the episodes above 1. Kept blocked counts the fallbacks whose kept plan was not clear of the judged obstacles until the hover horizon (`[loop] hover_horizon_s`, by default the 10 s prediction horizon; its hover included). Detours counts the replans committed to a detour local goal (`[loop] detour_angles_deg`: routing around a blocked straight one).\n");
         s.push_str("\nFlight time, path length and jerk integral are means over the successful episodes; planning times are wall times of every query");
         if l.clock == Clock::Frozen {
             s.push_str(" (episodes ran in parallel, so they include contention)");
@@ -306,11 +313,11 @@ impl SimReport {
 
     /// One line per row (CSV).
     pub fn csv(&self) -> String {
-        let mut s = String::from("label,slug,kind,checkpoint,modules,start_step,episodes,success_pct,collision_pct,timeout_pct,failure_pct,stuck_pct,deepest_penetration_m,mean_flight_time_s,mean_path_length_m,mean_jerk_integral,max_limit_use,limit_violations,min_clearance_m,planning_ms_mean,planning_ms_p50,planning_ms_p99,planning_ms_max,queries,past_period_pct,fallback_pct,kept_plan_blocked,fov_pct\n");
+        let mut s = String::from("label,slug,kind,checkpoint,modules,start_step,episodes,success_pct,collision_pct,timeout_pct,failure_pct,stuck_pct,deepest_penetration_m,mean_flight_time_s,mean_path_length_m,mean_jerk_integral,max_limit_use,limit_violations,min_clearance_m,planning_ms_mean,planning_ms_p50,planning_ms_p99,planning_ms_max,queries,past_period_pct,fallback_pct,kept_plan_blocked,detours,fov_pct\n");
         let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         for r in &self.rows {
             s.push_str(&format!(
-                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 r.label.replace('"', "\"\""),
                 r.slug,
                 r.kind,
@@ -340,6 +347,7 @@ impl SimReport {
                 r.past_period_pct,
                 r.fallback_pct,
                 r.kept_plan_blocked,
+                r.detours,
                 r.fov_pct
             ));
         }
