@@ -2,7 +2,9 @@
 //! that can come within the UAV's reach ([`cgd_scenario::Scenario::local`]), then every
 //! rollout is checked against the others — its evaluation merged with the exact test's report
 //! of every obstacle it may reach, its certificate extended with a far plane for each obstacle
-//! it cannot ([`cgd_safety::extend_certificate`]). When the chosen rollout reaches an obstacle
+//! it cannot ([`cgd_safety::extend_with_far_planes`]: sound by construction; where a rollout
+//! may reach one, [`cgd_safety::extend_certificate`] adds its segment planes and checks the
+//! whole certificate). When the chosen rollout reaches an obstacle
 //! it was not planned against (it collides, or its certificate does not extend), the query is
 //! planned again with those obstacles added, at most [`MAX_WIDENINGS`] times, and then against
 //! the whole scene. Obstacles a plan cannot reach change nothing about it.
