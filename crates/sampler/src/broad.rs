@@ -60,6 +60,7 @@ impl Planner {
             plan.timing.broad_phase_ms += broad_phase_ms;
             if reached.is_empty() {
                 plan.timing.total_ms = ms(started);
+                self.last_timing = Some(plan.timing);
                 return Ok(plan);
             }
             also.extend(reached);

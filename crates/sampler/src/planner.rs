@@ -37,6 +37,8 @@ pub struct Planner {
     trained_scheduler: Option<DdpmSchedulerConfig>,
     /// What loading the checkpoint found lacking (no envelope, no weight hashes).
     load_warnings: Vec<String>,
+    /// Where the last query's time went.
+    pub(crate) last_timing: Option<ModuleTiming>,
 }
 
 impl Planner {
@@ -58,6 +60,7 @@ impl Planner {
             actions: Vec::new(),
             trained_scheduler,
             load_warnings: Vec::new(),
+            last_timing: None,
         };
         planner.apply_inference_schedule()?;
         planner.check_against_student()?;
@@ -192,6 +195,11 @@ impl Planner {
     /// integrity is unchecked; each is named).
     pub fn load_warnings(&self) -> &[String] {
         &self.load_warnings
+    }
+
+    /// Where the last query's time went (`None` before the first).
+    pub fn last_timing(&self) -> Option<&ModuleTiming> {
+        self.last_timing.as_ref()
     }
 
     /// Attaches the checkpoint's training envelope (for out-of-range warnings).

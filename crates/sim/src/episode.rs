@@ -95,7 +95,7 @@ mod query;
 
 pub use judge::{hover, judged_clear, state_at, JudgedStretch};
 use metrics::flight_metrics;
-pub use planners::{ExpertPlanner, LocalPlanner, Proposal};
+pub use planners::{ExpertPlanner, LocalPlanner, PlanningStages, Proposal};
 use query::agent_scenario;
 
 /// [`query::detour_directions`], for the tests of other modules.
@@ -179,6 +179,9 @@ pub struct EpisodeRecord {
     /// Replans committed to a detour local goal (routing around a blocked straight one).
     #[serde(default)]
     pub detours: usize,
+    /// Where the queries' planning time went, summed over the episode (ms per stage).
+    #[serde(default)]
+    pub planning_stages_ms: PlanningStages,
     /// Fallbacks whose kept plan was not clear of the judged obstacles from the switch time to
     /// the prediction horizon (its hover after `t_f` included).
     #[serde(default)]
@@ -290,6 +293,7 @@ pub fn run_episode(
         fallbacks: 0,
         fallback_reasons: BTreeMap::new(),
         detours: 0,
+        planning_stages_ms: PlanningStages::default(),
         kept_plan_blocked: 0,
         queries_past_period: 0,
         out_of_envelope_queries: 0,
@@ -558,6 +562,9 @@ fn replan(
             let ms = started.elapsed().as_secs_f64() * 1e3;
             record.queries += 1;
             record.planning_ms.push(ms);
+            if let Some(stages) = planner.last_stages() {
+                record.planning_stages_ms = record.planning_stages_ms.plus(&stages);
+            }
             if ms > config.period_s * 1e3 {
                 record.queries_past_period += 1;
             }

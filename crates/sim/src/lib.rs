@@ -30,7 +30,7 @@ pub use config::{
 };
 pub use episode::{
     run_episode, Episode, EpisodeRecord, ExpertPlanner, Fallback, LocalPlanner, Outcome, Piece,
-    Proposal,
+    PlanningStages, Proposal,
 };
 pub use flight::{load_flight, FlightJson};
 pub use predict::{ObstaclePrediction, Predictor};

@@ -36,9 +36,7 @@ pub(crate) enum Maker {
 impl Maker {
     pub(crate) fn make(&self) -> Result<Box<dyn LocalPlanner>, String> {
         match self {
-            Maker::Expert(config) => Ok(Box::new(ExpertPlanner {
-                config: config.clone(),
-            })),
+            Maker::Expert(config) => Ok(Box::new(ExpertPlanner::new(config.clone()))),
             Maker::Student {
                 student,
                 config,

@@ -86,16 +86,7 @@ fn a_uav_that_flies_is_not_stuck_and_the_summary_counts_stuck_episodes() {
     };
     // a 2 s window is shorter than the flight, which moves on well within it
     let l = quick_loop(2.0);
-    let flown = run_episode(
-        &world,
-        &l,
-        &mut ExpertPlanner {
-            config: config.clone(),
-        },
-        0,
-        7,
-    )
-    .record;
+    let flown = run_episode(&world, &l, &mut ExpertPlanner::new(config.clone()), 0, 7).record;
     assert_eq!(flown.outcome, Outcome::Success, "{flown:?}");
     assert!(flown.flight_time_s > 2.0, "{}", flown.flight_time_s);
     let stuck = run_episode(&world, &l, &mut NeverPlans, 1, 8).record;

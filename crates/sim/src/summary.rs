@@ -68,6 +68,10 @@ pub struct RowSummary {
     /// Replans committed to a detour local goal (routing around), over every episode.
     #[serde(default)]
     pub detours: usize,
+    /// Where the planning time went: mean ms per query of each stage, over every query
+    /// (broad phase, network, guides, QP, metrics, the rest).
+    #[serde(default)]
+    pub planning_stages_ms_mean: crate::PlanningStages,
     /// Each failure's reason, with its episode.
     pub failures: Vec<String>,
 }
@@ -172,6 +176,12 @@ pub(crate) fn summarize(row: &Row, records: &[EpisodeRecord]) -> RowSummary {
         }),
         kept_plan_blocked: records.iter().map(|r| r.kept_plan_blocked).sum(),
         detours: records.iter().map(|r| r.detours).sum(),
+        planning_stages_ms_mean: records
+            .iter()
+            .fold(crate::PlanningStages::default(), |acc, r| {
+                acc.plus(&r.planning_stages_ms)
+            })
+            .per(records.iter().map(|r| r.queries).sum()),
         failures: records
             .iter()
             .filter_map(|r| {
@@ -237,6 +247,21 @@ impl SimReport {
                 r.fov_pct
             ));
         }
+        s.push_str("\nPlanning by stage, mean ms per query (broad phase / network / guides / QP / metrics / the rest; the expert's QP is its clarabel solves):");
+        for r in &self.rows {
+            let t = &r.planning_stages_ms_mean;
+            s.push_str(&format!(
+                " {}: {:.2} / {:.2} / {:.2} / {:.2} / {:.2} / {:.2};",
+                r.label,
+                t.broad_phase_ms,
+                t.network_ms,
+                t.guides_ms,
+                t.qp_ms,
+                t.metrics_ms,
+                t.other_ms
+            ));
+        }
+        s.push('\n');
         s.push_str(&format!(
             "\nStuck: the UAV stayed within {} m of one point for {} s away from the goal (`[loop] stuck_radius_m`, `stuck_after_s`).\n",
             l.stuck_radius_m, l.stuck_after_s

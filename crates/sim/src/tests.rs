@@ -44,9 +44,7 @@ fn quick_loop() -> LoopConfig {
 fn expert_flies_around_a_static_box_continuously() {
     let l = quick_loop();
     let world = draw_world(&static_world(), 0, 7, 31.0, l.path_segment_s, "test").unwrap();
-    let mut planner = ExpertPlanner {
-        config: fast_expert(),
-    };
+    let mut planner = ExpertPlanner::new(fast_expert());
     let episode = run_episode(&world, &l, &mut planner, 0, 7);
     let r = &episode.record;
     assert_eq!(r.outcome, Outcome::Success, "{r:?}");
@@ -54,6 +52,13 @@ fn expert_flies_around_a_static_box_continuously() {
     assert!(r.min_clearance_m > 0.0 && r.min_clearance_m < 1.0, "{r:?}");
     assert!(r.path_length_m > 5.0 && r.flight_time_s > 2.0, "{r:?}");
     assert!(episode.pieces.len() > 3, "{}", episode.pieces.len());
+    // the expert's time by stage: its QP solves and the rest, together at most the planning
+    // time measured around each query
+    let stages = &r.planning_stages_ms;
+    assert!(stages.qp_ms > 0.0 && stages.other_ms > 0.0, "{stages:?}");
+    assert_eq!(stages.network_ms, 0.0);
+    let measured_ms: f64 = r.planning_ms.iter().sum();
+    assert!(stages.qp_ms + stages.other_ms <= measured_ms * (1.0 + 1e-9), "{stages:?}");
     // pieces tile the flight and join continuously (position and velocity, 1e-9)
     assert_eq!(episode.pieces[0].t_start_s, 0.0);
     for pair in episode.pieces.windows(2) {
@@ -219,9 +224,7 @@ fn a_planner_error_ends_the_episode_as_a_failure_with_its_reason() {
     let l = quick_loop();
     let world = draw_world(&static_world(), 0, 7, 31.0, l.path_segment_s, "test").unwrap();
     let mut planner = FailsOnFourth {
-        inner: ExpertPlanner {
-            config: fast_expert(),
-        },
+        inner: ExpertPlanner::new(fast_expert()),
         calls: 0,
     };
     let episode = run_episode(&world, &l, &mut planner, 0, 7);
@@ -246,9 +249,7 @@ fn constant_velocity_prediction_and_the_wall_clock_fly_continuously() {
         ..quick_loop()
     };
     let world = draw_world(&w, 1, 3, 31.0, l.path_segment_s, "test").unwrap();
-    let mut planner = ExpertPlanner {
-        config: fast_expert(),
-    };
+    let mut planner = ExpertPlanner::new(fast_expert());
     let episode = run_episode(&world, &l, &mut planner, 1, 3);
     assert!(episode.record.queries > 3, "{:?}", episode.record);
     for pair in episode.pieces.windows(2) {
@@ -419,9 +420,7 @@ fn a_diagonal_flight_keeps_the_worlds_limits_on_world_axes() {
     w.start_yaw_rad = std::f64::consts::FRAC_PI_4;
     let world = draw_world(&w, 0, 7, 31.0, l.path_segment_s, "test").unwrap();
     let mut planner = Recorder {
-        inner: ExpertPlanner {
-            config: fast_expert(),
-        },
+        inner: ExpertPlanner::new(fast_expert()),
         velocities: Vec::new(),
     };
     let episode = run_episode(&world, &l, &mut planner, 0, 7);
