@@ -57,8 +57,8 @@ def test_the_default_planner_plans_a_certified_plan_with_numpy_trajectories(ddpm
     assert plan["start_step"] == 1
     timing = plan["timing"]
     assert timing["total_ms"] > 0
-    assert set(timing) == {"network_ms", "goal_ms", "tf_guide_ms", "collision_guide_ms",
-                           "qp_ms", "metrics_ms", "total_ms"}
+    assert set(timing) == {"broad_phase_ms", "network_ms", "goal_ms", "tf_guide_ms",
+                           "collision_guide_ms", "qp_ms", "metrics_ms", "total_ms"}
     assert len(plan["rollouts"]) == 8
     assert all(r["status"]["kind"] in {"ok", "qp_failed", "uncertified", "non_finite"}
                for r in plan["rollouts"])

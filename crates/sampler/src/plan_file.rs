@@ -53,7 +53,7 @@ impl Planner {
             "start_step": self.config().goal_conditioning.start_step,
             "best_rollout": plan.best,
             "timing": {
-                "network_ms": t.network_ms, "goal_ms": t.goal_ms, "tf_guide_ms": t.tf_guide_ms,
+                "broad_phase_ms": t.broad_phase_ms, "network_ms": t.network_ms, "goal_ms": t.goal_ms, "tf_guide_ms": t.tf_guide_ms,
                 "collision_guide_ms": t.collision_guide_ms, "qp_ms": t.qp_ms,
                 "metrics_ms": t.metrics_ms, "total_ms": t.total_ms,
             },

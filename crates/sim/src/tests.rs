@@ -58,7 +58,10 @@ fn expert_flies_around_a_static_box_continuously() {
     assert!(stages.qp_ms > 0.0 && stages.other_ms > 0.0, "{stages:?}");
     assert_eq!(stages.network_ms, 0.0);
     let measured_ms: f64 = r.planning_ms.iter().sum();
-    assert!(stages.qp_ms + stages.other_ms <= measured_ms * (1.0 + 1e-9), "{stages:?}");
+    assert!(
+        stages.qp_ms + stages.other_ms <= measured_ms * (1.0 + 1e-9),
+        "{stages:?}"
+    );
     // pieces tile the flight and join continuously (position and velocity, 1e-9)
     assert_eq!(episode.pieces[0].t_start_s, 0.0);
     for pair in episode.pieces.windows(2) {
