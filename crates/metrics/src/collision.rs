@@ -217,22 +217,7 @@ pub fn try_exact_collision_window(
     obstacle: &Obstacle,
     window: &CollisionWindow,
 ) -> Result<CollisionReport, ExactCollisionError> {
-    validate(position, obstacle)?;
-    let CollisionWindow {
-        obstacle_time_offset_s,
-        from_s,
-        until_s,
-    } = *window;
-    if !(obstacle_time_offset_s.is_finite() && from_s + obstacle_time_offset_s >= -1e-9) {
-        return Err(ExactCollisionError::NonFinite(
-            "window obstacle_time_offset_s (must be finite, with from_s + offset >= 0)",
-        ));
-    }
-    if !(from_s.is_finite() && until_s.is_finite() && from_s >= 0.0 && until_s > from_s) {
-        return Err(ExactCollisionError::NonFinite(
-            "window span (need 0 <= from_s < until_s, finite)",
-        ));
-    }
+    validate_window(position, obstacle, window)?;
     let half_size_m: [f64; 3] = std::array::from_fn(|axis| 0.5 * obstacle.inflated_size[axis]);
     let intervals = relative_intervals(position, obstacle, window)?;
     let faces: Vec<Faces> = intervals.iter().map(Faces::of).collect();
@@ -291,6 +276,31 @@ pub fn try_exact_collision_window(
         ));
     }
     Ok(report)
+}
+
+/// What [`try_exact_collision_window`] refuses: the inputs and the window.
+pub(crate) fn validate_window(
+    position: &BSpline<3>,
+    obstacle: &Obstacle,
+    window: &CollisionWindow,
+) -> Result<(), ExactCollisionError> {
+    validate(position, obstacle)?;
+    let CollisionWindow {
+        obstacle_time_offset_s,
+        from_s,
+        until_s,
+    } = *window;
+    if !(obstacle_time_offset_s.is_finite() && from_s + obstacle_time_offset_s >= -1e-9) {
+        return Err(ExactCollisionError::NonFinite(
+            "window obstacle_time_offset_s (must be finite, with from_s + offset >= 0)",
+        ));
+    }
+    if !(from_s.is_finite() && until_s.is_finite() && from_s >= 0.0 && until_s > from_s) {
+        return Err(ExactCollisionError::NonFinite(
+            "window span (need 0 <= from_s < until_s, finite)",
+        ));
+    }
+    Ok(())
 }
 
 fn validate(position: &BSpline<3>, obstacle: &Obstacle) -> Result<(), ExactCollisionError> {

@@ -13,7 +13,8 @@ use cgd_trajectory::BSpline;
 use crate::collision::{exact_collision_window, CollisionReport, CollisionWindow};
 
 /// How far apart (m, on some axis) two bounds must be for the broad phase to skip the exact
-/// test: far above the rounding of any coordinate a scene holds.
+/// test: far above the rounding of the coordinates a scene holds (a scenario file's are within
+/// 1e4 m, a simulated world's within 1e4 m too; rounding reaches 1e-9 m only beyond 1e6 m).
 pub const SKIP_MARGIN_M: f64 = 1e-9;
 
 /// The control-point box of `position`: it holds the curve over `[0, t_f]` and its hover.
@@ -22,9 +23,20 @@ fn plan_bound(position: &BSpline<3>) -> Aabb {
 }
 
 /// How far the obstacle's bound over the window is from the plan's (m), when apart by more
-/// than [`SKIP_MARGIN_M`]; `None` when they may meet (or a coordinate is not finite).
-fn separation_m(plan: &Aabb, obstacle: &Obstacle, window: &CollisionWindow) -> Option<f64> {
+/// than [`SKIP_MARGIN_M`]; `None` when they may meet, or when the exact test would refuse the
+/// input (then it reports a collision, which no skip may hide), or a coordinate is not finite.
+fn separation_m(
+    position: &BSpline<3>,
+    plan: &Aabb,
+    obstacle: &Obstacle,
+    window: &CollisionWindow,
+) -> Option<f64> {
+    crate::collision::validate_window(position, obstacle, window).ok()?;
     let bound = obstacle.bound_until(window.obstacle_time_offset_s + window.until_s);
+    let finite = |b: &Aabb| b.lo.iter().chain(b.hi.iter()).all(|c| c.is_finite());
+    if !(finite(&bound) && finite(plan)) {
+        return None;
+    }
     let apart = bound.apart_from(plan, SKIP_MARGIN_M);
     let distance_m = bound.distance_m(plan);
     (apart && distance_m.is_finite() && distance_m > 0.0).then_some(distance_m)
@@ -43,7 +55,7 @@ pub fn scene_collision_from(
     let mut report = base;
     let mut apart: Vec<(f64, &Obstacle)> = Vec::new();
     for o in obstacles {
-        match separation_m(&plan, o, window) {
+        match separation_m(position, &plan, o, window) {
             None => report = report.merge(exact_collision_window(position, o, window)),
             Some(distance_m) => apart.push((distance_m, o)),
         }
@@ -77,7 +89,7 @@ pub fn scene_clear_window(
 ) -> bool {
     let plan = plan_bound(position);
     obstacles.iter().all(|o| {
-        separation_m(&plan, o, window).is_some()
+        separation_m(position, &plan, o, window).is_some()
             || !exact_collision_window(position, o, window).collision
     })
 }
@@ -165,6 +177,20 @@ mod tests {
         let far = Obstacle::fixed(Vector3::new(0.0, 500.0, 0.0), Vector3::repeat(1.0));
         let window = CollisionWindow::whole(broken.t_final_s());
         assert!(scene_collision_window(&broken, std::slice::from_ref(&far), &window).collision);
-        assert!(!scene_clear_window(&broken, &[far], &window));
+        assert!(!scene_clear_window(
+            &broken,
+            std::slice::from_ref(&far),
+            &window
+        ));
+        // an infinite coordinate on one axis, the box far on another: still the exact test's
+        // verdict (undecided: a collision)
+        let mut points = t.position.control_points().to_vec();
+        points[4].x = f64::INFINITY;
+        let infinite = BSpline::new(3, t.position.t_final_s(), points).unwrap();
+        assert!(scene_collision_window(&infinite, std::slice::from_ref(&far), &window).collision);
+        // a growth the exact test refuses (negative) is never skipped either
+        let shrinking = far.with_growth(Growth::uniform(-1.0, 0.0));
+        let whole = CollisionWindow::whole(t.position.t_final_s());
+        assert!(!scene_clear_window(&t.position, &[shrinking], &whole));
     }
 }

@@ -123,6 +123,7 @@ fn widen(
             r.certificate.is_some(),
         )
     });
+    let best_index = plan.best;
     for (index, rollout) in plan.rollouts.iter_mut().enumerate() {
         let Some(trajectory) = rollout.trajectory.as_ref() else {
             continue;
@@ -144,21 +145,32 @@ fn widen(
         if let Some(certificate) = rollout.certificate.take() {
             // far planes alone are sound by construction (each lies in a gap between the
             // rollouts' box and a box that holds the obstacle; the local certificate was
-            // checked by the safe QP); `cgd check` verifies them as any other
+            // checked by the safe QP); `cgd check` verifies them as any other, and so does
+            // the filter below for the chosen rollout
+            // the obstacles no plane serves for every rollout: bound over this one's t_f
+            let each_here: Vec<(usize, Aabb)> = each
+                .iter()
+                .map(|&(o, _)| (o, whole.obstacles[o].bound_until(trajectory.t_final_s())))
+                .collect();
             let by_construction = cgd_safety::extend_with_far_planes(
                 &certificate,
                 &local.indices,
                 &shared,
-                &each,
+                &each_here,
                 position,
                 &whole.obstacles,
-            );
+            )
+            // the chosen rollout's, which a plan file carries, is checked as `cgd check` will
+            .filter(|c| {
+                Some(index) != best_index
+                    || cgd_safety::verify(c, position, &whole.obstacles).is_ok()
+            });
             rollout.certificate = by_construction.or_else(|| {
                 cgd_safety::extend_certificate(
                     &certificate,
                     &local.indices,
                     &shared,
-                    &each,
+                    &each_here,
                     position,
                     &whole.obstacles,
                     sweep_samples,

@@ -183,9 +183,14 @@ impl Scenario {
         let segment = reach::Aabb::of_points([&self.start.position, &self.goal]);
         let mut best = (0, f64::INFINITY);
         for (i, o) in self.obstacles.iter().enumerate() {
-            let lower_bound_m =
-                reach::Aabb::of_points(o.path.control_points()).distance_m(&segment);
-            if lower_bound_m > best.1 * (1.0 + 1e-12) + 1e-12 {
+            let path = reach::Aabb::of_points(o.path.control_points());
+            let lower_bound_m = path.distance_m(&segment);
+            // rounding of both distances scales with the coordinates involved
+            let scale_m = [path.lo, path.hi, segment.lo, segment.hi]
+                .iter()
+                .map(|v| v.amax())
+                .fold(1.0, f64::max);
+            if lower_bound_m > best.1 + 1e-12 * (scale_m + best.1) {
                 continue;
             }
             let d = closest(o);

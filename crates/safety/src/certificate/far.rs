@@ -15,8 +15,10 @@ use serde::{Deserialize, Serialize};
 use super::{scaled_plane, CertificateError, ObstacleTrack, SegmentPlane, ROUNDING_RELATIVE};
 use crate::planes::SEGMENTS;
 
-/// The smallest gap (m) a far plane is written for: far above what rounding could hide at
-/// any scale a scene holds, so that [`verify_far`] finds it.
+/// The smallest gap (m) a far plane is written for: far above what rounding could hide for
+/// coordinates within 1e6 m (a scenario file's are within 1e4 m), so that [`verify_far`]
+/// finds it; beyond that a far plane may fail the check, which then refuses it (never the
+/// other way round).
 pub const FAR_GAP_M: f64 = 1e-6;
 
 /// One plane of a certificate that holds for every segment of the plan.

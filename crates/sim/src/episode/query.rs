@@ -88,7 +88,9 @@ pub(super) fn agent_scenario(
 
 /// The directions of the detour local goals at `p` (world frame, unit), in the order they are
 /// tried: for each of `config.detour_angles_deg` (smallest first), the goal's direction turned
-/// by it to the left, to the right (about the world's z), up and down.
+/// by it about the world's z to the left and to the right (for a climbing direction the angle
+/// between them is then smaller; none for a vertical one), and in its vertical plane up and
+/// down.
 pub(super) fn detour_directions(
     world: &World,
     config: &LoopConfig,
@@ -106,7 +108,13 @@ pub(super) fn detour_directions(
     for angle_deg in angles {
         let (sin, cos) = angle_deg.to_radians().sin_cos();
         let horizontal = Vector3::new(toward.x, toward.y, 0.0);
-        for sign in [1.0, -1.0] {
+        // a vertical goal direction has no left and right
+        let sideways: &[f64] = if horizontal.norm() > 1e-9 {
+            &[1.0, -1.0]
+        } else {
+            &[]
+        };
+        for &sign in sideways {
             // about z: x' = x cos − y sin, y' = x sin + y cos (sign: left, right)
             let turned = Vector3::new(
                 horizontal.x * cos - sign * horizontal.y * sin,
