@@ -6,7 +6,7 @@
 //! reached, at most [`MAX_WIDENINGS`] times, and then against the whole scene. Obstacles a plan
 //! cannot reach change nothing about it.
 
-use cgd_scenario::{Aabb, LocalScene, Obstacle, Scenario};
+use cgd_scenario::{LocalScene, Obstacle, Scenario};
 
 use crate::search::plan_scene;
 use crate::{Demonstration, ExpertConfig, ExpertError, ExpertOutcome};
@@ -95,18 +95,12 @@ fn judge(
         (Some(a), Some(b)) => a.evaluation.cost.total <= b.evaluation.cost.total,
         _ => false,
     };
-    let reached: Vec<usize> = far
+    let mut reached: Vec<usize> = dropped
         .iter()
-        .copied()
-        .filter(|&o| {
-            dropped.iter().any(|d| {
-                let plan = Aabb::of_points(d.trajectory.position.control_points());
-                !whole.obstacles[o]
-                    .bound_until(d.trajectory.t_final_s())
-                    .apart_from(&plan, cgd_safety::FAR_GAP_M)
-            })
-        })
+        .flat_map(|d| whole.reached_by(far, &d.trajectory.position, cgd_safety::FAR_GAP_M))
         .collect();
+    reached.sort_unstable();
+    reached.dedup();
     outcome.demonstrations = kept;
     if cheapest_dropped {
         (None, reached)

@@ -151,9 +151,9 @@ pub fn certify(
 /// The certificate of `position` against every obstacle of `obstacles`, from `local`, a
 /// certificate against some of them (`local_indices[k]`: the index in `obstacles` of its
 /// obstacle `k`): its planes renumbered, the far planes `given` (made for a box that holds the
-/// plan's control points, as [`far_plane`] makes them), and for each obstacle of `others` (its index and a
-/// box that holds it over `[0, t_f]`, such as [`Obstacle::bound_until`]) a far plane where the
-/// plan cannot reach that box, [`PlaneFinder`]'s planes where it can. Verified against every
+/// plan's control points, as [`far_plane`] makes them), and for each obstacle of `others` (its
+/// index and a box that holds it over `[0, t_f]`, such as [`Obstacle::bound_until`]) a far
+/// plane where the plan cannot reach that box, [`PlaneFinder`]'s planes where it can. Verified against every
 /// obstacle before it is returned; `None` when some segment has no plane.
 pub fn extend_certificate(
     local: &Certificate,
@@ -166,17 +166,8 @@ pub fn extend_certificate(
 ) -> Option<Certificate> {
     let q = certificate::position_points(position)?;
     let t_final_s = position.t_final_s();
-    let (mut planes, mut far) = renumbered(local, local_indices, given.len() + others.len())?;
-    far.extend_from_slice(given);
-    let plan = cgd_scenario::Aabb::of_points(q.iter());
-    let mut reachable: Vec<usize> = Vec::new();
-    for &(o, bound) in others {
-        obstacles.get(o)?;
-        match far_plane(o, &plan, &bound) {
-            Some(plane) => far.push(plane),
-            None => reachable.push(o),
-        }
-    }
+    let (mut planes, far, reachable) =
+        with_far_planes(local, local_indices, given, others, &q, obstacles)?;
     if !reachable.is_empty() {
         let near: Vec<Obstacle> = reachable.iter().map(|&o| obstacles[o].clone()).collect();
         let finder = PlaneFinder::new(&near, sweep_samples_per_segment, 0.0);
@@ -209,14 +200,36 @@ pub fn extend_with_far_planes(
     obstacles: &[Obstacle],
 ) -> Option<Certificate> {
     let q = certificate::position_points(position)?;
+    let (planes, far, reachable) =
+        with_far_planes(local, local_indices, given, others, &q, obstacles)?;
+    reachable
+        .is_empty()
+        .then(|| Certificate::with_far(planes, far, obstacles))
+}
+
+/// The planes of `local` renumbered, `given`, and a far plane for each obstacle of `others`
+/// the plan's control points `q` cannot reach; those it may reach are returned apart. `None`
+/// when an index names no obstacle.
+fn with_far_planes(
+    local: &Certificate,
+    local_indices: &[usize],
+    given: &[FarPlane],
+    others: &[(usize, cgd_scenario::Aabb)],
+    q: &[Vector3<f64>],
+    obstacles: &[Obstacle],
+) -> Option<(Vec<SegmentPlane>, Vec<FarPlane>, Vec<usize>)> {
     let (planes, mut far) = renumbered(local, local_indices, given.len() + others.len())?;
     far.extend_from_slice(given);
     let plan = cgd_scenario::Aabb::of_points(q.iter());
+    let mut reachable: Vec<usize> = Vec::new();
     for &(o, bound) in others {
         obstacles.get(o)?;
-        far.push(far_plane(o, &plan, &bound)?);
+        match far_plane(o, &plan, &bound) {
+            Some(plane) => far.push(plane),
+            None => reachable.push(o),
+        }
     }
-    Some(Certificate::with_far(planes, far, obstacles))
+    Some((planes, far, reachable))
 }
 
 /// The planes of `local` with their obstacles renumbered by `local_indices` (`None` when one

@@ -190,24 +190,16 @@ fn widen(
         best.evaluation.is_some_and(|e| e.is_feasible()),
         best.certificate.is_some(),
     );
-    let reach = best
-        .trajectory
-        .as_ref()
-        .map(|t| (Aabb::of_points(t.position.control_points()), t.t_final_s()));
+    let reached = match &best.trajectory {
+        Some(t) if before != Some(after) => {
+            whole.reached_by(&far, &t.position, cgd_safety::FAR_GAP_M)
+        }
+        _ => Vec::new(),
+    };
     if plan.status == PlanStatus::Feasible && !after.0 {
         plan.status = PlanStatus::NoFeasibleRollout;
     }
-    let Some((reach, t_final_s)) = reach.filter(|_| before != Some(after)) else {
-        return Vec::new();
-    };
-    far.iter()
-        .copied()
-        .filter(|&o| {
-            !whole.obstacles[o]
-                .bound_until(t_final_s)
-                .apart_from(&reach, cgd_safety::FAR_GAP_M)
-        })
-        .collect()
+    reached
 }
 
 #[cfg(test)]

@@ -187,6 +187,29 @@ impl Scenario {
     }
 }
 
+impl Scenario {
+    /// The obstacles among `candidates` (indices) that `position` may reach: those whose bound
+    /// over its `t_f` is not apart from the box of its control points by more than `margin_m`.
+    pub fn reached_by(
+        &self,
+        candidates: &[usize],
+        position: &cgd_trajectory::BSpline<3>,
+        margin_m: f64,
+    ) -> Vec<usize> {
+        let plan = Aabb::of_points(position.control_points());
+        let t_final_s = position.t_final_s();
+        candidates
+            .iter()
+            .copied()
+            .filter(|&o| {
+                !self.obstacles[o]
+                    .bound_until(t_final_s)
+                    .apart_from(&plan, margin_m)
+            })
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
