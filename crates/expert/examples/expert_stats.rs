@@ -2,7 +2,8 @@
 //! solved %, verified %, modes, time (median / mean / max), best cost (mean / median).
 //!
 //! `cargo run --release -p cgd-expert --example expert_stats -- [N] [dist…]`
-//! (set `EXPERT_STATS_VERBOSE=1` to list the scenarios whose best cost exceeds 40).
+//! (set `EXPERT_STATS_VERBOSE=1` to list the scenarios whose best cost exceeds 40, and
+//! `EXPERT_STATS_CONFIG=<file.toml>` to run an expert config other than the default).
 
 use cgd_expert::{plan, ExpertConfig, ExpertError};
 use cgd_scenario::{Distribution, DistributionConfig};
@@ -38,7 +39,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Distribution::ALL.to_vec()
     };
     let scenarios = DistributionConfig::default();
-    let config = ExpertConfig::default();
+    let config: ExpertConfig = match std::env::var_os("EXPERT_STATS_CONFIG") {
+        Some(path) => toml::from_str(&std::fs::read_to_string(&path)?)?,
+        None => ExpertConfig::default(),
+    };
     let verbose = std::env::var_os("EXPERT_STATS_VERBOSE").is_some();
     println!(
         "{:<10} {:>4} {:>7} {:>8} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",

@@ -2,7 +2,9 @@
 //! guess (pass the obstacle left, right, over, under, …) it runs sequential convex programming:
 //! for fixed separating planes and a fixed `t_f` the problem is a QP; the planes are refreshed
 //! from the last solution, and `t_f` is searched in an outer loop. A second small QP fits the
-//! yaw so that the obstacle stays in the camera cone within the yaw-rate limit. Every returned
+//! yaw so that the obstacle stays in the camera cone within the yaw-rate limit; the view search
+//! (`view`) plans again a mode whose path takes the obstacle above or below the cone, and the
+//! polish (`t_final`) refines the cheapest mode's `t_f`. Every returned
 //! demonstration is verified collision-free and feasible by `cgd-metrics`.
 
 mod broad;
@@ -11,6 +13,8 @@ pub mod planes;
 pub mod position;
 mod qp;
 mod search;
+mod t_final;
+pub mod view;
 mod whitened;
 pub mod yaw;
 
@@ -101,8 +105,18 @@ pub struct ExpertConfig {
     /// The golden-section search stops when both parts of the bracket (below and above the
     /// best) are narrower than this, relative (0.01 = 1 %).
     pub t_final_tolerance: f64,
+    /// The polish of the cheapest mode: at most this many more `t_f` in its bracket (0: none).
+    pub t_final_polish_evaluations: usize,
+    /// The polish stops when both parts of the bracket are narrower than this (relative).
+    pub t_final_polish_tolerance: f64,
     /// Two modes closer than this everywhere (same normalised time) are one (m).
     pub dedupe_distance_m: f64,
+    /// The view search: a mode that loses the observed obstacle from the camera (above or
+    /// below the cone) is planned again keeping it within the cone's elevation (`view.rs`).
+    pub view_search: bool,
+    /// Angle the view search keeps inside the edge of the camera cone (deg): absorbs the
+    /// path between its samples.
+    pub view_margin_deg: f64,
     /// Bearing samples of the yaw fit.
     pub yaw_samples: usize,
     /// Tiny diagonal regulariser of the position QP.
@@ -126,9 +140,13 @@ impl Default for ExpertConfig {
             homotopy_along_tolerance: 0.5,
             t_final_max_s: 10.0,
             t_final_scan_factor: 0.88,
-            t_final_bracket_evaluations: 3,
+            t_final_bracket_evaluations: 2,
             t_final_tolerance: 0.01,
+            t_final_polish_evaluations: 6,
+            t_final_polish_tolerance: 0.002,
             dedupe_distance_m: 0.15,
+            view_search: true,
+            view_margin_deg: 1.0,
             yaw_samples: 30,
             regularization: 1e-9,
             reuse_solver: true,
@@ -156,8 +174,10 @@ impl ExpertConfig {
             ("dedupe_distance_m", self.dedupe_distance_m),
             ("scp_relative_tolerance", self.scp_relative_tolerance),
             ("t_final_tolerance", self.t_final_tolerance),
+            ("t_final_polish_tolerance", self.t_final_polish_tolerance),
             ("homotopy_half_angle_deg", self.homotopy_half_angle_deg),
             ("homotopy_along_tolerance", self.homotopy_along_tolerance),
+            ("view_margin_deg", self.view_margin_deg),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(
@@ -198,6 +218,11 @@ impl ExpertConfig {
                 self.t_final_bracket_evaluations,
                 100,
             ),
+            (
+                "t_final_polish_evaluations",
+                self.t_final_polish_evaluations,
+                100,
+            ),
             ("yaw_samples", self.yaw_samples, 10_000),
         ] {
             if value > max {
@@ -220,6 +245,15 @@ impl ExpertConfig {
             return bad(
                 "t_final_scan_factor",
                 format!("must be in [0.01, 0.99], got {}", self.t_final_scan_factor),
+            );
+        }
+        if self.view_margin_deg >= self.cost.fov_half_angle_deg {
+            return bad(
+                "view_margin_deg",
+                format!(
+                    "must be below cost.fov_half_angle_deg ({}), got {}",
+                    self.cost.fov_half_angle_deg, self.view_margin_deg
+                ),
             );
         }
         if self.yaw_samples < 2 {

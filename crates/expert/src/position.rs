@@ -19,6 +19,7 @@ use cgd_trajectory::{ConstraintShape, DynamicConstraints, InitialState, FREE_POS
 use nalgebra::Vector3;
 
 use crate::qp::{DenseRowsQp, QpOutcome, SparseQp};
+use crate::view::ViewRows;
 use crate::whitened::{compressed_columns, Whitening};
 use crate::{ExpertConfig, SolveStats};
 use cgd_qp::Projection;
@@ -129,6 +130,8 @@ pub struct PositionProblem {
     time_weight: f64,
     regularization: f64,
     plane_margin_m: f64,
+    /// The view search's elevation rows (`None` outside it).
+    view_rows: Option<ViewRows>,
     max_scp_iterations: usize,
     scp_tolerance: f64,
 }
@@ -203,6 +206,7 @@ impl PositionProblem {
             time_weight: config.cost.time_weight,
             regularization: config.regularization,
             plane_margin_m: config.plane_margin_m,
+            view_rows: None,
             max_scp_iterations: config.max_scp_iterations,
             scp_tolerance: config.scp_relative_tolerance,
         };
@@ -213,6 +217,11 @@ impl PositionProblem {
     }
 
     /// The obstacles' sweeps, the observed obstacle first.
+    /// Adds `rows` to every later solve (`None`: none).
+    pub fn set_view_rows(&mut self, rows: Option<ViewRows>) {
+        self.view_rows = rows;
+    }
+
     pub fn sweeps(&self) -> &[ObstacleSweep] {
         &self.sweeps
     }
@@ -268,11 +277,12 @@ impl PositionProblem {
         let normals = directions();
         let bezier = bezier_matrix();
         // Hull points fixed by the start state must be on the free side of their plane.
+        let margin = self.plane_margin_m;
         for (pattern, boxes) in pattern.iter().zip(boxes) {
             for &(s, i) in &self.pinned_plane_checks {
                 let n = normals[pattern[s]];
                 let point = pinned_part(&bezier[s][i], &pinned);
-                if n.dot(&point) < boxes[s].support(&n) + self.plane_margin_m {
+                if n.dot(&point) < boxes[s].support(&n) + margin {
                     stats.infeasible_qps += 1;
                     return PositionOutcome::Infeasible;
                 }
@@ -323,8 +333,11 @@ impl PositionProblem {
                     }
                 }
                 let constant = pinned_part(weights, &pinned);
-                b.push(-(boxes[*s].support(&normal) + self.plane_margin_m) + normal.dot(&constant));
+                b.push(-(boxes[*s].support(&normal) + margin) + normal.dot(&constant));
             }
+        }
+        if let Some(view) = &self.view_rows {
+            view.append(t_final_s, &pinned, &mut a, &mut b);
         }
         // Objective.
         let h = t_final_s / SEGMENTS as f64;
@@ -394,6 +407,16 @@ impl PositionProblem {
                     QpOutcome::Solved(y) => QpOutcome::Solved(whitening.unwhiten(&y).to_vec()),
                     other => other,
                 }
+            }
+            None if self.view_rows.is_some() => {
+                // rows beyond the reusable solver's pattern: a solver for this solve
+                let entries: Vec<(usize, usize)> = (0..b.len())
+                    .flat_map(|r| (0..n).map(move |c| (r, c)))
+                    .filter(|&(r, c)| a[r * n + c] != 0.0)
+                    .collect();
+                let a_values: Vec<f64> = entries.iter().map(|&(r, c)| a[r * n + c]).collect();
+                SparseQp::new(n, b.len(), &self.p_entries, &entries, false)
+                    .solve(&p_values, &q, &a_values, &b, stats)
             }
             None => {
                 // P only positive semi-definite (or no screening asked for): clarabel on

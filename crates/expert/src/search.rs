@@ -14,6 +14,8 @@ use nalgebra::Vector3;
 
 use crate::planes::homotopy_mask;
 use crate::position::{PositionOutcome, PositionProblem, PositionSolution};
+use crate::t_final::{refine_t_final, Bracket};
+use crate::view::{search_view, ViewRows};
 use crate::yaw::{fit_yaw, YawProblem};
 use crate::{Demonstration, ExpertConfig, ExpertError, ExpertOutcome, SolveStats};
 use cgd_safety::hull::{full_control_points, segment_hulls};
@@ -22,7 +24,7 @@ use cgd_safety::planes::{best_direction, directions, separation, ObstacleSweep};
 /// Greville abscissae (fractions of `t_f`) of q3..q6 of the clamped uniform cubic, 7 segments.
 const GREVILLE_FREE: [f64; 4] = [2.0 / 7.0, 3.0 / 7.0, 4.0 / 7.0, 5.0 / 7.0];
 /// A solution whose goal term is below this reaches the goal (α_gp · (3 cm)² ≈ 1).
-const GOAL_REACHED_COST: f64 = 1.0;
+pub(crate) const GOAL_REACHED_COST: f64 = 1.0;
 
 /// One initial guess: a name and the free control points of a path through a waypoint.
 #[derive(Clone, Debug)]
@@ -168,122 +170,100 @@ fn first_solution(
     best
 }
 
-/// Where a bracket's new point goes in its larger part (1 − 1/φ: golden-section search).
-const GOLDEN_FRACTION: f64 = 0.381_966_011_250_105_1;
+/// One mode's position after the `t_f` search (its bracket), with the homotopy mask it was
+/// planned in.
+pub(crate) struct Candidate {
+    pub mode: &'static str,
+    pub bracket: Bracket,
+    pub allowed: Option<Vec<bool>>,
+}
 
-/// Refines one guess's first solution over `t_f`: up while the goal is missed, down by
-/// `t_final_scan_factor` while the cost falls, then a golden-section search (on `ln t_f`)
-/// inside the bracket the scans leave. The scans' own points are the bracket's ends and its
-/// middle, so every new evaluation narrows it.
-fn refine_t_final(
+/// A demonstration with what planned it: its mode's bracket and mask, and the view search's
+/// elevation rows when they shaped it.
+pub(crate) struct Planned {
+    pub demonstration: Demonstration,
+    pub bracket: Bracket,
+    pub allowed: Option<Vec<bool>>,
+    pub view: Option<ViewRows>,
+}
+
+/// A verified demonstration of one position solution: the yaw fit, the trajectory and its
+/// evaluation (`None` when it cannot be built or breaks a limit or the obstacle).
+pub(crate) fn demonstration(
+    scenario: &Scenario,
+    config: &ExpertConfig,
+    mode: &str,
+    solution: &PositionSolution,
+    position: &BSpline<3>,
+    stats: &mut SolveStats,
+) -> Option<Demonstration> {
+    let free_yaw = fit_yaw(
+        &YawProblem {
+            start: &scenario.start,
+            position,
+            obstacle: scenario.observed_obstacle(),
+            yaw_rate_limit: scenario.limits.yaw_rate * (1.0 - config.limit_margin),
+            yaw_acceleration_weight: config.cost.yaw_acceleration_weight,
+            samples: config.yaw_samples,
+        },
+        stats,
+    );
+    let action = Action {
+        free_position: solution.free,
+        free_yaw,
+        t_final_s: solution.t_final_s,
+    };
+    let trajectory = Trajectory::from_action(&scenario.start, &action).ok()?;
+    let evaluation = evaluate(&trajectory, scenario, &config.cost);
+    evaluation.is_feasible().then(|| Demonstration {
+        trajectory,
+        evaluation,
+        mode: mode.to_string(),
+    })
+}
+
+/// The polish: the cheapest demonstration's `t_f` search goes on inside its bracket to
+/// `t_final_polish_tolerance` (at most `t_final_polish_evaluations` new `t_f`), with the view
+/// search's rows when they shaped it; the new plan replaces it only when cheaper.
+fn polish(
     problem: &mut PositionProblem,
-    first: PositionSolution,
-    allowed: Option<&[bool]>,
+    best: &mut Planned,
     scenario: &Scenario,
     config: &ExpertConfig,
     stats: &mut SolveStats,
-) -> PositionSolution {
-    let limits = &scenario.limits;
-    let goal_offset = scenario.goal - scenario.start.position;
-    let t_lower = (goal_offset.amax() / limits.velocity).max(0.1);
-    let t_max = config.t_final_max_s.max(t_lower * 1.01);
-    let factor = config.t_final_scan_factor;
-    let mut search = Bracket {
-        best: first,
-        below_s: None,
-        above_s: None,
+) {
+    if config.t_final_polish_evaluations == 0 {
+        return;
+    }
+    problem.set_view_rows(best.view.clone());
+    let mut bracket = best.bracket.clone();
+    bracket.golden(
+        problem,
+        best.allowed.as_deref(),
+        config.t_final_polish_evaluations,
+        config.t_final_polish_tolerance,
+        stats,
+    );
+    problem.set_view_rows(None);
+    if bracket.best.t_final_s == best.bracket.best.t_final_s {
+        return;
+    }
+    let mode = best.demonstration.mode.clone();
+    let Some(position) = position_spline(scenario, &bracket.best) else {
+        return;
     };
-    let mut step = |search: &mut Bracket, t: f64, stats: &mut SolveStats| {
-        search.try_t_final(problem, t, allowed, stats)
-    };
-    // Up while the goal is missed and the cost falls.
-    for _ in 0..6 {
-        if search.best.goal_cost < GOAL_REACHED_COST || search.best.t_final_s / factor > t_max {
-            break;
+    if let Some(d) = demonstration(scenario, config, &mode, &bracket.best, &position, stats) {
+        if d.evaluation.cost.total < best.demonstration.evaluation.cost.total {
+            best.demonstration = d;
+            best.bracket = bracket;
         }
-        let t_next = search.best.t_final_s / factor;
-        if !step(&mut search, t_next, stats) {
-            break;
-        }
-    }
-    // Down while the cost falls.
-    while search.below_s.is_none() {
-        let t_next = search.best.t_final_s * factor;
-        if t_next < t_lower {
-            search.below_s = Some(t_lower);
-            break;
-        }
-        step(&mut search, t_next, stats);
-    }
-    // The bracket's upper end, where no scan went above the best.
-    if search.above_s.is_none() && config.t_final_bracket_evaluations > 0 {
-        let t_next = (search.best.t_final_s / factor).min(t_max);
-        if t_next > search.best.t_final_s {
-            step(&mut search, t_next, stats);
-        }
-    }
-    // Golden-section search of the bracket, on ln t_f: each new point in the bracket's larger
-    // part (the part below on a tie), until both parts are narrower than the tolerance.
-    let tolerance = config.t_final_tolerance.max(1e-6);
-    for _ in 0..config.t_final_bracket_evaluations {
-        let b = search.best.t_final_s;
-        let below_width = search.below_s.map_or(0.0, |a| (b / a).ln());
-        let above_width = search.above_s.map_or(0.0, |c| (c / b).ln());
-        if below_width.max(above_width) <= tolerance {
-            break;
-        }
-        let t = if below_width >= above_width {
-            b * (-GOLDEN_FRACTION * below_width).exp()
-        } else {
-            b * (GOLDEN_FRACTION * above_width).exp()
-        };
-        step(&mut search, t, stats);
-    }
-    search.best
-}
-
-/// The `t_f` search's state: the best solution so far, and the evaluated `t_f` nearest its
-/// own from below and from above (each costlier than the best, or failed).
-struct Bracket {
-    best: PositionSolution,
-    below_s: Option<f64>,
-    above_s: Option<f64>,
-}
-
-impl Bracket {
-    /// Runs the SCP at `t` from the best solution's control points: a cheaper solution
-    /// becomes the best (the old best the bracket's end on the far side), else `t` becomes
-    /// the end on its side. Whether it improved.
-    fn try_t_final(
-        &mut self,
-        problem: &mut PositionProblem,
-        t: f64,
-        allowed: Option<&[bool]>,
-        stats: &mut SolveStats,
-    ) -> bool {
-        let t_before = self.best.t_final_s;
-        let improved = match problem.scp(t, &self.best.free, allowed, stats) {
-            PositionOutcome::Solved(solution) if solution.cost < self.best.cost => {
-                self.best = solution;
-                true
-            }
-            _ => false,
-        };
-        let (near_side, far_side) = if t < t_before {
-            (&mut self.below_s, &mut self.above_s)
-        } else {
-            (&mut self.above_s, &mut self.below_s)
-        };
-        if improved {
-            *far_side = Some(t_before);
-        } else {
-            *near_side = Some(t);
-        }
-        improved
     }
 }
 
-fn position_spline(scenario: &Scenario, solution: &PositionSolution) -> Option<BSpline<3>> {
+pub(crate) fn position_spline(
+    scenario: &Scenario,
+    solution: &PositionSolution,
+) -> Option<BSpline<3>> {
     let pinned = scenario.start.pinned_position(solution.t_final_s);
     let points = full_control_points(&pinned, &solution.free).to_vec();
     BSpline::new(3, solution.t_final_s, points).ok()
@@ -311,7 +291,6 @@ pub(crate) fn plan_scene(
     let clock = Instant::now();
     let mut stats = SolveStats::default();
     let mut problem = PositionProblem::new(scenario, config);
-    let limits = &scenario.limits;
     let t_start = starting_t_final(scenario, config);
     // Guesses whose first solution coincides with an earlier one's lead to the same optimum.
     let mut firsts: Vec<(Guess, PositionSolution, BSpline<3>)> = Vec::new();
@@ -330,64 +309,74 @@ pub(crate) fn plan_scene(
             firsts.push((guess, first, curve));
         }
     }
-    let mut candidates: Vec<(&'static str, PositionSolution)> = Vec::new();
+    let mut candidates: Vec<Candidate> = Vec::new();
     for (guess, first, _) in firsts {
         let allowed = guess.allowed.as_deref();
-        let refined = refine_t_final(&mut problem, first, allowed, scenario, config, &mut stats);
-        candidates.push((guess.mode, refined));
-    }
-    candidates.sort_by(|a, b| a.1.cost.total_cmp(&b.1.cost));
-    let mut demonstrations: Vec<Demonstration> = Vec::new();
-    let yaw_rate_limit = limits.yaw_rate * (1.0 - config.limit_margin);
-    for (mode, solution) in &candidates {
-        if demonstrations.len() >= config.max_modes {
-            break;
-        }
-        let Some(position) = position_spline(scenario, solution) else {
-            stats.rejected_candidates += 1;
-            continue;
-        };
-        if demonstrations
-            .iter()
-            .any(|d| curve_distance(&d.trajectory.position, &position) < config.dedupe_distance_m)
-        {
-            continue;
-        }
-        let free_yaw = fit_yaw(
-            &YawProblem {
-                start: &scenario.start,
-                position: &position,
-                obstacle: scenario.observed_obstacle(),
-                yaw_rate_limit,
-                yaw_acceleration_weight: config.cost.yaw_acceleration_weight,
-                samples: config.yaw_samples,
-            },
-            &mut stats,
-        );
-        let action = Action {
-            free_position: solution.free,
-            free_yaw,
-            t_final_s: solution.t_final_s,
-        };
-        let Ok(trajectory) = Trajectory::from_action(&scenario.start, &action) else {
-            stats.rejected_candidates += 1;
-            continue;
-        };
-        let evaluation = evaluate(&trajectory, scenario, &config.cost);
-        if !evaluation.is_feasible() {
-            stats.rejected_candidates += 1;
-            continue;
-        }
-        demonstrations.push(Demonstration {
-            trajectory,
-            evaluation,
-            mode: mode.to_string(),
+        let bracket = refine_t_final(&mut problem, first, allowed, scenario, config, &mut stats);
+        candidates.push(Candidate {
+            mode: guess.mode,
+            bracket,
+            allowed: guess.allowed,
         });
     }
-    demonstrations.sort_by(|a, b| a.evaluation.cost.total.total_cmp(&b.evaluation.cost.total));
+    candidates.sort_by(|a, b| a.bracket.best.cost.total_cmp(&b.bracket.best.cost));
+    let candidate_count = candidates.len();
+    let mut planned: Vec<Planned> = Vec::new();
+    for Candidate {
+        mode,
+        bracket,
+        allowed,
+    } in candidates
+    {
+        if planned.len() >= config.max_modes {
+            break;
+        }
+        let Some(position) = position_spline(scenario, &bracket.best) else {
+            stats.rejected_candidates += 1;
+            continue;
+        };
+        let known = planned.iter().any(|p| {
+            curve_distance(&p.demonstration.trajectory.position, &position)
+                < config.dedupe_distance_m
+        });
+        if known {
+            continue;
+        }
+        match demonstration(scenario, config, mode, &bracket.best, &position, &mut stats) {
+            Some(demonstration) => planned.push(Planned {
+                demonstration,
+                bracket,
+                allowed,
+                view: None,
+            }),
+            None => stats.rejected_candidates += 1,
+        }
+    }
+    search_view(&mut problem, &mut planned, scenario, config, &mut stats);
+    let total = |p: &Planned| p.demonstration.evaluation.cost.total;
+    planned.sort_by(|a, b| total(a).total_cmp(&total(b)));
+    // the view search can bring two modes onto one path: the cheaper stays
+    let mut distinct: Vec<Planned> = Vec::with_capacity(planned.len());
+    for p in planned {
+        let seen = distinct.iter().any(|e| {
+            curve_distance(
+                &e.demonstration.trajectory.position,
+                &p.demonstration.trajectory.position,
+            ) < config.dedupe_distance_m
+        });
+        if !seen {
+            distinct.push(p);
+        }
+    }
+    if let Some(best) = distinct.first_mut() {
+        polish(&mut problem, best, scenario, config, &mut stats);
+    }
+    distinct.sort_by(|a, b| total(a).total_cmp(&total(b)));
+    let demonstrations: Vec<Demonstration> =
+        distinct.into_iter().map(|p| p.demonstration).collect();
     stats.wall_time_ms = clock.elapsed().as_secs_f64() * 1e3;
     if demonstrations.is_empty() {
-        let reason = if candidates.is_empty() {
+        let reason = if candidate_count == 0 {
             if stats.solver_failures == 0 {
                 "every QP infeasible: the UAV cannot stop before the obstacle or steer around it within the limits".to_string()
             } else {

@@ -323,6 +323,14 @@ fn invalid_configs_are_refused() {
         ..Default::default()
     };
     assert!(factor.validate().is_err());
+    let margin_past_the_cone = ExpertConfig {
+        view_margin_deg: 38.0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        margin_past_the_cone.validate(),
+        Err(ExpertError::Config { ref field, .. }) if field == "view_margin_deg"
+    ));
     // work-setting counts and times are bounded (issue #16)
     for (config, field) in [
         (
