@@ -7,6 +7,7 @@
 //! polish (`t_final`) refines the cheapest mode's `t_f`. Every returned
 //! demonstration is verified collision-free and feasible by `cgd-metrics`.
 
+mod best_effort;
 mod broad;
 pub mod plan_file;
 pub mod planes;
@@ -22,6 +23,7 @@ use cgd_metrics::{CostConfig, Evaluation};
 use cgd_trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 
+pub use best_effort::{best_effort_starts, plan_best_effort, BestEffort};
 pub use broad::{plan, MAX_WIDENINGS};
 pub use plan_file::plan_file;
 
@@ -71,7 +73,20 @@ pub enum ExpertError {
 /// Most modes the expert may return (what a training example holds at most).
 pub const MAX_MODES: usize = 6;
 
-/// Every number of the expert, defaults in one place.
+/// The initial-guess directions by default (every 45°).
+pub const DEFAULT_GUESS_DIRECTIONS: usize = 8;
+
+fn is_default_guess_directions(directions: &usize) -> bool {
+    *directions == DEFAULT_GUESS_DIRECTIONS
+}
+
+fn is_default_start_factor(factor: &f64) -> bool {
+    *factor == 1.0
+}
+
+/// Every number of the expert, defaults in one place. The knobs added after the first data
+/// sets (`guess_directions`, `t_final_start_factor`) are written only when they differ from
+/// their defaults, so a config that keeps them serialises as before.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExpertConfig {
@@ -90,6 +105,11 @@ pub struct ExpertConfig {
     pub sweep_samples_per_segment: usize,
     /// Clearance of the initial-guess waypoints beyond the obstacle's box (m).
     pub guess_clearance_m: f64,
+    /// Directions of the initial guesses around the observed obstacle: 8 (every 45°: left,
+    /// left-over, over, …) or 16 (also the eight between them, `left+22.5`, `left+67.5`, …:
+    /// the angle from left towards over).
+    #[serde(skip_serializing_if = "is_default_guess_directions")]
+    pub guess_directions: usize,
     /// Half-angle of the cone of lateral plane normals allowed for one guess (deg): keeps the
     /// guess in its homotopy class (left stays left).
     pub homotopy_half_angle_deg: f64,
@@ -97,6 +117,10 @@ pub struct ExpertConfig {
     pub homotopy_along_tolerance: f64,
     /// Longest total time searched (s).
     pub t_final_max_s: f64,
+    /// The starting `t_f` of every guess (a generous time for the distance and a detour) is
+    /// multiplied by this, in [0.25, 4]; 1 by default.
+    #[serde(skip_serializing_if = "is_default_start_factor")]
+    pub t_final_start_factor: f64,
     /// Each step of the downward `t_f` scan multiplies `t_f` by this factor (in (0, 1)).
     pub t_final_scan_factor: f64,
     /// Most new `t_f` evaluated by the golden-section search inside the bracket the scan
@@ -136,9 +160,11 @@ impl Default for ExpertConfig {
             scp_relative_tolerance: 1e-3,
             sweep_samples_per_segment: 4,
             guess_clearance_m: 0.3,
+            guess_directions: DEFAULT_GUESS_DIRECTIONS,
             homotopy_half_angle_deg: 67.5,
             homotopy_along_tolerance: 0.5,
             t_final_max_s: 10.0,
+            t_final_start_factor: 1.0,
             t_final_scan_factor: 0.88,
             t_final_bracket_evaluations: 2,
             t_final_tolerance: 0.01,
@@ -254,6 +280,18 @@ impl ExpertConfig {
                     "must be below cost.fov_half_angle_deg ({}), got {}",
                     self.cost.fov_half_angle_deg, self.view_margin_deg
                 ),
+            );
+        }
+        if !matches!(self.guess_directions, 8 | 16) {
+            return bad(
+                "guess_directions",
+                format!("must be 8 or 16, got {}", self.guess_directions),
+            );
+        }
+        if !(self.t_final_start_factor >= 0.25 && self.t_final_start_factor <= 4.0) {
+            return bad(
+                "t_final_start_factor",
+                format!("must be in [0.25, 4], got {}", self.t_final_start_factor),
             );
         }
         if self.yaw_samples < 2 {

@@ -88,7 +88,24 @@ fn guesses(scenario: &Scenario, config: &ExpertConfig, t_estimate_s: f64) -> Vec
         ("right-under", 225.0),
         ("left-under", 315.0),
     ];
-    let mut out = Vec::with_capacity(9);
+    // With 16 directions, the eight between the named ones (after them: an earlier guess wins
+    // when two lead to the same optimum).
+    let between: [(&'static str, f64); 8] = [
+        ("left+22.5", 22.5),
+        ("left+67.5", 67.5),
+        ("left+112.5", 112.5),
+        ("left+157.5", 157.5),
+        ("left+202.5", 202.5),
+        ("left+247.5", 247.5),
+        ("left+292.5", 292.5),
+        ("left+337.5", 337.5),
+    ];
+    let extra: &[(&'static str, f64)] = if config.guess_directions == 16 {
+        &between
+    } else {
+        &[]
+    };
+    let mut out = Vec::with_capacity(1 + named.len() + extra.len());
     // Straight, only when the line is free at the estimated timing.
     let (straight, _) = polyline_guess(&[start, goal]);
     let pinned = scenario.start.pinned_position(t_estimate_s);
@@ -109,7 +126,7 @@ fn guesses(scenario: &Scenario, config: &ExpertConfig, t_estimate_s: f64) -> Vec
             allowed: None,
         });
     }
-    for (mode, angle_deg) in named {
+    for &(mode, angle_deg) in named.iter().chain(extra) {
         let angle = f64::to_radians(angle_deg);
         let direction = left * angle.cos() + up * angle.sin();
         let reach = direction.abs().dot(&half) + config.guess_clearance_m;
@@ -134,13 +151,13 @@ fn guesses(scenario: &Scenario, config: &ExpertConfig, t_estimate_s: f64) -> Vec
 const T_FINAL_LADDER: [f64; 7] = [1.0, 1.3, 1.69, 0.8, 0.65, 0.5, 2.2];
 
 /// The common starting `t_f` of every guess: a generous time for the straight distance plus a
-/// detour, and time to cancel the initial velocity.
+/// detour, and time to cancel the initial velocity, times `t_final_start_factor`.
 fn starting_t_final(scenario: &Scenario, config: &ExpertConfig) -> f64 {
     let limits = &scenario.limits;
     let distance = (scenario.goal - scenario.start.position).norm();
     let t = (distance + 1.0) / (0.55 * limits.velocity)
         + scenario.start.velocity.norm() / limits.acceleration;
-    t.clamp(0.2, config.t_final_max_s)
+    (t * config.t_final_start_factor).clamp(0.2, config.t_final_max_s)
 }
 
 /// First stage of one guess: the SCP at the starting `t_f` (then along a ladder of other
@@ -397,4 +414,51 @@ pub(crate) fn plan_scene(
         demonstrations,
         stats,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cgd_scenario::{Distribution, DistributionConfig};
+
+    #[test]
+    fn sixteen_directions_add_the_eight_between_after_the_named_ones() {
+        let scenario = DistributionConfig::default()
+            .sample(Distribution::Id, 0)
+            .unwrap();
+        let eight = ExpertConfig::default();
+        let sixteen = ExpertConfig {
+            guess_directions: 16,
+            ..eight.clone()
+        };
+        let t = starting_t_final(&scenario, &eight);
+        let (a, b) = (
+            guesses(&scenario, &eight, t),
+            guesses(&scenario, &sixteen, t),
+        );
+        assert_eq!(b.len(), a.len() + 8);
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!((x.mode, &x.free, &x.allowed), (y.mode, &y.free, &y.allowed));
+        }
+        assert!(b[a.len()..].iter().all(|g| g.mode.starts_with("left+")));
+        let mut names: Vec<&str> = b.iter().map(|g| g.mode).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), b.len(), "every guess has its own name");
+    }
+
+    #[test]
+    fn the_start_factor_scales_the_starting_t_final() {
+        let scenario = DistributionConfig::default()
+            .sample(Distribution::Id, 0)
+            .unwrap();
+        let base = ExpertConfig::default();
+        let t = starting_t_final(&scenario, &base);
+        let later = ExpertConfig {
+            t_final_start_factor: 1.5,
+            ..base.clone()
+        };
+        let expected = (t * 1.5).min(base.t_final_max_s);
+        assert!((starting_t_final(&scenario, &later) - expected).abs() < 1e-12);
+    }
 }

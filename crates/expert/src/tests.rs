@@ -262,10 +262,9 @@ fn fixed_seeds_give_several_verified_modes() {
     }
 }
 
-#[test]
-fn impossible_stop_is_infeasible_with_a_reason() {
-    // Flying at the velocity limit straight at a wall 0.15 m ahead, with tiny acceleration and
-    // jerk limits: neither stopping nor swerving is possible.
+/// Flying at the velocity limit straight at a wall 0.15 m ahead, with tiny acceleration and
+/// jerk limits: neither stopping nor swerving is possible.
+fn impossible_stop() -> Scenario {
     let limits = Limits {
         velocity: 1.0,
         acceleration: 0.3,
@@ -285,12 +284,47 @@ fn impossible_stop_is_infeasible_with_a_reason() {
         limits,
     };
     scenario.validate("test").unwrap();
+    scenario
+}
+
+#[test]
+fn impossible_stop_is_infeasible_with_a_reason() {
+    let scenario = impossible_stop();
     match plan(&scenario, &ExpertConfig::default()) {
         Err(ExpertError::Infeasible { reason, stats }) => {
             assert!(reason.contains("infeasible"), "{reason}");
             assert!(stats.infeasible_qps > 0, "{stats:?}");
         }
         Ok(outcome) => panic!("returned {} plans", outcome.demonstrations.len()),
+        Err(e) => panic!("wrong error {e}"),
+    }
+}
+
+#[test]
+fn the_new_knobs_are_written_only_when_set() {
+    let text = serde_json::to_string(&ExpertConfig::default()).unwrap();
+    assert!(!text.contains("guess_directions"), "{text}");
+    assert!(!text.contains("t_final_start_factor"), "{text}");
+    let set: ExpertConfig =
+        toml::from_str("guess_directions = 16\nt_final_start_factor = 1.5\n").unwrap();
+    assert_eq!((set.guess_directions, set.t_final_start_factor), (16, 1.5));
+    let back: ExpertConfig = serde_json::from_str(&serde_json::to_string(&set).unwrap()).unwrap();
+    assert_eq!(back, set);
+}
+
+#[test]
+fn the_best_effort_expert_on_an_impossible_scenario_is_infeasible_naming_each_start() {
+    match crate::plan_best_effort(&impossible_stop(), &ExpertConfig::default()) {
+        Err(ExpertError::Infeasible { reason, stats }) => {
+            for (name, _) in crate::best_effort_starts(&ExpertConfig::default()) {
+                assert!(reason.contains(&format!("{name}: ")), "{name}: {reason}");
+            }
+            assert!(
+                stats.infeasible_qps > 0 && stats.wall_time_ms > 0.0,
+                "{stats:?}"
+            );
+        }
+        Ok(found) => panic!("found a plan from {}", found.start),
         Err(e) => panic!("wrong error {e}"),
     }
 }
@@ -360,6 +394,27 @@ fn invalid_configs_are_refused() {
                 ..Default::default()
             },
             "t_final_scan_factor",
+        ),
+        (
+            ExpertConfig {
+                guess_directions: 12,
+                ..Default::default()
+            },
+            "guess_directions",
+        ),
+        (
+            ExpertConfig {
+                t_final_start_factor: 10.0,
+                ..Default::default()
+            },
+            "t_final_start_factor",
+        ),
+        (
+            ExpertConfig {
+                t_final_start_factor: f64::NAN,
+                ..Default::default()
+            },
+            "t_final_start_factor",
         ),
     ] {
         match config.validate() {
