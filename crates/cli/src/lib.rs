@@ -255,7 +255,8 @@ pub enum Command {
         /// Evaluation config, e.g. configs/eval/table1_id.toml.
         #[arg(long)]
         config: PathBuf,
-        /// Output folder (Markdown, CSV, JSON of every plan); defaults to the config's.
+        /// Output folder (Markdown, CSV, JSON of every plan, and best_known.csv when the
+        /// config sets `best_known = true`); defaults to the config's.
         #[arg(long)]
         out: Option<PathBuf>,
         /// Hide the progress bar.

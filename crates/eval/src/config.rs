@@ -12,6 +12,8 @@
 //! rollouts = 8                 # N per query (the MLP gives at most its head count)
 //! output = "results/table1_id"
 //! timing = true                # true: one query at a time on one thread (default)
+//! best_known = true            # optional: the "best known" columns and best_known.csv
+//!                              # (or a [best_known] table with an `expert` override)
 //!
 //! [[rows]]
 //! kind = "expert"
@@ -38,6 +40,7 @@ use cgd_sampler::{ModuleSet, SamplerConfig, SamplerError};
 use cgd_scenario::Distribution;
 use serde::{Deserialize, Serialize};
 
+use crate::best_known::BestKnownConfig;
 use crate::EvalError;
 
 fn default_scenarios() -> usize {
@@ -83,6 +86,15 @@ pub struct EvalConfig {
     /// Expert configuration of every expert row (defaults when absent).
     #[serde(default)]
     pub expert: Option<ExpertConfig>,
+    /// The "best known" reference (docs/evaluation.md#best-known): `best_known = true`, or a
+    /// `[best_known]` table whose `expert` replaces the high-effort expert's base config. Off
+    /// when absent or `false`.
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::best_known::deserialize_option"
+    )]
+    pub best_known: Option<BestKnownConfig>,
     /// The table's rows, in order.
     pub rows: Vec<RowConfig>,
 }
@@ -192,6 +204,11 @@ impl EvalConfig {
                 .validate()
                 .map_err(|e| bad(expert_field("expert", &e), e.to_string()))?;
         }
+        if let Some(expert) = self.best_known.as_ref().and_then(|b| b.expert.as_ref()) {
+            expert
+                .validate()
+                .map_err(|e| bad(expert_field("best_known.expert", &e), e.to_string()))?;
+        }
         for (i, row) in self.rows.iter().enumerate() {
             let prefix = format!("rows[{i}]");
             match row {
@@ -280,6 +297,19 @@ impl EvalConfig {
             ),
             RowConfig::Student { .. } => None,
         }
+    }
+
+    /// The high-effort expert's base config when the best known reference is on: the
+    /// `[best_known]` table's `expert`, else the config's `[expert]`, else the defaults.
+    pub fn best_known_expert(&self) -> Option<ExpertConfig> {
+        let best_known = self.best_known.as_ref()?;
+        Some(
+            best_known
+                .expert
+                .clone()
+                .or_else(|| self.expert.clone())
+                .unwrap_or_default(),
+        )
     }
 
     /// Seed of scenario `index` (also the sampler's noise seed for that query).

@@ -12,9 +12,11 @@
 //! Files written by `run_eval` into its output folder (staged as temporaries, then all renamed
 //! over the earlier ones or none): `table.md`, `table.csv`, `summary.json` and
 //! `plans/<NN>-<label>.json` (an array of plan objects, docs/formats.md#plan, one per query
-//! that produced a trajectory); an earlier run's plans of other rows are then removed.
+//! that produced a trajectory); an earlier run's plans of other rows are then removed. With
+//! `best_known` on, also `best_known.csv` and the best known columns ([`best_known`]).
 //! `compare` writes `compare.md`, `compare.csv`, `compare.json` and `costs.png` the same way.
 
+pub mod best_known;
 pub mod compare;
 pub mod config;
 pub mod output;
@@ -26,6 +28,7 @@ pub mod stats;
 #[cfg(test)]
 mod tests;
 
+pub use best_known::{BestKnownConfig, BestKnownReport, RowGap};
 pub use compare::{compare, CompareConfig, CompareReport, CompareRow};
 pub use config::{EvalConfig, RowConfig};
 pub use report::{EvalReport, RowReport};

@@ -1,6 +1,7 @@
 //! What an evaluation produces: one [`RowReport`] per row and the [`EvalReport`] of the whole
 //! table, rendered as `table.md` (Markdown) and `table.csv`; `summary.json` is the report
-//! itself.
+//! itself. The best known columns and the note under the table appear only with `best_known`
+//! on, so a table without it is rendered as before.
 
 use std::path::PathBuf;
 
@@ -8,6 +9,7 @@ use cgd_sampler::ModuleSet;
 use cgd_scenario::Distribution;
 use serde::Serialize;
 
+use crate::best_known::{BestKnownReport, RowGap};
 use crate::config::EvalConfig;
 use crate::output::{csv_line, csv_number, fmt_ms, fmt_opt, markdown_table};
 use crate::stats::{QueryRecord, RowStats};
@@ -28,6 +30,9 @@ pub struct RowReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub start_step: Option<usize>,
     pub stats: RowStats,
+    /// How far the row is from the best known plans (only with `best_known` on).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub best_known: Option<RowGap>,
     /// Plans file, relative to the output folder.
     pub plans_file: String,
     /// One record per scenario, in scenario order.
@@ -46,6 +51,9 @@ pub struct EvalReport {
     pub rows: Vec<RowReport>,
     /// The config the table came from.
     pub config: EvalConfig,
+    /// The best known costs per scenario (only with `best_known` on).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub best_known: Option<BestKnownReport>,
 }
 
 impl EvalReport {
@@ -70,7 +78,7 @@ impl EvalReport {
                 " (queries ran in parallel: times are not comparable)"
             }
         ));
-        let header = [
+        let mut header = vec![
             "Row",
             "N",
             "Goal cond.",
@@ -88,6 +96,9 @@ impl EvalReport {
             "Failures",
             "Comp. median [ms]",
         ];
+        if self.best_known.is_some() {
+            header.extend(["Gap to best [%]", "Within 1 % [%]"]);
+        }
         let rows: Vec<Vec<String>> = self
             .rows
             .iter()
@@ -100,7 +111,7 @@ impl EvalReport {
                     },
                     Some(_) => "✗".to_string(),
                 };
-                vec![
+                let mut cells = vec![
                     r.label.clone(),
                     r.stats.rollouts_max.to_string(),
                     module(|m| m.goal, true),
@@ -117,16 +128,25 @@ impl EvalReport {
                     fmt_opt(r.stats.max_penetration_m.map(|m| 1e3 * m), 2),
                     format!("{}/{}", r.stats.failures, r.stats.scenarios),
                     fmt_ms(r.stats.computation_median_ms),
-                ]
+                ];
+                if self.best_known.is_some() {
+                    let gap = r.best_known;
+                    cells.push(fmt_opt(gap.and_then(|g| g.gap_mean_percent), 2));
+                    cells.push(fmt_opt(gap.and_then(|g| g.within_1_percent), 0));
+                }
+                cells
             })
             .collect();
         out.push_str(&markdown_table(&header, &rows));
+        if let Some(best) = &self.best_known {
+            out.push_str(&best_known_note(best, self.scenarios, self.timing));
+        }
         out
     }
 
     /// The table as CSV (what `table.csv` holds), full precision, empty cells for "no sample".
     pub fn csv(&self) -> String {
-        let header = [
+        let mut header = vec![
             "row",
             "label",
             "kind",
@@ -153,11 +173,14 @@ impl EvalReport {
             "min_clearance_m",
             "max_penetration_m",
         ];
+        if self.best_known.is_some() {
+            header.extend(["best_known_gap_mean_percent", "best_known_within_1_percent"]);
+        }
         let mut out = csv_line(&header);
         out.push('\n');
         for r in &self.rows {
             let s = &r.stats;
-            let fields = vec![
+            let mut fields = vec![
                 r.index.to_string(),
                 r.label.clone(),
                 r.kind.clone(),
@@ -187,9 +210,40 @@ impl EvalReport {
                 csv_number(s.min_clearance_m),
                 csv_number(s.max_penetration_m),
             ];
+            if self.best_known.is_some() {
+                fields.push(csv_number(r.best_known.and_then(|g| g.gap_mean_percent)));
+                fields.push(csv_number(r.best_known.and_then(|g| g.within_1_percent)));
+            }
             out.push_str(&csv_line(&fields));
             out.push('\n');
         }
         out
     }
+}
+
+/// The paragraph under a table with the best known reference: what it is, for how many
+/// scenarios it was found, and the high-effort expert's own time.
+fn best_known_note(best: &BestKnownReport, scenarios: usize, timing: bool) -> String {
+    format!(
+        "\nBest known: per scenario the lowest cost of a feasible result over every row and a \
+         high-effort expert (the expert from its config, then with 16 guess directions and a finer \
+         t_f search from guess clearances 0.15, 0.3 and 0.6 m and from a 1.5x later starting t_f; \
+         the cheapest of them); found for {} of {} scenarios, {} of them by the high-effort \
+         expert alone (best_known.csv). Gap to best = mean over a row's feasible results of \
+         (cost / best - 1) x 100; within 1 % = % of those {} scenarios whose result is feasible \
+         and costs at most 1.01 x best (failures count as not within). High-effort expert: \
+         median {} ms per query{}, no feasible plan for {} of {} scenarios.\n",
+        best.found,
+        scenarios,
+        best.from_high_effort,
+        best.found,
+        fmt_ms(best.high_effort_median_ms),
+        if timing {
+            " (one query at a time on one thread)"
+        } else {
+            " (queries ran in parallel: not comparable)"
+        },
+        best.high_effort_failures,
+        scenarios,
+    )
 }

@@ -10,6 +10,10 @@
 //! query on one thread (docs/evaluation.md#protocol). With `timing = false` the scenarios of a row run in
 //! parallel (one planner per worker) and the computation column only shows what it cost.
 //! Each checkpoint is loaded once; its planner is reused across rows with `set_config`.
+//!
+//! With `best_known` on, the high-effort expert ([`crate::best_known`]) plans every scenario
+//! after the rows, in the same timing mode, and `best_known.csv` is written with the rest; a
+//! run without it removes the `best_known.csv` an earlier run left.
 
 use std::path::{Path, PathBuf};
 
@@ -19,6 +23,9 @@ use cgd_scenario::{Distribution, DistributionConfig, Scenario};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
+use crate::best_known::{
+    best_known, best_known_csv, row_gap, run_high_effort, summarize_best_known,
+};
 use crate::config::{EvalConfig, RowConfig};
 use crate::output::slug;
 use crate::query::{
@@ -129,11 +136,33 @@ pub fn run_eval(
     config.validate(source)?;
     let mut staged = cgd_io::StagedOutputs::new();
     let scenarios = sample_scenarios(config.distribution, config.first_seed, config.scenarios)?;
-    let bar = progress_bar((config.rows.len() * scenarios.len()) as u64, progress);
-    let rows = on_one_thread(config.timing, || {
-        run_rows(config, &scenarios, out_dir, &bar, &mut staged)
+    let high_effort = config.best_known_expert();
+    let queries = (config.rows.len() + usize::from(high_effort.is_some())) * scenarios.len();
+    let bar = progress_bar(queries as u64, progress);
+    let (mut rows, high_effort) = on_one_thread(config.timing, || {
+        let rows = run_rows(config, &scenarios, out_dir, &bar, &mut staged)?;
+        let high_effort = match high_effort {
+            Some(base) => {
+                let queries = run_high_effort(&base, &scenarios, !config.timing, &bar)?;
+                Some((base, queries))
+            }
+            None => None,
+        };
+        Ok::<_, EvalError>((rows, high_effort))
     })??;
     bar.finish_and_clear();
+    let best_known = high_effort.map(|(base, queries)| {
+        let labelled: Vec<(&str, &[QueryRecord])> = rows
+            .iter()
+            .map(|r| (r.label.as_str(), r.queries.as_slice()))
+            .collect();
+        summarize_best_known(base, best_known(&labelled, queries))
+    });
+    if let Some(best) = &best_known {
+        for row in &mut rows {
+            row.best_known = Some(row_gap(&row.queries, &best.scenarios));
+        }
+    }
     let report = EvalReport {
         title: config.title.clone(),
         distribution: config.distribution,
@@ -142,14 +171,37 @@ pub fn run_eval(
         timing: config.timing,
         rows,
         config: config.clone(),
+        best_known,
     };
     staged.write(&out_dir.join("table.md"), report.markdown().as_bytes())?;
     staged.write(&out_dir.join("table.csv"), report.csv().as_bytes())?;
     stage_json(&mut staged, &out_dir.join("summary.json"), &report, true)?;
+    let best_known_file = out_dir.join(BEST_KNOWN_FILE);
+    if let Some(best) = &report.best_known {
+        staged.write(&best_known_file, best_known_csv(best).as_bytes())?;
+    }
     staged.commit()?;
     let written: Vec<String> = report.rows.iter().map(|r| r.plans_file.clone()).collect();
     remove_stale_plans(out_dir, &written)?;
+    if report.best_known.is_none() {
+        remove_stale_file(&best_known_file)?;
+    }
     Ok(report)
+}
+
+/// The per-scenario best known costs, in the output folder.
+pub const BEST_KNOWN_FILE: &str = "best_known.csv";
+
+/// Removes `path` when it is a regular file an earlier run left (a run without the best
+/// known reference leaves no `best_known.csv` of another run).
+fn remove_stale_file(path: &Path) -> Result<(), EvalError> {
+    match std::fs::symlink_metadata(path) {
+        Ok(meta) if meta.is_file() => std::fs::remove_file(path).map_err(|source| EvalError::Io {
+            path: path.to_path_buf(),
+            source,
+        }),
+        _ => Ok(()),
+    }
 }
 
 fn run_rows(
@@ -229,6 +281,7 @@ fn run_rows(
             modules,
             start_step,
             stats: summarize(&queries),
+            best_known: None,
             plans_file,
             queries,
         });

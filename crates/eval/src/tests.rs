@@ -285,6 +285,21 @@ fn shipped_configs_reproduce_the_papers_rows() {
     let t1 = parse_shipped("table1_id.toml", dir.path());
     assert_eq!(t1.distribution, Distribution::Id);
     assert_eq!((t1.scenarios, t1.rollouts, t1.timing), (100, 8, true));
+    // Tables I-III carry the best known reference, from the default expert
+    for name in [
+        "table1_id.toml",
+        "table2_ood_tight.toml",
+        "table3_ood_goal.toml",
+    ] {
+        let table = parse_shipped(name, dir.path());
+        assert_eq!(
+            table.best_known_expert(),
+            Some(cgd_expert::ExpertConfig::default()),
+            "{name}"
+        );
+    }
+    let tiny: EvalConfig = toml::from_str(&repo_config("tiny_test.toml")).unwrap();
+    assert_eq!(tiny.best_known, None);
     assert_eq!(
         row_summary(&t1),
         vec![None, s("mlp", qp, None), s("ddpm", qp, None)]
