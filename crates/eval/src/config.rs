@@ -209,6 +209,24 @@ impl EvalConfig {
                 .validate()
                 .map_err(|e| bad(expert_field("best_known.expert", &e), e.to_string()))?;
         }
+        // the best known compares costs: every row must price a plan as the reference does
+        if let Some(reference) = self.best_known_expert() {
+            for i in 0..self.rows.len() {
+                let (field, cost) = match (self.expert_config(i), self.sampler_config(i)) {
+                    (Some(expert), _) => (format!("rows[{i}].expert.cost"), expert.cost),
+                    (None, Some(sampler)) => (format!("rows[{i}].sampler.cost"), sampler.cost),
+                    (None, None) => continue,
+                };
+                if cost != reference.cost {
+                    return Err(bad(
+                        field,
+                        "differs from the best known's cost (best_known needs one cost for \
+                         every row and its high-effort expert)"
+                            .into(),
+                    ));
+                }
+            }
+        }
         for (i, row) in self.rows.iter().enumerate() {
             let prefix = format!("rows[{i}]");
             match row {

@@ -216,12 +216,12 @@ impl PositionProblem {
         problem
     }
 
-    /// The obstacles' sweeps, the observed obstacle first.
     /// Adds `rows` to every later solve (`None`: none).
     pub fn set_view_rows(&mut self, rows: Option<ViewRows>) {
         self.view_rows = rows;
     }
 
+    /// The obstacles' sweeps, the observed obstacle first.
     pub fn sweeps(&self) -> &[ObstacleSweep] {
         &self.sweeps
     }

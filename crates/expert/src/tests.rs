@@ -99,12 +99,14 @@ proptest! {
     /// The screened position QP (screening on the whitened projection, clarabel on the
     /// working rows) gives the minimiser that clarabel finds on every row: the same outcome,
     /// the same cost, along whole SCP runs of sampled scenarios (every distribution, several
-    /// obstacles included) at several `t_f`.
+    /// obstacles included) at several `t_f`, with and without the view search's elevation
+    /// rows (which the unscreened path solves with a solver of their own).
     #[test]
     fn screened_position_qp_matches_clarabel_on_every_row(
         seed in 0u64..10_000,
         distribution in 0usize..3,
         t_scale in 0.5f64..1.6,
+        with_view_rows in proptest::bool::ANY,
     ) {
         let dist = Distribution::ALL[distribution % Distribution::ALL.len()];
         let scenario = DistributionConfig::default().sample(dist, seed).unwrap();
@@ -120,6 +122,22 @@ proptest! {
         });
         let boxes: Vec<_> = screened.sweeps().iter().map(|s| s.segment_boxes(t_final)).collect();
         let pinned = scenario.start.pinned_position(t_final);
+        if with_view_rows {
+            let path = cgd_trajectory::BSpline::new(
+                3,
+                t_final,
+                full_control_points(&pinned, &guess).to_vec(),
+            )
+            .unwrap();
+            let rows = crate::view::ViewRows::around(
+                &path,
+                scenario.observed_obstacle(),
+                37f64.to_radians(),
+            );
+            prop_assert!(rows.is_some());
+            screened.set_view_rows(rows.clone());
+            whole.set_view_rows(rows);
+        }
         let patterns: Vec<_> = boxes
             .iter()
             .map(|b| {

@@ -111,11 +111,12 @@ pub(crate) fn search_view(
     config: &ExpertConfig,
     stats: &mut SolveStats,
 ) {
-    if !config.view_search {
+    let half_angle_rad = (config.cost.fov_half_angle_deg - config.view_margin_deg).to_radians();
+    // a cone of 90° or more has no elevation to keep (and no finite tangent)
+    if !config.view_search || half_angle_rad >= std::f64::consts::FRAC_PI_2 {
         return;
     }
     let obstacle = scenario.observed_obstacle();
-    let half_angle_rad = (config.cost.fov_half_angle_deg - config.view_margin_deg).to_radians();
     for index in 0..planned.len() {
         let best_total = planned
             .iter()
@@ -134,13 +135,22 @@ pub(crate) fn search_view(
             obstacle,
             half_angle_rad,
         ));
-        let first = [0, 1, 2].into_iter().find_map(|k| {
-            let t = base.t_final_s / config.t_final_scan_factor.powi(k);
-            match problem.scp(t, &base.free, allowed, stats) {
-                PositionOutcome::Solved(s) => Some(s),
-                _ => None,
-            }
-        });
+        // (never past the longest t_f searched)
+        let mut stretched: Vec<f64> = [0, 1, 2]
+            .into_iter()
+            .map(|k| {
+                (base.t_final_s / config.t_final_scan_factor.powi(k))
+                    .min(config.t_final_max_s.max(base.t_final_s))
+            })
+            .collect();
+        stretched.dedup();
+        let first =
+            stretched
+                .into_iter()
+                .find_map(|t| match problem.scp(t, &base.free, allowed, stats) {
+                    PositionOutcome::Solved(s) => Some(s),
+                    _ => None,
+                });
         // rows around that path, and its t_f searched again
         let searched = first.and_then(|first| {
             let path = position_spline(scenario, &first)?;

@@ -373,6 +373,8 @@ fn the_best_known_switch_is_parsed_strictly() {
     ))
     .unwrap();
     assert_eq!(own.best_known_expert().unwrap().max_modes, 3);
+    // without the best known, a row may price plans its own way
+    assert!(parse(&config("", "[rows.expert.cost]\ntime_weight = 9.0\n")).is_ok());
     let empty_table = parse(&config("", "[best_known]\n")).unwrap();
     assert_eq!(empty_table.best_known, Some(BestKnownConfig::default()));
     // bad values: one line naming the file and the field
@@ -389,6 +391,14 @@ fn the_best_known_switch_is_parsed_strictly() {
         (
             config("", "[best_known.expert]\nguess_directions = 5\n"),
             vec!["best_known.expert.guess_directions", "8 or 16"],
+        ),
+        // one cost for every row and the reference
+        (
+            config(
+                "best_known = true\n",
+                "[rows.expert.cost]\ntime_weight = 9.0\n",
+            ),
+            vec!["rows[0].expert.cost", "best known"],
         ),
     ] {
         let message = parse(&text).unwrap_err();
