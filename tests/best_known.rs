@@ -7,20 +7,7 @@ use std::path::Path;
 
 mod common;
 
-use common::{assert_refused, cgd, path, stderr};
-
-fn names(dir: &Path) -> Vec<String> {
-    let mut names: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
-    names
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
+use common::{assert_refused, cgd, json, names, path, stderr};
 
 /// Two scenarios, the expert and the shipped MLP with the safe QP (2 rollouts).
 fn config(out: &Path, best_known: &str) -> String {

@@ -8,7 +8,7 @@ mod common;
 
 use std::time::Instant;
 
-use common::{assert_refused, cgd, path, stderr};
+use common::{assert_refused, cgd, path, stderr, write_scenario};
 
 const SIM: &str = r#"
 episodes = 2
@@ -215,9 +215,7 @@ fn sample_json(args: &[&str]) -> serde_json::Value {
 fn sample_uses_every_key_of_its_config_and_flags_only_when_given() {
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("s.json");
-    assert!(cgd(&["scenario", "--seed", "3", "--out", path(&scenario)])
-        .status
-        .success());
+    write_scenario(3, &scenario);
     let config = dir.path().join("c.toml");
     std::fs::write(
         &config,

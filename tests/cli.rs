@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{cgd, path, stderr};
+use common::{cgd, path, stderr, write_scenario};
 
 #[test]
 fn scenario_expert_check_round_trip() {
@@ -185,9 +185,7 @@ fn several_obstacles_from_scenario_to_certified_plans() {
 fn bad_input_names_the_file_and_the_field() {
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("s.json");
-    assert!(cgd(&["scenario", "--seed", "1", "--out", path(&scenario)])
-        .status
-        .success());
+    write_scenario(1, &scenario);
     let mut value: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&scenario).unwrap()).unwrap();
     value["limits"]["snap"] = serde_json::json!(100.0);

@@ -6,7 +6,7 @@ use std::path::Path;
 
 mod common;
 
-use common::{assert_refused, cgd, cgd_in, path, stderr};
+use common::{assert_refused, cgd, cgd_in, expert_plan, path, stderr, write_scenario};
 
 #[test]
 fn sample_defaults_to_the_best_start_step_and_writes_beside_its_plan() {
@@ -80,17 +80,8 @@ fn check_takes_plans_without_metrics_or_as_two_files_and_never_trusts_the_claims
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("s.json");
     let plan = dir.path().join("p.json");
-    assert!(cgd(&["scenario", "--seed", "4", "--out", path(&scenario)])
-        .status
-        .success());
-    let o = cgd(&[
-        "expert",
-        "--scenario",
-        path(&scenario),
-        "--out",
-        path(&plan),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    write_scenario(4, &scenario);
+    expert_plan(&scenario, &plan);
     let mut value: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
     // without metrics: recomputed
@@ -144,17 +135,8 @@ fn check_refuses_a_moved_start_a_second_value_a_missed_goal_and_verdict_settings
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("s.json");
     let plan = dir.path().join("p.json");
-    assert!(cgd(&["scenario", "--seed", "6", "--out", path(&scenario)])
-        .status
-        .success());
-    let o = cgd(&[
-        "expert",
-        "--scenario",
-        path(&scenario),
-        "--out",
-        path(&plan),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    write_scenario(6, &scenario);
+    expert_plan(&scenario, &plan);
     let o = cgd(&["check", path(&plan)]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let text = std::fs::read_to_string(&plan).unwrap();

@@ -7,7 +7,9 @@ use std::process::Command;
 
 mod common;
 
-use common::{assert_refused, cgd, path, stderr};
+use common::{
+    assert_refused, cgd, expert_plan, mlp_config, path, stderr, tiny_dataset, write_scenario,
+};
 
 // ---- Issue #16: nothing lost, nothing hangs -------------------------------------------------
 
@@ -29,43 +31,13 @@ fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
     files
 }
 
-fn tiny_dataset(dir: &Path, name: &str, scenarios: usize) -> std::path::PathBuf {
-    let dataset = dir.join(format!("{name}.mcap"));
-    let config = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &config,
-        format!(
-            "name = \"{name}\"\noutput = \"{}\"\ndistribution = \"id\"\nscenarios = {scenarios}\nseed = 5\nthreads = 2\n",
-            path(&dataset)
-        ),
-    )
-    .unwrap();
-    let o = cgd(&["generate", "--config", path(&config), "--quiet"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    dataset
-}
-
-fn mlp_config(dir: &Path, name: &str, dataset: &Path, output: &Path, epochs: usize) -> String {
-    let config = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &config,
-        format!(
-            "student = \"mlp\"\ndatasets = [\"{}\"]\noutput = \"{}\"\n\n[train]\nepochs = {epochs}\nbatch_size = 16\nprogress_bar = false\n\n[train.mlp]\nobservation_dim = 43\nhidden_sizes = [32]\nheads = 4\n",
-            path(dataset),
-            path(output)
-        ),
-    )
-    .unwrap();
-    path(&config).to_string()
-}
-
 #[test]
 fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
     let dir = tempfile::tempdir().unwrap();
     let dataset = tiny_dataset(dir.path(), "tiny", 12);
     let checkpoint = dir.path().join("ck");
     let config = mlp_config(dir.path(), "mlp", &dataset, &checkpoint, 2);
-    let o = cgd(&["train", "--config", &config]);
+    let o = cgd(&["train", "--config", path(&config)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let before = snapshot(&checkpoint);
     let meta: serde_json::Value =
@@ -77,7 +49,7 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
     assert!(hashes.values().all(|h| h.as_str().unwrap().len() == 64));
 
     // a second run into the same folder, without --resume or --overwrite: refused, nothing changed
-    let o = cgd(&["train", "--config", &config]);
+    let o = cgd(&["train", "--config", path(&config)]);
     assert_refused(
         &o,
         &["already holds a checkpoint", "--resume", "--overwrite"],
@@ -116,7 +88,7 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
         &dir.path().join("ck-missing"),
         2,
     );
-    let o = cgd(&["train", "--config", &missing]);
+    let o = cgd(&["train", "--config", path(&missing)]);
     assert_refused(&o, &["absent.mcap", "cgd generate"]);
     assert!(!dir.path().join("ck-missing").exists());
 
@@ -126,20 +98,26 @@ fn train_never_destroys_a_checkpoint_and_checks_everything_before_writing() {
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let cut_out = dir.path().join("ck-cut");
     let cut_config = mlp_config(dir.path(), "cut", &cut, &cut_out, 1);
-    let o = cgd(&["train", "--config", &cut_config]);
+    let o = cgd(&["train", "--config", path(&cut_config)]);
     assert_refused(&o, &["cut.mcap", "truncated", "--allow-truncated"]);
     assert!(!cut_out.exists());
-    let o = cgd(&["train", "--config", &cut_config, "--allow-truncated"]);
+    let o = cgd(&["train", "--config", path(&cut_config), "--allow-truncated"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("warning"), "{}", stderr(&o));
 
     // --out chooses the folder; --overwrite replaces a checkpoint
-    let o = cgd(&["train", "--config", &cut_config, "--out", path(&checkpoint)]);
+    let o = cgd(&[
+        "train",
+        "--config",
+        path(&cut_config),
+        "--out",
+        path(&checkpoint),
+    ]);
     assert_refused(&o, &["already holds a checkpoint"]);
     let o = cgd(&[
         "train",
         "--config",
-        &cut_config,
+        path(&cut_config),
         "--out",
         path(&checkpoint),
         "--overwrite",
@@ -240,11 +218,11 @@ fn a_second_writer_is_refused_at_once_naming_the_holder() {
     assert!(o.status.success(), "{}", stderr(&o));
     {
         let _held = cgd_io::OutputLock::for_dir(&checkpoint).unwrap();
-        let o = cgd(&["train", "--config", &config]);
+        let o = cgd(&["train", "--config", path(&config)]);
         assert_refused(&o, &[&pid]);
         assert!(!checkpoint.join("checkpoint.json").exists());
     }
-    let o = cgd(&["train", "--config", &config]);
+    let o = cgd(&["train", "--config", path(&config)]);
     assert!(o.status.success(), "{}", stderr(&o));
     // no lock file is left behind
     assert!(!checkpoint.join(".cgd.lock").exists());
@@ -302,17 +280,8 @@ fn hostile_inputs_are_refused_quickly_on_one_line() {
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("s.json");
     let plan = dir.path().join("e.json");
-    assert!(cgd(&["scenario", "--seed", "3", "--out", path(&scenario)])
-        .status
-        .success());
-    let o = cgd(&[
-        "expert",
-        "--scenario",
-        path(&scenario),
-        "--out",
-        path(&plan),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    write_scenario(3, &scenario);
+    expert_plan(&scenario, &plan);
     let write = |name: &str, text: String| {
         let p = dir.path().join(name);
         std::fs::write(&p, text).unwrap();
@@ -471,7 +440,7 @@ fn train_killed_at_a_random_point_then_resumed_equals_an_uninterrupted_run() {
     let whole = dir.path().join("whole");
     let config = mlp_config(dir.path(), "whole", &dataset, &whole, 12);
     let started = std::time::Instant::now();
-    let o = cgd(&["train", "--config", &config]);
+    let o = cgd(&["train", "--config", path(&config)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let full_ms = started.elapsed().as_millis() as u64;
     let killed = dir.path().join("killed");
@@ -481,7 +450,7 @@ fn train_killed_at_a_random_point_then_resumed_equals_an_uninterrupted_run() {
         .unwrap_or(0)
         % full_ms.max(1);
     let mut child = Command::new(env!("CARGO_BIN_EXE_cgd"))
-        .args(["train", "--config", &config, "--out", path(&killed)])
+        .args(["train", "--config", path(&config), "--out", path(&killed)])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -492,7 +461,7 @@ fn train_killed_at_a_random_point_then_resumed_equals_an_uninterrupted_run() {
     let o = cgd(&[
         "train",
         "--config",
-        &config,
+        path(&config),
         "--out",
         path(&killed),
         "--resume",

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{cgd, path, stderr};
+use common::{cgd, expert_plan, path, stderr};
 
 #[test]
 fn a_forest_scene_is_seeded_and_its_expert_plan_is_proved() {
@@ -32,14 +32,7 @@ fn a_forest_scene_is_seeded_and_its_expert_plan_is_proved() {
     assert_eq!(value["obstacles"].as_array().unwrap().len(), 21);
     let scenario = dir.path().join("a.json");
     let plan = dir.path().join("plan.json");
-    let o = cgd(&[
-        "expert",
-        "--scenario",
-        path(&scenario),
-        "--out",
-        path(&plan),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    expert_plan(&scenario, &plan);
     let o = cgd(&["check", path(&plan), "--json"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();

@@ -37,14 +37,7 @@ fn planners_prove_their_plans_against_growing_boxes_and_check_holds_them_to_it()
     std::fs::write(&scenario_file, scenario(0.1).to_string()).unwrap();
     let expert_plan = dir.path().join("expert.json");
     let student_plan = dir.path().join("student.json");
-    let o = cgd(&[
-        "expert",
-        "--scenario",
-        path(&scenario_file),
-        "--out",
-        path(&expert_plan),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    common::expert_plan(&scenario_file, &expert_plan);
     let o = cgd(&[
         "sample",
         "--checkpoint",

@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 
 mod common;
 
-use common::{assert_refused, cgd, path, stderr};
+use common::{
+    assert_refused, cgd, json, mlp_config, names, path, stderr, tiny_dataset, write_scenario,
+};
 
 /// A small world the expert flies in a moment; `{rows}` is replaced by the `[[rows]]` tables.
 const SIM: &str = r#"
@@ -48,20 +50,6 @@ fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
     }
     files.sort();
     files
-}
-
-/// The names in a folder, sorted.
-fn names(dir: &Path) -> Vec<String> {
-    let mut names: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
-    names
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 fn simulate(config: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
@@ -199,8 +187,7 @@ fn resume_with_rows_keeps_the_other_rows_in_the_summary() {
 
 fn scenario(dir: &Path) -> PathBuf {
     let s = dir.join("s.json");
-    let o = cgd(&["scenario", "--seed", "3", "--out", path(&s)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    write_scenario(3, &s);
     s
 }
 
@@ -368,36 +355,6 @@ fn eval_leaves_no_plans_of_an_earlier_runs_rows() {
     );
 }
 
-fn tiny_dataset(dir: &Path) -> PathBuf {
-    let dataset = dir.join("tiny.mcap");
-    let config = dir.join("tiny.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "name = \"tiny\"\noutput = \"{}\"\ndistribution = \"id\"\nscenarios = 12\nseed = 5\nthreads = 2\n",
-            path(&dataset)
-        ),
-    )
-    .unwrap();
-    let o = cgd(&["generate", "--config", path(&config), "--quiet"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    dataset
-}
-
-fn mlp_config(dir: &Path, name: &str, dataset: &Path, output: &Path, epochs: usize) -> PathBuf {
-    let config = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &config,
-        format!(
-            "student = \"mlp\"\ndatasets = [\"{}\"]\noutput = \"{}\"\n\n[train]\nepochs = {epochs}\nbatch_size = 16\nprogress_bar = false\n\n[train.mlp]\nobservation_dim = 43\nhidden_sizes = [32]\nheads = 4\n",
-            path(dataset),
-            path(output)
-        ),
-    )
-    .unwrap();
-    config
-}
-
 /// The checkpoint.json, envelope and weight files of a checkpoint folder, with their bytes.
 fn checkpoint_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let meta = json(&dir.join("checkpoint.json"));
@@ -431,7 +388,7 @@ fn samples(checkpoint: &Path, dir: &Path) -> bool {
 #[test]
 fn train_overwrite_keeps_the_old_checkpoint_until_its_first_epoch_is_saved() {
     let dir = tempfile::tempdir().unwrap();
-    let dataset = tiny_dataset(dir.path());
+    let dataset = tiny_dataset(dir.path(), "tiny", 12);
     let checkpoint = dir.path().join("ck");
     let two = mlp_config(dir.path(), "two", &dataset, &checkpoint, 2);
     let o = cgd(&["train", "--config", path(&two)]);

@@ -114,18 +114,23 @@ fn quantiles_and_formatting() {
     );
 }
 
-/// A trajectory from rest to `goal` through a bump of `side` (m) along `lateral` mid-way.
-fn bent(goal: Vector3<f64>, lateral: Vector3<f64>, side: f64) -> Trajectory {
-    let free_position = [0.2, 0.4, 0.6, 0.8, 1.0].map(|f: f64| {
+/// Free position control points from the origin to `goal` through a bump of `side` (m) along
+/// `lateral` mid-way (the last one the goal itself).
+fn bump_points(goal: Vector3<f64>, lateral: Vector3<f64>, side: f64) -> [Vector3<f64>; 5] {
+    [0.2, 0.4, 0.6, 0.8, 1.0].map(|f: f64| {
         let bump = if f < 1.0 {
             side * (1.0 - (2.0 * f - 1.0).powi(2))
         } else {
             0.0
         };
         goal * f + lateral * bump
-    });
+    })
+}
+
+/// A trajectory from rest to `goal` through a bump of `side` (m) along `lateral` mid-way.
+fn bent(goal: Vector3<f64>, lateral: Vector3<f64>, side: f64) -> Trajectory {
     let action = Action {
-        free_position,
+        free_position: bump_points(goal, lateral, side),
         free_yaw: [0.0; 6],
         t_final_s: 3.0,
     };

@@ -9,7 +9,7 @@
 
 use cgd_scenario::{Obstacle, Scenario};
 use cgd_trajectory::{BSpline, POSITION_CONTROL_POINTS, POSITION_DEGREE};
-use nalgebra::{Vector1, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 
 use cgd_safety::hull::{free_coefficients, pinned_part};
 
@@ -44,16 +44,7 @@ impl ViewRows {
     /// itself are left out: they have no bearing).
     pub fn around(path: &BSpline<3>, obstacle: &Obstacle, half_angle_rad: f64) -> Option<ViewRows> {
         let t_final = path.t_final_s();
-        let basis: Vec<BSpline<1>> = (0..POSITION_CONTROL_POINTS)
-            .filter_map(|j| {
-                let mut unit = vec![Vector1::new(0.0); POSITION_CONTROL_POINTS];
-                unit[j] = Vector1::new(1.0);
-                BSpline::new(POSITION_DEGREE, 1.0, unit).ok()
-            })
-            .collect();
-        if basis.len() != POSITION_CONTROL_POINTS {
-            return None;
-        }
+        let basis = BSpline::basis(POSITION_DEGREE, POSITION_CONTROL_POINTS, 1.0).ok()?;
         let samples = (1..=VIEW_SAMPLES)
             .filter_map(|k| {
                 let fraction = k as f64 / VIEW_SAMPLES as f64;

@@ -9,7 +9,7 @@ use cgd_trajectory::{
     free_yaw_coefficients, BSpline, ConstraintShape, DerivativeBound, DynamicConstraints,
     InitialState, FREE_YAW_POINTS, YAW_CONTROL_POINTS, YAW_DEGREE,
 };
-use nalgebra::{Vector1, Vector3};
+use nalgebra::Vector3;
 
 use crate::qp::{QpOutcome, SparseQp};
 use crate::SolveStats;
@@ -55,16 +55,9 @@ pub fn fit_yaw(problem: &YawProblem<'_>, stats: &mut SolveStats) -> [f64; FREE_Y
     let mut q = [0.0; FREE_YAW_POINTS];
 
     // Bearing samples and the basis rows at their times.
-    let basis: Vec<BSpline<1>> = (0..YAW_CONTROL_POINTS)
-        .filter_map(|j| {
-            let mut unit = vec![Vector1::new(0.0); YAW_CONTROL_POINTS];
-            unit[j] = Vector1::new(1.0);
-            BSpline::new(YAW_DEGREE, t_final, unit).ok()
-        })
-        .collect();
-    if basis.len() != YAW_CONTROL_POINTS {
+    let Ok(basis) = BSpline::basis(YAW_DEGREE, YAW_CONTROL_POINTS, t_final) else {
         return fallback;
-    }
+    };
     let samples = problem.samples.max(2);
     let mut previous_bearing = problem.start.yaw;
     for k in 0..samples {

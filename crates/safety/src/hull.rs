@@ -7,7 +7,7 @@
 
 pub use cgd_trajectory::free_position_coefficients as free_coefficients;
 use cgd_trajectory::{BSpline, FIRST_FREE_POSITION, FREE_POSITION_POINTS, POSITION_CONTROL_POINTS};
-use nalgebra::{Vector1, Vector3};
+use nalgebra::Vector3;
 
 use crate::planes::SEGMENTS;
 
@@ -28,12 +28,8 @@ pub fn bezier_matrix() -> &'static BezierMatrix {
     MATRIX.get_or_init(|| {
         let mut m = [[[0.0; POSITION_CONTROL_POINTS]; 4]; SEGMENTS];
         let h = 1.0 / SEGMENTS as f64;
-        for j in 0..POSITION_CONTROL_POINTS {
-            let mut unit = vec![Vector1::new(0.0); POSITION_CONTROL_POINTS];
-            unit[j] = Vector1::new(1.0);
-            let Ok(spline) = BSpline::new(3, 1.0, unit) else {
-                continue;
-            };
+        let basis = BSpline::basis(3, POSITION_CONTROL_POINTS, 1.0).unwrap_or_default();
+        for (j, spline) in basis.iter().enumerate() {
             let derivative = spline.derivative();
             for (s, segment) in m.iter_mut().enumerate() {
                 let t0 = s as f64 * h;

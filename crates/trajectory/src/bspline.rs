@@ -29,6 +29,25 @@ pub fn clamped_uniform_knots(degree: usize, n_control: usize, t_final_s: f64) ->
     knots
 }
 
+impl BSpline<1> {
+    /// The basis of the clamped uniform splines of `degree` with `n_control` control points over
+    /// `[0, t_final_s]`: spline `j` has control point `j` at 1 and the others at 0, so its value
+    /// at `t` is the weight of control point `j` there.
+    pub fn basis(
+        degree: usize,
+        n_control: usize,
+        t_final_s: f64,
+    ) -> Result<Vec<BSpline<1>>, TrajectoryError> {
+        (0..n_control)
+            .map(|j| {
+                let mut unit = vec![SVector::<f64, 1>::zeros(); n_control];
+                unit[j][0] = 1.0;
+                BSpline::new(degree, t_final_s, unit)
+            })
+            .collect()
+    }
+}
+
 impl<const D: usize> BSpline<D> {
     /// Builds a spline; needs at least `degree + 1` control points and a positive finite span.
     pub fn new(

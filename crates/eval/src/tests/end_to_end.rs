@@ -11,16 +11,8 @@ fn examples(count: u64) -> Vec<Example> {
             let goal = scenario.goal;
             let lateral = Vector3::z().cross(&goal).normalize();
             let demo = |side: f64| {
-                let free_position = [0.2, 0.4, 0.6, 0.8, 1.0].map(|f: f64| {
-                    let bump = if f < 1.0 {
-                        side * (1.0 - (2.0 * f - 1.0).powi(2))
-                    } else {
-                        0.0
-                    };
-                    goal * f + lateral * bump
-                });
                 let action = Action {
-                    free_position,
+                    free_position: bump_points(goal, lateral, side),
                     free_yaw: [0.0; 6],
                     t_final_s: 1.0 + 0.6 * goal.norm(),
                 };
